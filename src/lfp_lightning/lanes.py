@@ -1,0 +1,84 @@
+"""Lane geometry helpers: equal-arc-length resampling and double-edge edges.
+
+A lane is given as a centre line ``[M, 3]`` (metres) and a width (metres);
+the double-edge stores its left and right edges as ``N_p/2`` points each,
+at equal arc length, ordered along the centre line (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["arc_length", "centerline_to_edges", "interpolate_at", "resample_polyline"]
+
+
+def _as_polyline(points: ArrayLike, name: str) -> NDArray[np.float64]:
+    line = np.asarray(points, dtype=np.float64)
+    if line.ndim != 2 or line.shape[1] not in (2, 3):
+        raise ValueError(f"{name}: expected a polyline of shape [M, 3] (or [M, 2]), got {list(line.shape)}")
+    if line.shape[0] < 2:
+        raise ValueError(f"{name}: a polyline needs at least 2 points, got {line.shape[0]}")
+    if not np.isfinite(line).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    return line
+
+
+def arc_length(points: ArrayLike) -> NDArray[np.float64]:
+    """Cumulative arc length ``[M]`` (metres) of a polyline ``[M, D]``, starting at 0."""
+    line = _as_polyline(points, "arc_length")
+    steps = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def interpolate_at(points: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:
+    """Points ``[K, D]`` at arc lengths ``s [K]`` (clamped to the polyline's length)."""
+    line = _as_polyline(points, "interpolate_at")
+    cum = arc_length(line)
+    query = np.clip(np.asarray(s, dtype=np.float64), 0.0, cum[-1])
+    return np.stack([np.interp(query, cum, line[:, k]) for k in range(line.shape[1])], axis=1)
+
+
+def resample_polyline(points: ArrayLike, num: int) -> NDArray[np.float64]:
+    """``num`` points ``[num, D]`` at equal arc length from the first to the last point."""
+    if num < 2:
+        raise ValueError(f"resample_polyline: num must be >= 2, got {num}")
+    line = _as_polyline(points, "resample_polyline")
+    total = arc_length(line)[-1]
+    if total <= 0:
+        raise ValueError("resample_polyline: polyline has zero length")
+    return interpolate_at(line, np.linspace(0.0, total, num))
+
+
+def centerline_to_edges(
+    centerline: ArrayLike, width: float | ArrayLike, num: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Left and right edges ``([num, 3], [num, 3])`` of a lane.
+
+    The centre line is resampled at ``num`` equal arc-length stations; each
+    edge point is offset by ``width / 2`` along the horizontal normal (left =
+    +normal, with y to the left of the direction of travel); z follows the
+    centre line. ``width`` is a scalar or one value per centre-line vertex
+    (interpolated along the arc). For constant curvature the edge points are
+    also at equal arc length along each edge.
+    """
+    line = _as_polyline(centerline, "centerline_to_edges")
+    if line.shape[1] == 2:
+        line = np.concatenate([line, np.zeros((line.shape[0], 1))], axis=1)
+    cum = arc_length(line)
+    total = cum[-1]
+    if total <= 0:
+        raise ValueError("centerline_to_edges: centre line has zero length")
+    widths = np.broadcast_to(np.asarray(width, dtype=np.float64), (line.shape[0],))
+    if not np.isfinite(widths).all() or (widths <= 0).any():
+        raise ValueError(f"centerline_to_edges: width must be finite and > 0, got {np.asarray(width)}")
+    s = np.linspace(0.0, total, num)
+    centre = interpolate_at(line, s)
+    h = min(0.25, total / (4 * num))
+    ahead = interpolate_at(line, s + h)[:, :2]
+    behind = interpolate_at(line, s - h)[:, :2]
+    tangent = ahead - behind
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0], np.zeros(num)], axis=1)
+    half = (np.interp(s, cum, widths) / 2.0)[:, None]
+    return centre + half * normal, centre - half * normal

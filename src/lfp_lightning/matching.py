@@ -1,0 +1,111 @@
+"""Hungarian matching of predicted to ground-truth lanes (DETR style).
+
+The one matching function shared by ``LFPLoss`` and the metrics, so training
+and evaluation pair lanes the same way. The cost of pairing prediction ``i``
+with ground-truth lane ``j`` is
+
+    point_weight * mean_k |p_i,k - g_j,k|_1  -  exist_weight * sigmoid(exist_i)
+
+(mean over both edges' points and x/y/z, metres), solved with
+``scipy.optimize.linear_sum_assignment``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from torch import Tensor
+
+__all__ = ["LaneMatch", "lane_cost", "match_lanes"]
+
+
+@dataclass(frozen=True)
+class LaneMatch:
+    """Matched pairs for one batch: flat indices into the ``[B, N_d]`` lane slots.
+
+    ``batch[k]``, ``pred[k]`` and ``gt[k]`` give the sample, the predicted slot
+    and the ground-truth slot of the ``k``-th matched pair (all ``[K]`` long).
+    """
+
+    batch: Tensor
+    pred: Tensor
+    gt: Tensor
+
+    @property
+    def num_matched(self) -> int:
+        return int(self.batch.numel())
+
+
+def lane_cost(
+    pred_points: Tensor,
+    gt_points: Tensor,
+    pred_exist: Tensor | None = None,
+    point_weight: float = 1.0,
+    exist_weight: float = 1.0,
+) -> Tensor:
+    """Pairing cost ``[N, M]`` between ``pred_points [N,2,P,3]`` and ``gt_points [M,2,P,3]``."""
+    if pred_points.shape[1:] != gt_points.shape[1:]:
+        raise ValueError(
+            f"lane_cost: predicted lanes {list(pred_points.shape)} and ground truth {list(gt_points.shape)} "
+            "must share [2, P, 3]"
+        )
+    pred = pred_points.flatten(1).float()
+    gt = gt_points.flatten(1).float()
+    cost = point_weight * torch.cdist(pred, gt, p=1) / pred.shape[1]
+    if pred_exist is not None:
+        cost = cost - exist_weight * pred_exist.float().sigmoid()[:, None]
+    return cost
+
+
+@torch.no_grad()
+def match_lanes(
+    pred_points: Tensor,
+    gt_points: Tensor,
+    gt_valid: Tensor,
+    pred_exist: Tensor | None = None,
+    point_weight: float = 1.0,
+    exist_weight: float = 1.0,
+) -> LaneMatch:
+    """Match each valid ground-truth lane to one prediction, per sample.
+
+    Args:
+        pred_points: ``[B, N_d, 2, P, 3]`` predicted edge points (metres).
+        gt_points: ``[B, M, 2, P, 3]`` ground-truth edge points (metres).
+        gt_valid: ``[B, M]`` bool, real ground-truth lanes.
+        pred_exist: optional ``[B, N_d]`` existence logits.
+
+    Returns:
+        ``LaneMatch`` with ``min(N_d, #valid)`` pairs per sample, ordered by
+        sample then ground-truth slot. The result does not depend on the order
+        of the predicted or ground-truth slots (up to the same permutation).
+    """
+    if gt_valid.dtype != torch.bool or gt_valid.shape != gt_points.shape[:2]:
+        raise ValueError(
+            f"match_lanes: gt_valid must be bool of shape {list(gt_points.shape[:2])}, "
+            f"got {gt_valid.dtype} {list(gt_valid.shape)}"
+        )
+    if pred_points.shape[0] != gt_points.shape[0]:
+        raise ValueError(
+            f"match_lanes: batch sizes differ (pred {pred_points.shape[0]}, gt {gt_points.shape[0]})"
+        )
+    batches, preds, gts = [], [], []
+    for b in range(gt_points.shape[0]):
+        gt_slots = torch.nonzero(gt_valid[b], as_tuple=False).flatten()
+        if gt_slots.numel() == 0:
+            continue
+        exist = None if pred_exist is None else pred_exist[b]
+        cost = lane_cost(pred_points[b], gt_points[b, gt_slots], exist, point_weight, exist_weight)
+        rows, cols = linear_sum_assignment(cost.detach().cpu().numpy().astype(np.float64))
+        order = np.argsort(cols, kind="stable")
+        rows, cols = rows[order], cols[order]
+        batches.append(torch.full((len(rows),), b, dtype=torch.long))
+        preds.append(torch.as_tensor(rows, dtype=torch.long))
+        gts.append(gt_slots.cpu()[torch.as_tensor(cols, dtype=torch.long)])
+    device = pred_points.device
+    if not batches:
+        empty = torch.zeros(0, dtype=torch.long, device=device)
+        return LaneMatch(empty, empty, empty)
+    return LaneMatch(torch.cat(batches).to(device), torch.cat(preds).to(device), torch.cat(gts).to(device))
