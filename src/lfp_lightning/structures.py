@@ -37,6 +37,7 @@ __all__ = [
     "DoubleEdgeLogits",
     "DrivingLabels",
     "LFPBatch",
+    "LFPOutput",
     "SensorBatch",
     "Signal",
     "collate_frames",
@@ -120,6 +121,8 @@ def _map_tensors(obj: T, fn: Any) -> T:
             changes[field.name] = fn(value)
         elif dataclasses.is_dataclass(value) and not isinstance(value, type):
             changes[field.name] = _map_tensors(value, fn)
+        elif isinstance(value, dict):
+            changes[field.name] = {k: fn(v) if isinstance(v, Tensor) else v for k, v in value.items()}
     return dataclasses.replace(obj, **changes)  # type: ignore[type-var]
 
 
@@ -270,6 +273,29 @@ class LFPBatch(_TensorContainer):
                     f"sensors have {self.sensors.batch_size}"
                 )
         return self
+
+
+@dataclass
+class LFPOutput(_TensorContainer):
+    """What ``LFPNet.forward`` returns (paper Sec. III-B..E).
+
+    ``lane_prior`` is the CLM's coarse ROI ``R_lane [B, N_d, N_p, 3]`` (metres,
+    ego frame); its ``N_p`` axis is the left edge's ``P`` points then the right
+    edge's, so ``lane_prior.view(B, N_d, 2, P, 3)`` lines up with
+    ``lanes.points``. ``lane_weight`` is ``W_lane [B, N_d]`` in (0, 1).
+    ``aux`` holds optional diagnostics (e.g. LiDAR pillar counts) keyed by name.
+    """
+
+    lanes: DoubleEdgeLogits
+    lane_prior: Tensor  # [B, N_d, N_p, 3] metres
+    lane_weight: Tensor  # [B, N_d] in (0, 1)
+    speed: Tensor  # [B] m/s
+    signal: Tensor  # [B, 4] logits over Signal
+    aux: dict[str, Tensor] = dataclasses.field(default_factory=dict)
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.speed.shape[0])
 
 
 def _cat(name: str, tensors: Sequence[Tensor]) -> Tensor:
