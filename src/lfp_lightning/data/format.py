@@ -1,0 +1,439 @@
+"""Dataset format v1: route folders of camera images, LiDAR scans and labels.
+
+Layout (documented in ``docs/dataset_format.md``)::
+
+    DATASET/
+      dataset.json                     format name + version, sensor rig, BEV range, N_d, N_p, routes, splits
+      route_0000/
+        meta.json                      town, weather, seed, number of frames, rig (K and T per camera)
+        rgb_{front,left,right,rear}/0000.jpg
+        lidar/0000.npy                 float32 [N, 4]: x, y, z (ego frame, metres), intensity
+        labels/0000.npz                double-edge + driving labels of the frame
+
+Every file is written atomically (temp file, then ``os.replace``); a route is
+written into ``route_XXXX.partial/`` and renamed when complete, so an
+interrupted run leaves finished routes intact and the half-written one is
+redone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+from PIL import Image
+
+from lfp_lightning.data.rig import SensorRig
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "LABEL_FIELDS",
+    "BevRange",
+    "DatasetFormatError",
+    "DatasetInfo",
+    "DatasetWriter",
+    "FrameRecord",
+    "RouteWriter",
+    "atomic_write",
+    "read_dataset_info",
+    "read_frame",
+    "read_route_meta",
+]
+
+FORMAT_NAME = "lfp-dataset"
+FORMAT_VERSION = 1
+IMAGE_FORMATS = ("jpg", "png")
+PARTIAL_SUFFIX = ".partial"
+
+
+class DatasetFormatError(ValueError):
+    """A dataset file is missing, corrupt or does not match format v1."""
+
+
+@dataclass(frozen=True)
+class BevRange:
+    """Bird's-eye-view range of labels and LiDAR processing (metres, ego frame)."""
+
+    x: tuple[float, float] = (-20.0, 60.0)
+    y: tuple[float, float] = (-30.0, 30.0)
+    z: tuple[float, float] = (-4.0, 4.0)
+
+    def to_json(self) -> dict[str, list[float]]:
+        return {"x": list(self.x), "y": list(self.y), "z": list(self.z)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> BevRange:
+        return cls(tuple(data["x"]), tuple(data["y"]), tuple(data["z"]))  # type: ignore[arg-type]
+
+
+# name -> (dtype, shape with "N_d" / "P" placeholders)
+LABEL_FIELDS: dict[str, tuple[type, tuple[str | int, ...]]] = {
+    "points": (np.float32, ("N_d", 2, "P", 3)),
+    "occ": (np.bool_, ("N_d", 2, "P")),
+    "plan": (np.bool_, ("N_d", 2, "P")),
+    "occ_agent": (np.uint8, ("N_d", 2, "P")),
+    "intersection": (np.bool_, ("N_d",)),
+    "direction": (np.bool_, ("N_d",)),
+    "valid": (np.bool_, ("N_d",)),
+    "target_point": (np.float32, (2,)),
+    "ego_speed": (np.float32, ()),
+    "target_speed": (np.float32, ()),
+    "signal": (np.int64, ()),
+}
+
+
+@dataclass
+class FrameRecord:
+    """One frame as numpy arrays (no batch axis); shapes as ``LABEL_FIELDS``."""
+
+    images: dict[str, NDArray[np.uint8]]  # camera name -> [H, W, 3]
+    lidar: NDArray[np.float32]  # [N, 4]
+    points: NDArray[np.float32]
+    occ: NDArray[np.bool_]
+    plan: NDArray[np.bool_]
+    occ_agent: NDArray[np.uint8]
+    intersection: NDArray[np.bool_]
+    direction: NDArray[np.bool_]
+    valid: NDArray[np.bool_]
+    target_point: NDArray[np.float32]
+    ego_speed: float
+    target_speed: float
+    signal: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def label_arrays(self) -> dict[str, NDArray[Any]]:
+        return {name: np.asarray(getattr(self, name), dtype=dtype) for name, (dtype, _) in LABEL_FIELDS.items()}
+
+
+def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Write ``path`` through ``write(file)`` into a temp file in the same folder, then rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _write_json(path: Path, data: Any) -> None:
+    atomic_write(path, lambda f: f.write((json.dumps(data, indent=2, sort_keys=True) + "\n").encode()))
+
+
+def _read_json(path: Path) -> Any:
+    if not path.is_file():
+        raise DatasetFormatError(f"{path}: file is missing")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DatasetFormatError(f"{path}: not valid JSON ({err})") from err
+
+
+def _check_shape(where: str, name: str, array: NDArray[Any], shape: tuple[int, ...], dtype: type) -> None:
+    if array.shape != shape:
+        raise DatasetFormatError(f"{where}: field {name!r} has shape {list(array.shape)}, expected {list(shape)}")
+    if array.dtype != np.dtype(dtype):
+        raise DatasetFormatError(f"{where}: field {name!r} has dtype {array.dtype}, expected {np.dtype(dtype)}")
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise DatasetFormatError(f"{where}: field {name!r} contains NaN or inf")
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """The contents of ``dataset.json``."""
+
+    root: Path
+    rig: SensorRig
+    n_lanes: int
+    n_points: int
+    bev_range: BevRange
+    image_format: str
+    routes: tuple[dict[str, Any], ...]
+    splits: dict[str, list[str]] | None
+
+    @property
+    def points_per_edge(self) -> int:
+        return self.n_points // 2
+
+    def label_shape(self, name: str) -> tuple[int, ...]:
+        sizes = {"N_d": self.n_lanes, "P": self.points_per_edge}
+        return tuple(sizes[s] if isinstance(s, str) else s for s in LABEL_FIELDS[name][1])
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "rig": self.rig.to_json(),
+            "n_lanes": self.n_lanes,
+            "n_points": self.n_points,
+            "bev_range": self.bev_range.to_json(),
+            "image_format": self.image_format,
+            "routes": list(self.routes),
+            "splits": self.splits,
+        }
+
+
+def read_dataset_info(root: str | os.PathLike[str]) -> DatasetInfo:
+    """Read and check ``root/dataset.json``; raise ``DatasetFormatError`` naming the problem."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetFormatError(f"{root}: dataset folder does not exist")
+    path = root / "dataset.json"
+    data = _read_json(path)
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+        raise DatasetFormatError(f"{path}: 'format' must be {FORMAT_NAME!r}, got {data.get('format')!r}")
+    if data.get("version") != FORMAT_VERSION:
+        raise DatasetFormatError(
+            f"{path}: format version {data.get('version')!r} is not supported (this reader reads version "
+            f"{FORMAT_VERSION})"
+        )
+    missing = {"rig", "n_lanes", "n_points", "bev_range", "image_format", "routes"} - set(data)
+    if missing:
+        raise DatasetFormatError(f"{path}: missing keys {sorted(missing)}")
+    if data["image_format"] not in IMAGE_FORMATS:
+        raise DatasetFormatError(f"{path}: image_format must be one of {IMAGE_FORMATS}, got {data['image_format']!r}")
+    if int(data["n_points"]) % 2:
+        raise DatasetFormatError(f"{path}: n_points must be even (two edges), got {data['n_points']}")
+    try:
+        rig = SensorRig.from_json(data["rig"])
+        bev = BevRange.from_json(data["bev_range"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise DatasetFormatError(f"{path}: bad 'rig' or 'bev_range': {err}") from err
+    return DatasetInfo(
+        root=root,
+        rig=rig,
+        n_lanes=int(data["n_lanes"]),
+        n_points=int(data["n_points"]),
+        bev_range=bev,
+        image_format=data["image_format"],
+        routes=tuple(data["routes"]),
+        splits=data.get("splits"),
+    )
+
+
+def read_route_meta(info: DatasetInfo, route: str) -> dict[str, Any]:
+    """Read ``route/meta.json`` and check that its rig matches the dataset's."""
+    path = info.root / route / "meta.json"
+    meta = _read_json(path)
+    if not isinstance(meta, dict) or "num_frames" not in meta:
+        raise DatasetFormatError(f"{path}: missing 'num_frames'")
+    if meta.get("rig") != info.rig.to_json():
+        raise DatasetFormatError(f"{path}: the route's sensor rig differs from dataset.json's")
+    return meta
+
+
+def frame_files(info: DatasetInfo, route: str, index: int) -> dict[str, Path]:
+    """Paths of one frame's files, keyed ``rgb_<camera>``, ``lidar``, ``labels``."""
+    base = info.root / route
+    stem = f"{index:04d}"
+    files = {f"rgb_{name}": base / f"rgb_{name}" / f"{stem}.{info.image_format}" for name in info.rig.camera_names}
+    files["lidar"] = base / "lidar" / f"{stem}.npy"
+    files["labels"] = base / "labels" / f"{stem}.npz"
+    return files
+
+
+def _read_image(path: Path, expected: tuple[int, int]) -> NDArray[np.uint8]:
+    if not path.is_file():
+        camera = path.parent.name.removeprefix("rgb_")
+        raise DatasetFormatError(f"{path}: missing image of camera {camera!r}")
+    try:
+        with Image.open(path) as image:
+            image.load()
+            array = np.asarray(image.convert("RGB"), dtype=np.uint8)
+    except (OSError, SyntaxError, ValueError) as err:
+        raise DatasetFormatError(f"{path}: corrupt image ({err})") from err
+    if array.shape[:2] != expected:
+        raise DatasetFormatError(f"{path}: image is {array.shape[1]}x{array.shape[0]}, expected {expected[1]}x{expected[0]}")
+    return array
+
+
+def _read_lidar(path: Path) -> NDArray[np.float32]:
+    if not path.is_file():
+        raise DatasetFormatError(f"{path}: missing LiDAR scan")
+    try:
+        scan = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as err:
+        raise DatasetFormatError(f"{path}: corrupt or truncated .npy ({err})") from err
+    if scan.ndim != 2 or scan.shape[1] != 4 or scan.dtype != np.float32:
+        raise DatasetFormatError(f"{path}: LiDAR must be float32 [N, 4], got {scan.dtype} {list(scan.shape)}")
+    if not np.isfinite(scan).all():
+        raise DatasetFormatError(f"{path}: LiDAR contains NaN or inf")
+    return scan
+
+
+def _read_labels(path: Path, info: DatasetInfo) -> dict[str, NDArray[Any]]:
+    if not path.is_file():
+        raise DatasetFormatError(f"{path}: missing labels")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            labels = {name: archive[name] for name in archive.files}
+    except (OSError, ValueError, EOFError, KeyError) as err:
+        raise DatasetFormatError(f"{path}: corrupt or truncated .npz ({err})") from err
+    missing = set(LABEL_FIELDS) - set(labels)
+    if missing:
+        raise DatasetFormatError(f"{path}: missing label fields {sorted(missing)}")
+    for name, (dtype, _) in LABEL_FIELDS.items():
+        _check_shape(str(path), name, labels[name], info.label_shape(name), dtype)
+    return labels
+
+
+def read_frame(info: DatasetInfo, route: str, index: int) -> FrameRecord:
+    """Read and check one frame; raise ``DatasetFormatError`` naming the bad file."""
+    files = frame_files(info, route, index)
+    images = {name: _read_image(files[f"rgb_{name}"], info.rig.image_size) for name in info.rig.camera_names}
+    lidar = _read_lidar(files["lidar"])
+    labels = _read_labels(files["labels"], info)
+    scalars = {"ego_speed": float, "target_speed": float, "signal": int}
+    values: dict[str, Any] = {k: (scalars[k](v) if k in scalars else v) for k, v in labels.items() if k in LABEL_FIELDS}
+    return FrameRecord(images=images, lidar=lidar, **values)
+
+
+class RouteWriter:
+    """Writes the frames of one route into ``NAME.partial/``; ``close()`` renames it to ``NAME/``."""
+
+    def __init__(self, info: DatasetInfo, name: str, meta: Mapping[str, Any], jpeg_quality: int = 95) -> None:
+        if not name or "/" in name or name.endswith(PARTIAL_SUFFIX):
+            raise ValueError(f"route name must be a plain folder name, got {name!r}")
+        self.info, self.name, self.meta, self.jpeg_quality = info, name, dict(meta), jpeg_quality
+        self.final_dir = info.root / name
+        self.partial_dir = info.root / (name + PARTIAL_SUFFIX)
+        if self.final_dir.exists():
+            raise FileExistsError(f"{self.final_dir}: route already written")
+        if self.partial_dir.exists():
+            shutil.rmtree(self.partial_dir)  # a half-written route from an interrupted run is redone
+        self.partial_dir.mkdir(parents=True)
+        self.num_frames = 0
+
+    def _check(self, frame: FrameRecord) -> None:
+        where = f"route {self.name} frame {self.num_frames}"
+        expected_names = set(self.info.rig.camera_names)
+        if set(frame.images) != expected_names:
+            raise ValueError(f"{where}: cameras {sorted(frame.images)} do not match the rig {sorted(expected_names)}")
+        height, width = self.info.rig.image_size
+        for name, image in frame.images.items():
+            _check_shape(where, f"images[{name!r}]", np.asarray(image), (height, width, 3), np.uint8)
+        lidar = np.asarray(frame.lidar)
+        if lidar.ndim != 2 or lidar.shape[1] != 4:
+            raise ValueError(f"{where}: lidar must be [N, 4], got {list(lidar.shape)}")
+        _check_shape(where, "lidar", lidar, lidar.shape, np.float32)
+        for name, array in frame.label_arrays().items():
+            _check_shape(where, name, array, self.info.label_shape(name), LABEL_FIELDS[name][0])
+        if not np.array_equal(frame.label_arrays()["occ_agent"] > 0, np.asarray(frame.occ)):
+            raise ValueError(f"{where}: occ_agent must be non-zero exactly where occ is True")
+
+    def add_frame(self, frame: FrameRecord) -> None:
+        """Check and write one frame (images, LiDAR, labels)."""
+        self._check(frame)
+        files = frame_files(self.info, self.name, self.num_frames)
+        for key, path in files.items():
+            files[key] = self.partial_dir / path.relative_to(self.final_dir)
+        for name, image in frame.images.items():
+            pil = Image.fromarray(np.asarray(image, dtype=np.uint8))
+            options: dict[str, Any] = {"quality": self.jpeg_quality} if self.info.image_format == "jpg" else {}
+            fmt = "JPEG" if self.info.image_format == "jpg" else "PNG"
+            atomic_write(files[f"rgb_{name}"], lambda f, pil=pil, options=options, fmt=fmt: pil.save(f, fmt, **options))
+        atomic_write(files["lidar"], lambda f: np.save(f, np.asarray(frame.lidar, dtype=np.float32)))
+        labels = frame.label_arrays()
+        atomic_write(files["labels"], lambda f: np.savez_compressed(f, **labels))  # type: ignore[arg-type]
+        self.num_frames += 1
+
+    def close(self) -> None:
+        """Write ``meta.json`` and publish the route (rename ``.partial`` away)."""
+        meta = {**self.meta, "num_frames": self.num_frames, "rig": self.info.rig.to_json()}
+        _write_json(self.partial_dir / "meta.json", meta)
+        os.replace(self.partial_dir, self.final_dir)
+
+
+class DatasetWriter:
+    """Creates (or re-opens, for resuming) a format-v1 dataset folder.
+
+    Re-opening an existing folder checks that the rig, ``n_lanes``,
+    ``n_points``, BEV range and image format are the same.
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike[str],
+        rig: SensorRig,
+        n_lanes: int = 12,
+        n_points: int = 20,
+        bev_range: BevRange | None = None,
+        image_format: str = "jpg",
+        jpeg_quality: int = 95,
+    ) -> None:
+        if image_format not in IMAGE_FORMATS:
+            raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+        if n_lanes <= 0 or n_points <= 0 or n_points % 2:
+            raise ValueError(f"n_lanes must be > 0 and n_points even and > 0, got {n_lanes}, {n_points}")
+        self.root = Path(root)
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ValueError(f"{self.root}: cannot create the dataset folder ({err.strerror})") from err
+        if not os.access(self.root, os.W_OK):
+            raise ValueError(f"{self.root}: dataset folder is not writable")
+        self.jpeg_quality = jpeg_quality
+        info = DatasetInfo(self.root, rig, n_lanes, n_points, bev_range or BevRange(), image_format, (), None)
+        if (self.root / "dataset.json").exists():
+            existing = read_dataset_info(self.root)
+            for key in ("rig", "n_lanes", "n_points", "bev_range", "image_format"):
+                if existing.to_json()[key] != info.to_json()[key]:
+                    raise ValueError(f"{self.root / 'dataset.json'}: existing dataset has a different {key!r}")
+            info = existing
+        else:
+            _write_json(self.root / "dataset.json", info.to_json())
+        self.info = info
+
+    def completed_routes(self) -> set[str]:
+        """Names of finished routes (folders with ``meta.json``, not ``.partial``)."""
+        return {
+            p.name
+            for p in self.root.iterdir()
+            if p.is_dir() and not p.name.endswith(PARTIAL_SUFFIX) and (p / "meta.json").is_file()
+        }
+
+    def route_writer(self, name: str, meta: Mapping[str, Any]) -> RouteWriter:
+        return RouteWriter(self.info, name, meta, self.jpeg_quality)
+
+    @contextmanager
+    def route(self, name: str, meta: Mapping[str, Any]) -> Iterator[RouteWriter]:
+        """Context manager: frames added inside are published on a clean exit only."""
+        writer = self.route_writer(name, meta)
+        yield writer
+        writer.close()
+
+    def finalize(self, splits: Mapping[str, list[str]] | None = None) -> DatasetInfo:
+        """Index the finished routes in ``dataset.json`` (with optional splits) and return the info."""
+        routes = []
+        for name in sorted(self.completed_routes()):
+            meta = read_route_meta(self.info, name)
+            entry = {"name": name, "num_frames": meta["num_frames"]}
+            entry.update({k: meta[k] for k in ("town", "weather", "seed") if k in meta})
+            routes.append(entry)
+        info = DatasetInfo(
+            self.root,
+            self.info.rig,
+            self.info.n_lanes,
+            self.info.n_points,
+            self.info.bev_range,
+            self.info.image_format,
+            tuple(routes),
+            {k: list(v) for k, v in splits.items()} if splits is not None else self.info.splits,
+        )
+        _write_json(self.root / "dataset.json", info.to_json())
+        self.info = info
+        return info
