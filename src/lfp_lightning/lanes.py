@@ -50,6 +50,24 @@ def resample_polyline(points: ArrayLike, num: int) -> NDArray[np.float64]:
     return interpolate_at(line, np.linspace(0.0, total, num))
 
 
+def _tangents(line: NDArray[np.float64], s: NDArray[np.float64], h: float) -> NDArray[np.float64]:
+    """Horizontal tangent directions ``[K, 2]`` (unnormalised) at arc lengths ``s``.
+
+    Central differences inside; second-order one-sided differences within
+    ``h`` of either end, so end points get the true end direction.
+    """
+    total = arc_length(line)[-1]
+
+    def at(offset: float) -> NDArray[np.float64]:
+        return interpolate_at(line, s + offset)[:, :2]
+
+    tangent = at(h) - at(-h)
+    start, end = s - h < 0, s + h > total
+    tangent[start] = (-3 * at(0)[start] + 4 * at(h)[start] - at(2 * h)[start]) / 2
+    tangent[end] = (3 * at(0)[end] - 4 * at(-h)[end] + at(-2 * h)[end]) / 2
+    return tangent
+
+
 def centerline_to_edges(
     centerline: ArrayLike, width: float | ArrayLike, num: int
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -74,10 +92,7 @@ def centerline_to_edges(
         raise ValueError(f"centerline_to_edges: width must be finite and > 0, got {np.asarray(width)}")
     s = np.linspace(0.0, total, num)
     centre = interpolate_at(line, s)
-    h = min(0.25, total / (4 * num))
-    ahead = interpolate_at(line, s + h)[:, :2]
-    behind = interpolate_at(line, s - h)[:, :2]
-    tangent = ahead - behind
+    tangent = _tangents(line, s, h=min(0.25, total / (4 * num)))
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
     normal = np.stack([-tangent[:, 1], tangent[:, 0], np.zeros(num)], axis=1)
     half = (np.interp(s, cum, widths) / 2.0)[:, None]

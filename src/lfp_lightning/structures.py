@@ -325,7 +325,8 @@ def _collate_sensors(items: Sequence[SensorBatch]) -> SensorBatch:
         keep = min(n_max, s.lidar.shape[1])
         padded[:, :keep] = s.lidar[:, :keep]
         lidar.append(padded)
-    cat = {f.name: _cat(f.name, [getattr(s, f.name) for s in items]) for f in dataclasses.fields(SensorBatch)}
+    names = [f.name for f in dataclasses.fields(SensorBatch) if f.name != "lidar"]
+    cat = {name: _cat(name, [getattr(s, name) for s in items]) for name in names}
     cat["lidar"] = torch.cat(lidar, dim=0)
     return SensorBatch(**cat)
 

@@ -22,6 +22,7 @@ import json
 import os
 import shutil
 import tempfile
+import zipfile
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -281,7 +282,7 @@ def _read_labels(path: Path, info: DatasetInfo) -> dict[str, NDArray[Any]]:
     try:
         with np.load(path, allow_pickle=False) as archive:
             labels = {name: archive[name] for name in archive.files}
-    except (OSError, ValueError, EOFError, KeyError) as err:
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
         raise DatasetFormatError(f"{path}: corrupt or truncated .npz ({err})") from err
     missing = set(LABEL_FIELDS) - set(labels)
     if missing:

@@ -1,0 +1,467 @@
+"""Pinhole cameras of SimTown, rendered by Panda3D's software rasteriser.
+
+``CameraRenderer`` draws the four rig cameras (DESIGN.md "SimTown") with
+Panda3D's ``p3tinydisplay`` offscreen pipe: a real scan-line rasteriser with
+a depth buffer, needing neither a GPU nor a display. The static town is
+uploaded once, cut into square tiles so that view-frustum culling drops what
+a camera cannot see; vehicles, pedestrians and traffic-light heads come from
+node pools that are moved (never rebuilt) every frame.
+
+Geometry conventions (``lfp_lightning.data.rig``): world x east, y north,
+z up (metres); ego x forward, y left, z up; cameras in OpenCV axes (x right,
+y down, z forward) with camera-to-ego extrinsics ``T`` and pinhole ``K``.
+The Panda3D lens is set from ``K`` so that a point ``p_cam`` is drawn at the
+pixel whose centre is ``K p_cam / z`` with OpenCV's convention (pixel ``(u, v)``
+has its centre at integer ``(u, v)``); ``tests/test_simtown_sensors_camera.py``
+checks this against rendered markers.
+
+Weather (``Weather``): ambient + directional sun light, a sky dome with a
+zenith-to-horizon gradient, Panda3D exponential fog, darker wet road, and,
+as seeded numpy post-processing, rain streaks and sensor noise.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from panda3d.core import (
+    AmbientLight,
+    Camera,
+    DirectionalLight,
+    Fog,
+    FrameBufferProperties,
+    Geom,
+    GeomEnums,
+    GeomNode,
+    GeomTriangles,
+    GeomVertexArrayFormat,
+    GeomVertexData,
+    GeomVertexFormat,
+    GraphicsEngine,
+    GraphicsOutput,
+    GraphicsPipe,
+    GraphicsPipeSelection,
+    InternalName,
+    LMatrix4f,
+    LVector3f,
+    NodePath,
+    PerspectiveLens,
+    Texture,
+    WindowProperties,
+    loadPrcFileData,
+)
+
+from lfp_lightning.data.rig import CameraSpec, SensorRig
+from lfp_lightning.simtown.scene import ActorBox, LightHead, SceneSnapshot, StaticMesh, SurfaceClass
+from lfp_lightning.simtown.weather import Weather
+from lfp_lightning.structures import Agent, Signal
+
+__all__ = ["CameraRenderer", "panda_lens_for"]
+
+# Software rasteriser only: no X11, GLX or EGL module is ever loaded.
+loadPrcFileData(
+    "lfp_lightning.simtown.camera",
+    "load-display p3tinydisplay\naux-display p3tinydisplay\naudio-library-name null\n"
+    "textures-power-2 none\nsync-video 0\nframebuffer-multisample 0\nnotify-level-display error\n",
+)
+
+# OpenCV camera axes (x right, y down, z fwd) from Panda3D camera axes (x right, y fwd, z up): p_cv = M p_panda.
+_CV_FROM_PANDA = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
+_WET_CLASSES = (SurfaceClass.ROAD, SurfaceClass.MARKING, SurfaceClass.SIDEWALK)
+_LAMP_ON = {Signal.RED: (255, 30, 20), Signal.YELLOW: (255, 200, 0), Signal.GREEN: (40, 255, 90)}
+_LAMP_OFF = {Signal.RED: (70, 15, 15), Signal.YELLOW: (70, 55, 10), Signal.GREEN: (15, 60, 25)}
+
+
+def _panda_mat(matrix: NDArray[np.float64]) -> LMatrix4f:
+    """Panda3D stores row-vector matrices: the transpose of our column-vector 4×4."""
+    return LMatrix4f(*np.asarray(matrix, dtype=np.float64).T.reshape(-1).tolist())
+
+
+def panda_lens_for(camera: CameraSpec, near_m: float, far_m: float) -> PerspectiveLens:
+    """A Panda3D lens whose projection equals the pinhole ``K`` of ``camera`` (OpenCV pixel centres).
+
+    Film units are "metres at unit depth": film size ``(W/fx, H/fy)``, focal
+    length 1, and a film offset that moves the image centre onto
+    ``(cx + 0.5, cy + 0.5)`` in Panda's continuous pixel coordinates.
+    """
+    k = camera.intrinsics
+    if abs(k[0, 1]) > 1e-9 or abs(k[1, 0]) > 1e-9 or abs(k[2, 0]) > 1e-9 or abs(k[2, 1]) > 1e-9 or k[2, 2] != 1.0:
+        raise ValueError(f"camera {camera.name!r} intrinsics: expected a skew-free pinhole K, got {k.tolist()}")
+    fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
+    if fx <= 0 or fy <= 0:
+        raise ValueError(f"camera {camera.name!r} intrinsics: focal lengths must be positive, got fx={fx} fy={fy}")
+    lens = PerspectiveLens()
+    lens.set_film_size(camera.width / fx, camera.height / fy)
+    lens.set_focal_length(1.0)
+    lens.set_film_offset((camera.width / 2.0 - cx - 0.5) / fx, (cy + 0.5 - camera.height / 2.0) / fy)
+    lens.set_near_far(near_m, far_m)
+    return lens
+
+
+def _vertex_format() -> GeomVertexFormat:
+    array = GeomVertexArrayFormat()
+    array.add_column(InternalName.get_vertex(), 3, GeomEnums.NT_float32, GeomEnums.C_point)
+    array.add_column(InternalName.get_normal(), 3, GeomEnums.NT_float32, GeomEnums.C_normal)
+    array.add_column(InternalName.get_color(), 4, GeomEnums.NT_uint8, GeomEnums.C_color)
+    return GeomVertexFormat.register_format(GeomVertexFormat(array))
+
+
+def _triangle_node(name: str, corners: NDArray[np.float32], colors: NDArray[np.uint8]) -> GeomNode:
+    """A GeomNode of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face, flat normals."""
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    normals[normals[:, 2] < 0] *= -1.0  # ground-like faces lit from above whatever their winding
+    count = corners.shape[0] * 3
+    record = np.zeros(count, dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 4)])
+    record["p"] = corners.reshape(-1, 3)
+    record["n"] = np.repeat(normals, 3, axis=0)
+    record["c"][:, :3] = np.repeat(colors, 3, axis=0)
+    record["c"][:, 3] = 255
+    vdata = GeomVertexData(name, _vertex_format(), Geom.UH_static)
+    vdata.unclean_set_num_rows(count)
+    view = memoryview(vdata.modify_array(0)).cast("B")  # type: ignore[arg-type]
+    view[:] = record.tobytes()
+    triangles = GeomTriangles(Geom.UH_static)
+    triangles.add_consecutive_vertices(0, count)
+    geom = Geom(vdata)
+    geom.add_primitive(triangles)
+    node = GeomNode(name)
+    node.add_geom(geom)
+    return node
+
+
+def _unit_box() -> GeomNode:
+    """Axis-aligned white box of side 1 centred at the origin, outward normals."""
+    corners = np.array(
+        [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=np.float32
+    )  # index = 4*ix + 2*iy + iz
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = np.array([[a, b, c] for a, b, c, d in quads] + [[a, c, d] for a, b, c, d in quads])
+    return _triangle_node("box", corners[faces], np.full((len(faces), 3), 255, np.uint8))
+
+
+def _sky_dome(radius: float, zenith: tuple[float, ...], horizon: tuple[float, ...]) -> GeomNode:
+    """Low-poly sphere, colour interpolated from horizon (elevation 0) to zenith, ground-coloured below."""
+    elevations = np.radians(np.array([-90, -5, 0, 5, 12, 25, 45, 70, 90], dtype=np.float64))
+    azimuths = np.radians(np.arange(0, 361, 20, dtype=np.float64))
+    el, az = np.meshgrid(elevations, azimuths, indexing="ij")
+    points = radius * np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    t = np.clip(np.sin(el), 0.0, 1.0) ** 0.6
+    color = (1 - t)[..., None] * np.array(horizon) + t[..., None] * np.array(zenith)
+    color[el < 0] *= 0.8
+    rows, cols = el.shape
+    quads = [(r * cols + c, r * cols + c + 1, (r + 1) * cols + c + 1, (r + 1) * cols + c) for r in range(rows - 1)
+             for c in range(cols - 1)]
+    tris = np.array([[a, b, c] for a, b, c, d in quads] + [[a, c, d] for a, b, c, d in quads])
+    flat_pts, flat_col = points.reshape(-1, 3), (np.clip(color, 0, 1) * 255).astype(np.uint8).reshape(-1, 3)
+    # per-face colour = mean of its corners (the dome is smooth enough at this resolution)
+    face_col = flat_col[tris].astype(np.float32).mean(axis=1).astype(np.uint8)
+    return _triangle_node("sky", flat_pts[tris].astype(np.float32), face_col)
+
+
+class _ActorPool:
+    """Reusable vehicle / pedestrian / traffic-light node groups under one parent; only transforms change."""
+
+    def __init__(self, parent: NodePath, box: GeomNode, kind: str) -> None:
+        self._parent, self._box, self._kind = parent, box, kind
+        self._items: list[dict[str, NodePath]] = []
+
+    def _make(self) -> dict[str, NodePath]:
+        root = self._parent.attach_new_node(f"{self._kind}_{len(self._items)}")
+        parts = {"root": root}
+        names = {
+            "vehicle": ("body", "cabin", "head_l", "head_r", "tail_l", "tail_r"),
+            "pedestrian": ("body", "head"),
+            "light": ("housing", "red", "yellow", "green"),
+        }[self._kind]
+        for name in names:
+            parts[name] = root.attach_new_node(self._box.make_copy())
+        for name in ("head_l", "head_r", "tail_l", "tail_r", "red", "yellow", "green"):
+            if name in parts:
+                parts[name].set_light_off(1)
+        return parts
+
+    def take(self, count: int) -> list[dict[str, NodePath]]:
+        while len(self._items) < count:
+            self._items.append(self._make())
+        for index, item in enumerate(self._items):
+            if index < count:
+                item["root"].show()
+            else:
+                item["root"].hide()
+        return self._items[:count]
+
+
+def _pose(center: NDArray[np.floating[Any]], yaw: float) -> NDArray[np.float64]:
+    c, s = math.cos(yaw), math.sin(yaw)
+    pose = np.eye(4)
+    pose[:2, :2] = [[c, -s], [s, c]]
+    pose[:3, 3] = np.asarray(center, dtype=np.float64)
+    return pose
+
+
+def _place(node: NodePath, offset: tuple[float, float, float], scale: tuple[float, float, float]) -> None:
+    node.set_pos(*offset)
+    node.set_scale(max(scale[0], 1e-3), max(scale[1], 1e-3), max(scale[2], 1e-3))
+
+
+def _rgba(color: tuple[int, int, int] | tuple[float, ...], alpha: float = 1.0) -> tuple[float, float, float, float]:
+    return (color[0] / 255.0, color[1] / 255.0, color[2] / 255.0, alpha)
+
+
+class CameraRenderer:
+    """Render the rig cameras of one town: ``render(snapshot, weather) -> {name: [H,W,3] uint8}``.
+
+    ``static`` is uploaded once (tiles of ``tile_m`` metres for culling);
+    ``near_m``/``far_m`` clip the view. Actors move via node pools, so a
+    frame costs only the rasterisation. Call ``close()`` (or use ``with``)
+    to free the offscreen buffers.
+    """
+
+    def __init__(
+        self,
+        static: StaticMesh,
+        rig: SensorRig,
+        *,
+        tile_m: float = 40.0,
+        near_m: float = 0.1,
+        far_m: float = 160.0,
+    ) -> None:
+        _check_static(static)
+        self._rig = rig
+        self._far = far_m
+        self._root = NodePath("simtown")
+        self._box = _unit_box()
+        self._wet_nodes: list[NodePath] = []
+        self._build_static(static, tile_m)
+        self._vehicles = _ActorPool(self._root.attach_new_node("vehicles"), self._box, "vehicle")
+        self._pedestrians = _ActorPool(self._root.attach_new_node("pedestrians"), self._box, "pedestrian")
+        self._heads = _ActorPool(self._root.attach_new_node("lights"), self._box, "light")
+        self._sky: NodePath | None = None
+        self._ambient = self._root.attach_new_node(AmbientLight("ambient"))
+        self._sun = self._root.attach_new_node(DirectionalLight("sun"))
+        self._root.set_light(self._ambient)
+        self._root.set_light(self._sun)
+        self._fog = Fog("fog")
+        self._weather: Weather | None = None
+
+        selection = GraphicsPipeSelection.get_global_ptr()
+        self._pipe = selection.make_pipe("TinyOffscreenGraphicsPipe", "p3tinydisplay")
+        if self._pipe is None:
+            raise RuntimeError("CameraRenderer: Panda3D's p3tinydisplay offscreen pipe is not available")
+        self._engine = GraphicsEngine(self._pipe)
+        self._outputs: dict[str, tuple[GraphicsOutput, Texture, NodePath, CameraSpec]] = {}
+        for spec in rig.cameras:
+            self._outputs[spec.name] = self._make_camera(spec, near_m, far_m)
+
+    # ------------------------------------------------------------------ setup
+    def _build_static(self, static: StaticMesh, tile_m: float) -> None:
+        static_np = self._root.attach_new_node("static")
+        corners = static.vertices[static.faces].astype(np.float32)  # [F,3,3]
+        centroid = corners.mean(axis=1)
+        tile = np.floor(centroid[:, :2] / tile_m).astype(np.int64)
+        wet = np.isin(static.face_class, np.array(_WET_CLASSES, dtype=np.uint8))
+        key = (tile[:, 0] * 1_000_003 + tile[:, 1]) * 2 + wet
+        order = np.argsort(key, kind="stable")
+        uniq, starts = np.unique(key[order], return_index=True)
+        bounds = [*starts.tolist(), len(order)]
+        for index in range(len(uniq)):
+            faces = order[bounds[index] : bounds[index + 1]]
+            node = static_np.attach_new_node(_triangle_node(f"tile{index}", corners[faces], static.face_colors[faces]))
+            if wet[faces[0]]:
+                self._wet_nodes.append(node)
+        static_np.set_two_sided(True)  # the town's winding is not guaranteed; tiles stay separate for culling
+
+    def _make_camera(
+        self, spec: CameraSpec, near_m: float, far_m: float
+    ) -> tuple[GraphicsOutput, Texture, NodePath, CameraSpec]:
+        fb = FrameBufferProperties()
+        fb.set_rgb_color(True)
+        fb.set_color_bits(24)
+        fb.set_depth_bits(16)
+        win = WindowProperties.size(spec.width, spec.height)
+        buffer = self._engine.make_output(
+            self._pipe, f"cam_{spec.name}", 0, fb, win, GraphicsPipe.BF_refuse_window, None, None
+        )
+        if buffer is None:
+            raise RuntimeError(f"CameraRenderer: could not create a {spec.width}x{spec.height} offscreen buffer")
+        texture = Texture(f"rgb_{spec.name}")
+        buffer.add_render_texture(texture, GraphicsOutput.RTM_copy_ram)
+        buffer.set_clear_color_active(True)
+        buffer.set_clear_depth_active(True)
+        camera = Camera(f"camera_{spec.name}", panda_lens_for(spec, near_m, far_m))
+        camera_np = self._root.attach_new_node(camera)
+        region = buffer.make_display_region()
+        region.set_camera(camera_np)
+        return buffer, texture, camera_np, spec
+
+    def _apply_weather(self, weather: Weather) -> None:
+        if weather == self._weather:
+            return
+        self._weather = weather
+        self._ambient.node().set_color((*weather.ambient_color, 1.0))  # type: ignore[attr-defined]
+        sun = weather.sun_intensity()
+        self._sun.node().set_color((*sun, 1.0))  # type: ignore[attr-defined]
+        toward_sun = weather.sun_direction()
+        self._sun.node().set_direction(LVector3f(*(-toward_sun).tolist()))  # type: ignore[attr-defined]
+        fog_mix = min(1.0, weather.fog_density * 80.0)
+        horizon = tuple((1 - fog_mix) * h + fog_mix * f for h, f in zip(weather.sky_horizon, weather.fog_color, strict=True))
+        zenith = tuple((1 - fog_mix * 0.6) * z + fog_mix * 0.6 * f for z, f in zip(weather.sky_zenith, weather.fog_color, strict=True))
+        if self._sky is not None:
+            self._sky.remove_node()
+        self._sky = self._root.attach_new_node(_sky_dome(self._far * 0.9, zenith, horizon))
+        self._sky.set_bin("background", 0)
+        self._sky.set_depth_write(False)
+        self._sky.set_depth_test(False)
+        self._sky.set_light_off(2)
+        self._sky.set_fog_off(2)
+        self._sky.set_two_sided(True)
+        if weather.fog_density > 0:
+            self._fog.set_color(*horizon)
+            self._fog.set_exp_density(weather.fog_density)
+            self._root.set_fog(self._fog)
+        else:
+            self._root.clear_fog()
+        darken = 1.0 - 0.35 * weather.wetness
+        for node in self._wet_nodes:
+            node.set_color_scale(darken, darken, darken * 1.02, 1.0)
+        for output in self._outputs.values():
+            output[0].set_clear_color((*horizon, 1.0))
+
+    # ------------------------------------------------------------------ frame
+    def _place_actors(self, snapshot: SceneSnapshot, weather: Weather) -> None:
+        vehicles = [a for a in snapshot.actors if a.kind == Agent.VEHICLE]
+        pedestrians = [a for a in snapshot.actors if a.kind == Agent.PEDESTRIAN]
+        unknown = [a.kind for a in snapshot.actors if a.kind not in (Agent.VEHICLE, Agent.PEDESTRIAN)]
+        if unknown:
+            raise ValueError(f"SceneSnapshot.actors: kind must be Agent.VEHICLE or PEDESTRIAN, got {unknown[:5]}")
+        for actor, parts in zip(vehicles, self._vehicles.take(len(vehicles)), strict=True):
+            _place_vehicle(actor, parts, weather.lamps_on)
+        for actor, parts in zip(pedestrians, self._pedestrians.take(len(pedestrians)), strict=True):
+            _place_pedestrian(actor, parts)
+        for head, parts in zip(snapshot.lights, self._heads.take(len(snapshot.lights)), strict=True):
+            _place_light(head, parts)
+
+    def render(
+        self, snapshot: SceneSnapshot, weather: Weather, rng: np.random.Generator | None = None
+    ) -> dict[str, NDArray[np.uint8]]:
+        """Images ``{camera name: [H, W, 3] uint8}`` of ``snapshot`` under ``weather``.
+
+        ``rng`` drives rain streaks and sensor noise; without one a generator
+        seeded from ``snapshot.time_s`` and the weather name is used, so the
+        same call gives the same bytes.
+        """
+        ego_to_world = np.asarray(snapshot.ego_to_world, dtype=np.float64)
+        if ego_to_world.shape != (4, 4) or not np.isfinite(ego_to_world).all():
+            raise ValueError(f"SceneSnapshot.ego_to_world: expected a finite 4x4 matrix, got {ego_to_world.shape}")
+        if rng is None:
+            seed = (int(round(snapshot.time_s * 1000.0)), zlib.crc32(weather.name.encode()))
+            rng = np.random.default_rng(seed)
+        self._apply_weather(weather)
+        self._place_actors(snapshot, weather)
+        assert self._sky is not None
+        self._sky.set_pos(*ego_to_world[:3, 3].tolist())
+        for _, _, camera_np, spec in self._outputs.values():
+            camera_np.set_mat(_panda_mat(ego_to_world @ spec.extrinsics @ _CV_FROM_PANDA))
+        self._engine.render_frame()
+        images = {}
+        for name, (_, texture, _, spec) in self._outputs.items():
+            raw = np.frombuffer(texture.get_ram_image_as("RGB"), dtype=np.uint8)
+            image = raw.reshape(texture.get_y_size(), texture.get_x_size(), 3)[::-1, : spec.width]
+            images[name] = _post_process(np.ascontiguousarray(image[: spec.height]), weather, rng)
+        return images
+
+    def close(self) -> None:
+        """Release the offscreen buffers (the renderer cannot be used afterwards)."""
+        if self._outputs:
+            self._engine.remove_all_windows()
+            self._outputs.clear()
+        self._root.remove_node()
+
+    def __enter__(self) -> CameraRenderer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _check_static(static: StaticMesh) -> None:
+    v, f = np.asarray(static.vertices), np.asarray(static.faces)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"StaticMesh.vertices: expected [V,3], got {list(v.shape)}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"StaticMesh.faces: expected [F,3], got {list(f.shape)}")
+    if f.size and (f.min() < 0 or f.max() >= len(v)):
+        raise ValueError(f"StaticMesh.faces: indices must lie in [0, {len(v)}), got [{f.min()}, {f.max()}]")
+    if np.asarray(static.face_colors).shape != (len(f), 3):
+        raise ValueError(f"StaticMesh.face_colors: expected [{len(f)},3], got {list(np.shape(static.face_colors))}")
+    if np.asarray(static.face_class).shape != (len(f),):
+        raise ValueError(f"StaticMesh.face_class: expected [{len(f)}], got {list(np.shape(static.face_class))}")
+
+
+def _place_vehicle(actor: ActorBox, parts: dict[str, NodePath], lamps_on: bool) -> None:
+    length, width, height = (float(s) for s in actor.size)
+    parts["root"].set_mat(_panda_mat(_pose(actor.center, actor.yaw)))
+    body_h = 0.55 * height
+    _place(parts["body"], (0.0, 0.0, -0.5 * height + 0.5 * body_h), (length, width, body_h))
+    _place(parts["cabin"], (-0.05 * length, 0.0, 0.5 * height - 0.225 * height), (0.55 * length, 0.92 * width, 0.45 * height))
+    body = _rgba(actor.color)
+    parts["body"].set_color(body)
+    parts["cabin"].set_color(0.15 + 0.25 * body[0], 0.18 + 0.25 * body[1], 0.22 + 0.25 * body[2], 1.0)
+    lamp_z = -0.5 * height + 0.38 * height
+    lamp = (0.06, 0.22 * width, 0.1 * height)
+    for side, y in (("l", 0.33 * width), ("r", -0.33 * width)):
+        _place(parts[f"head_{side}"], (0.5 * length, y, lamp_z), lamp)
+        _place(parts[f"tail_{side}"], (-0.5 * length, y, lamp_z), lamp)
+        parts[f"head_{side}"].set_color((1.0, 0.97, 0.85, 1.0) if lamps_on else (0.75, 0.75, 0.72, 1.0))
+        parts[f"tail_{side}"].set_color((1.0, 0.1, 0.08, 1.0) if lamps_on else (0.55, 0.06, 0.05, 1.0))
+
+
+def _place_pedestrian(actor: ActorBox, parts: dict[str, NodePath]) -> None:
+    length, width, height = (float(s) for s in actor.size)
+    parts["root"].set_mat(_panda_mat(_pose(actor.center, actor.yaw)))
+    body_h = 0.82 * height
+    _place(parts["body"], (0.0, 0.0, -0.5 * height + 0.5 * body_h), (length, width, body_h))
+    _place(parts["head"], (0.0, 0.0, 0.5 * height - 0.09 * height), (0.6 * length, 0.6 * width, 0.18 * height))
+    parts["body"].set_color(_rgba(actor.color))
+    parts["head"].set_color(0.85, 0.68, 0.55, 1.0)
+
+
+def _place_light(head: LightHead, parts: dict[str, NodePath]) -> None:
+    """Housing 0.35×0.35×1.0 m centred at ``position``; lamps on the face pointing along ``yaw``."""
+    parts["root"].set_mat(_panda_mat(_pose(head.position, head.yaw)))
+    _place(parts["housing"], (0.0, 0.0, 0.0), (0.35, 0.35, 1.0))
+    parts["housing"].set_color(0.12, 0.12, 0.12, 1.0)
+    state = Signal(int(head.state))
+    for signal, name, z in ((Signal.RED, "red", 0.3), (Signal.YELLOW, "yellow", 0.0), (Signal.GREEN, "green", -0.3)):
+        _place(parts[name], (0.19, 0.0, z), (0.04, 0.24, 0.24))
+        parts[name].set_color(_rgba(_LAMP_ON[signal] if state == signal else _LAMP_OFF[signal]))
+
+
+def _post_process(image: NDArray[np.uint8], weather: Weather, rng: np.random.Generator) -> NDArray[np.uint8]:
+    """Rain streaks (density ``weather.rain``) and Gaussian sensor noise, drawn from ``rng``."""
+    if weather.rain <= 0 and weather.sensor_noise <= 0:
+        return image
+    out = image.astype(np.float32)
+    height, width = image.shape[:2]
+    if weather.rain > 0:
+        out = out * (1.0 - 0.12 * weather.rain) + out.mean(axis=(0, 1), keepdims=True) * 0.12 * weather.rain
+        count = int(weather.rain * 0.004 * height * width)
+        length = max(3, height // 20)
+        u0 = rng.uniform(0, width, count)
+        v0 = rng.uniform(-length, height, count)
+        slope = rng.normal(0.25, 0.05, count)
+        steps = np.arange(length)
+        u = (u0[:, None] + slope[:, None] * steps[None]).astype(np.int64).ravel()
+        v = (v0[:, None] + steps[None]).astype(np.int64).ravel()
+        keep = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        alpha = np.zeros((height, width), np.float32)
+        np.maximum.at(alpha, (v[keep], u[keep]), 0.35)
+        out = out * (1.0 - alpha[..., None]) + 215.0 * alpha[..., None]
+    if weather.sensor_noise > 0:
+        out += rng.normal(0.0, weather.sensor_noise, out.shape).astype(np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)

@@ -1,0 +1,359 @@
+"""SimTown towns: SUMO road networks (``netgenerate`` presets or any ``.net.xml``) on rolling terrain.
+
+Eight training presets and one held-out evaluation town (``town_eval``, the
+stand-in for CARLA's Town05) are built with SUMO's ``netgenerate`` (grid,
+spider and random layouts; 1–3 lanes each way; 3.2–3.8 m lanes; traffic-light
+or priority junctions; sidewalks and crossings for pedestrians), with fixed
+seeds so a preset always gives the same network. ``load_network_town`` turns
+any SUMO network (e.g. the CARLA towns of CARLA's SUMO co-simulation) into a
+town; its lane shapes keep their own z and the terrain is flat.
+
+A ``Town`` holds the sumolib network, the terrain, and every lane's centre
+line densified to ≤ 1 m and lifted to 3-D (``LaneShape``), which the world
+mesh, the traffic snapshots and the labels share.
+"""
+
+from __future__ import annotations
+
+import atexit
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sumolib
+from numpy.typing import NDArray
+
+from lfp_lightning.simtown.terrain import Terrain
+
+__all__ = [
+    "EVAL_TOWN",
+    "TOWN_PRESETS",
+    "TRAIN_TOWNS",
+    "LaneShape",
+    "Town",
+    "TownPreset",
+    "build_network",
+    "load_network_town",
+    "load_town",
+    "sumo_binary",
+]
+
+LANE_STEP_M = 1.0  # densified centre-line spacing
+
+
+@dataclass(frozen=True)
+class TownPreset:
+    """A ``netgenerate`` recipe: layout arguments, lane count/width, junction type, seed, terrain relief."""
+
+    name: str
+    layout: tuple[str, ...]  # netgenerate layout options, e.g. ("--grid", "--grid.number", "4")
+    lanes: int = 1  # lanes each way (``--default.lanenumber``)
+    lane_width_m: float = 3.5
+    junction_type: str = "traffic_light"  # or "priority"
+    speed_mps: float = 13.89
+    random_lane_number: bool = False  # draw 1..lanes per edge
+    seed: int = 0
+    relief_m: float = 5.0  # terrain: peak height above the mean
+
+    def netgenerate_args(self) -> list[str]:
+        args = [
+            *self.layout,
+            "--default.lanenumber",
+            str(self.lanes),
+            "--default.lanewidth",
+            f"{self.lane_width_m:.2f}",
+            "--default-junction-type",
+            self.junction_type,
+            "--default.speed",
+            f"{self.speed_mps:.2f}",
+            "--sidewalks.guess",
+            "--crossings.guess",
+            "--no-turnarounds",
+            "--seed",
+            str(self.seed),
+        ]
+        if self.random_lane_number:
+            args.append("--random-lanenumber")
+        return args
+
+
+def _grid(nx: int, ny: int, length: float) -> tuple[str, ...]:
+    return ("--grid", "--grid.x-number", str(nx), "--grid.y-number", str(ny), "--grid.length", f"{length:.1f}")
+
+
+def _spider(arms: int, circles: int, radius: float) -> tuple[str, ...]:
+    return (
+        "--spider",
+        "--spider.arm-number",
+        str(arms),
+        "--spider.circle-number",
+        str(circles),
+        "--spider.space-radius",
+        f"{radius:.1f}",
+    )
+
+
+def _random(iterations: int, min_dist: float, max_dist: float) -> tuple[str, ...]:
+    return (
+        "--rand",
+        "--rand.iterations",
+        str(iterations),
+        "--rand.min-distance",
+        f"{min_dist:.1f}",
+        "--rand.max-distance",
+        f"{max_dist:.1f}",
+        "--rand.min-angle",
+        "60",
+    )
+
+
+EVAL_TOWN = "town_eval"
+
+TOWN_PRESETS: dict[str, TownPreset] = {
+    p.name: p
+    for p in (
+        TownPreset("town_grid", _grid(4, 4, 100.0), lanes=1, lane_width_m=3.5, seed=101, relief_m=5.0),
+        TownPreset("town_grid_wide", _grid(4, 3, 120.0), lanes=2, lane_width_m=3.6, seed=102, relief_m=6.0),
+        TownPreset(
+            "town_grid_mixed",
+            _grid(5, 4, 90.0),
+            lanes=3,
+            lane_width_m=3.2,
+            random_lane_number=True,
+            junction_type="priority",
+            speed_mps=11.11,
+            seed=103,
+            relief_m=4.0,
+        ),
+        TownPreset("town_spider", _spider(5, 3, 80.0), lanes=2, lane_width_m=3.4, seed=104, relief_m=6.0),
+        TownPreset(
+            "town_spider_priority",
+            _spider(6, 2, 100.0),
+            lanes=1,
+            lane_width_m=3.8,
+            junction_type="priority",
+            seed=105,
+            relief_m=7.0,
+        ),
+        TownPreset("town_random", _random(40, 80.0, 160.0), lanes=2, lane_width_m=3.5, seed=106, relief_m=6.0),
+        TownPreset(
+            "town_random_priority",
+            _random(35, 70.0, 140.0),
+            lanes=1,
+            lane_width_m=3.3,
+            junction_type="priority",
+            speed_mps=11.11,
+            seed=107,
+            relief_m=5.0,
+        ),
+        TownPreset("town_boulevard", _grid(3, 5, 140.0), lanes=3, lane_width_m=3.7, seed=108, relief_m=4.0),
+        # held out: never in the training split (like CARLA's Town05)
+        TownPreset(
+            EVAL_TOWN,
+            ("--rand", "--rand.grid", "--rand.iterations", "45", "--rand.min-distance", "110", "--rand.connectivity", "0.9"),
+            lanes=2,
+            lane_width_m=3.5,
+            random_lane_number=True,
+            seed=505,
+            relief_m=6.0,
+        ),
+    )
+}
+TRAIN_TOWNS: tuple[str, ...] = tuple(name for name in TOWN_PRESETS if name != EVAL_TOWN)
+
+
+def sumo_binary(name: str) -> Path:
+    """Path of a SUMO executable (``netgenerate``, ``sumo``...) from the ``eclipse-sumo`` package or the venv."""
+    candidates: list[Path] = []
+    try:
+        import sumo  # the eclipse-sumo wheel
+
+        candidates.append(Path(sumo.SUMO_HOME) / "bin" / name)
+    except ImportError:
+        pass
+    if os.environ.get("SUMO_HOME"):
+        candidates.append(Path(os.environ["SUMO_HOME"]) / "bin" / name)
+    found = shutil.which(name, path=str(Path(sys.executable).parent))
+    if found:
+        candidates.append(Path(found))
+    for path in candidates:
+        if path.is_file() and os.access(path, os.X_OK):
+            return path
+    raise FileNotFoundError(f"SUMO executable {name!r} not found (install the 'eclipse-sumo' package); tried {candidates}")
+
+
+_CACHE_DIR: Path | None = None
+
+
+def _default_cache_dir() -> Path:
+    global _CACHE_DIR
+    if _CACHE_DIR is None:
+        _CACHE_DIR = Path(tempfile.mkdtemp(prefix="simtown-nets-"))
+        atexit.register(shutil.rmtree, _CACHE_DIR, True)
+    return _CACHE_DIR
+
+
+def build_network(preset: TownPreset, out_dir: str | os.PathLike[str]) -> Path:
+    """Run ``netgenerate`` for ``preset`` into ``out_dir`` (atomically; reused when already built)."""
+    args = preset.netgenerate_args()
+    digest = hashlib.sha1(" ".join(args).encode()).hexdigest()[:10]
+    out = Path(out_dir) / f"{preset.name}-{digest}.net.xml"
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.net.xml")
+    cmd = [str(sumo_binary("netgenerate")), *args, "--output-file", str(tmp), "--no-warnings"]
+    result = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if result.returncode != 0 or not tmp.is_file():
+        tmp.unlink(missing_ok=True)
+        raise RuntimeError(f"netgenerate failed for town {preset.name!r} ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
+    os.replace(tmp, out)
+    return out
+
+
+@dataclass
+class LaneShape:
+    """One SUMO lane, lifted to 3-D (world frame, metres)."""
+
+    lane_id: str
+    edge_id: str
+    index: int  # lane index within its edge (0 = rightmost)
+    kind: str  # "vehicle", "sidewalk", "crossing", "walkingarea"
+    internal: bool  # inside a junction
+    width: float
+    speed: float  # m/s limit
+    centre: NDArray[np.float64]  # [M, 3] densified to <= LANE_STEP_M
+    arc: NDArray[np.float64]  # [M] cumulative arc length (planar)
+    sumo_length: float  # SUMO's lane length (lane positions run 0..sumo_length)
+
+    def position_at(self, lane_pos: float | NDArray[np.float64]) -> NDArray[np.float64]:
+        """World points at SUMO lane positions (scaled to the densified arc)."""
+        s = np.asarray(lane_pos, dtype=np.float64) * (self.arc[-1] / max(self.sumo_length, 1e-6))
+        return np.stack([np.interp(s, self.arc, self.centre[:, k]) for k in range(3)], axis=-1)
+
+
+def _densify(shape: NDArray[np.float64], step: float) -> NDArray[np.float64]:
+    parts = [shape[:1]]
+    for a, b in zip(shape[:-1], shape[1:], strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b[:2] - a[:2]) / step)))
+        t = np.arange(1, n + 1)[:, None] / n
+        parts.append(a + t * (b - a))
+    return np.concatenate(parts, axis=0)
+
+
+def _lane_kind(edge_function: str, lane: Any) -> str:
+    if edge_function in ("crossing", "walkingarea"):
+        return str(edge_function)
+    if lane.allows("passenger"):
+        return "vehicle"
+    if lane.allows("pedestrian"):
+        return "sidewalk"
+    return "other"
+
+
+@dataclass
+class Town:
+    """A road network on a terrain, with lifted lane geometry."""
+
+    name: str
+    net_file: Path
+    net: Any  # sumolib.net.Net
+    terrain: Terrain
+    lanes: dict[str, LaneShape] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.lanes:
+            self.lanes = self._lift_lanes()
+
+    def lift(self, x: Any, y: Any, z_sumo: Any = 0.0) -> NDArray[np.float64]:
+        """World z of SUMO points: terrain height plus the network's own z (metres)."""
+        return self.terrain.height(x, y) + np.asarray(z_sumo, dtype=np.float64)
+
+    def _lift_lanes(self) -> dict[str, LaneShape]:
+        lanes: dict[str, LaneShape] = {}
+        for edge in self.net.getEdges(withInternal=True):
+            function = edge.getFunction()
+            for lane in edge.getLanes():
+                shape = np.asarray(lane.getShape3D(), dtype=np.float64)
+                if shape.shape[0] < 2:
+                    continue
+                dense = _densify(shape, LANE_STEP_M)
+                steps = np.linalg.norm(np.diff(dense[:, :2], axis=0), axis=1)
+                keep = np.concatenate([[True], steps > 1e-6])
+                dense = dense[keep]
+                if dense.shape[0] < 2:
+                    continue
+                dense[:, 2] = self.lift(dense[:, 0], dense[:, 1], dense[:, 2])
+                arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense[:, :2], axis=0), axis=1))])
+                lanes[lane.getID()] = LaneShape(
+                    lane_id=lane.getID(),
+                    edge_id=edge.getID(),
+                    index=lane.getIndex(),
+                    kind=_lane_kind(function, lane),
+                    internal=function == "internal",
+                    width=float(lane.getWidth()),
+                    speed=float(lane.getSpeed()),
+                    centre=dense,
+                    arc=arc,
+                    sumo_length=float(lane.getLength()),
+                )
+        return lanes
+
+    def vehicle_lanes(self) -> list[LaneShape]:
+        return [lane for lane in self.lanes.values() if lane.kind == "vehicle"]
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """``(x_min, y_min, x_max, y_max)`` of all lane geometry (metres)."""
+        pts = np.concatenate([lane.centre[:, :2] for lane in self.lanes.values()])
+        return float(pts[:, 0].min()), float(pts[:, 1].min()), float(pts[:, 0].max()), float(pts[:, 1].max())
+
+
+def _read_net(path: Path) -> Any:
+    return sumolib.net.readNet(str(path), withInternal=True, withPedestrianConnections=True)
+
+
+def load_town(name: str, cache_dir: str | os.PathLike[str] | None = None) -> Town:
+    """Build (or reuse from ``cache_dir``) the preset town ``name`` (see ``TOWN_PRESETS``)."""
+    if name not in TOWN_PRESETS:
+        raise ValueError(f"unknown town {name!r}; known towns: {', '.join(TOWN_PRESETS)}")
+    preset = TOWN_PRESETS[name]
+    net_file = build_network(preset, cache_dir if cache_dir is not None else _default_cache_dir())
+    return Town(name, net_file, _read_net(net_file), Terrain.rolling(preset.seed, relief_m=preset.relief_m))
+
+
+def load_network_town(
+    net_file: str | os.PathLike[str],
+    name: str | None = None,
+    terrain: Terrain | None = None,
+    guess_traffic_lights: bool = False,
+    work_dir: str | os.PathLike[str] | None = None,
+) -> Town:
+    """Use any SUMO network as a town (its lane z is kept; terrain flat unless given).
+
+    With ``guess_traffic_lights`` the network is first rewritten by
+    ``netconvert --tls.guess`` into ``work_dir`` (the original is never
+    modified), for networks such as CARLA's that ship without light programs.
+    """
+    path = Path(net_file)
+    if not path.is_file():
+        raise ValueError(f"net_file: {path} does not exist")
+    if guess_traffic_lights:
+        out_dir = Path(work_dir) if work_dir is not None else _default_cache_dir()
+        out = out_dir / f"{path.stem}-tls.net.xml"
+        if not out.is_file():
+            tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.net.xml")
+            cmd = [str(sumo_binary("netconvert")), "-s", str(path), "--tls.guess", "-o", str(tmp), "--no-warnings"]
+            result = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if result.returncode != 0:
+                raise RuntimeError(f"netconvert --tls.guess failed for {path}:\n{result.stderr[-2000:]}")
+            os.replace(tmp, out)
+        path = out
+    town_name = name or Path(net_file).name.removesuffix(".net.xml")
+    return Town(town_name, path, _read_net(path), terrain if terrain is not None else Terrain.flat())
