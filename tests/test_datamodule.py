@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from synthetic import write_dataset
 
 from lfp_lightning.data import LFPDataModule, LFPDataset
 from lfp_lightning.structures import LFPBatch
+from synthetic import write_dataset
 
 
 @pytest.fixture(scope="module")

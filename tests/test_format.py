@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from synthetic import make_frame, tiny_rig, write_dataset
 
 from lfp_lightning.data import DatasetFormatError, DatasetWriter, LFPDataset, read_dataset_info, read_frame
 from lfp_lightning.data.format import LABEL_FIELDS
+from synthetic import make_frame, tiny_rig, write_dataset
 
 
 def test_round_trip_is_bit_exact_with_png(tmp_path: Path) -> None:

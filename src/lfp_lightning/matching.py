@@ -88,9 +88,7 @@ def match_lanes(
             f"got {gt_valid.dtype} {list(gt_valid.shape)}"
         )
     if pred_points.shape[0] != gt_points.shape[0]:
-        raise ValueError(
-            f"match_lanes: batch sizes differ (pred {pred_points.shape[0]}, gt {gt_points.shape[0]})"
-        )
+        raise ValueError(f"match_lanes: batch sizes differ (pred {pred_points.shape[0]}, gt {gt_points.shape[0]})")
     batches, preds, gts = [], [], []
     for b in range(gt_points.shape[0]):
         gt_slots = torch.nonzero(gt_valid[b], as_tuple=False).flatten()

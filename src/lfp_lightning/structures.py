@@ -156,7 +156,7 @@ class SensorBatch(_TensorContainer):
 
     def validate(self) -> SensorBatch:
         """Raise ``ValueError`` naming the bad field; return ``self`` when valid."""
-        o, d = "SensorBatch", {}
+        o, d = "SensorBatch", dict[str, int]()
         _check(o, "images", self.images, (None, None, 3, None, None), (torch.uint8,), d, "BV3HW")
         _check(o, "intrinsics", self.intrinsics, (None, None, 3, 3), _FLOATS, d, "BV33")
         _check(o, "extrinsics", self.extrinsics, (None, None, 4, 4), _FLOATS, d, "BV44")
@@ -269,8 +269,7 @@ class LFPBatch(_TensorContainer):
             self.labels.validate()
             if self.labels.batch_size != self.sensors.batch_size:
                 raise ValueError(
-                    f"LFPBatch: labels have batch size {self.labels.batch_size}, "
-                    f"sensors have {self.sensors.batch_size}"
+                    f"LFPBatch: labels have batch size {self.labels.batch_size}, sensors have {self.sensors.batch_size}"
                 )
         return self
 
@@ -306,7 +305,7 @@ def _cat(name: str, tensors: Sequence[Tensor]) -> Tensor:
 
 
 def _cat_dataclass(cls: type[T], items: Sequence[Any], prefix: str) -> T:
-    values = {}
+    values: dict[str, Any] = {}
     for field in dataclasses.fields(cls):  # type: ignore[arg-type]
         parts = [getattr(item, field.name) for item in items]
         if dataclasses.is_dataclass(parts[0]):

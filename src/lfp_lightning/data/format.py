@@ -26,6 +26,7 @@ import zipfile
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import IO, Any
 
@@ -116,7 +117,7 @@ class FrameRecord:
         return {name: np.asarray(getattr(self, name), dtype=dtype) for name, (dtype, _) in LABEL_FIELDS.items()}
 
 
-def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+def atomic_write(path: Path, write: Callable[[IO[bytes]], object]) -> None:
     """Write ``path`` through ``write(file)`` into a temp file in the same folder, then rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -258,7 +259,9 @@ def _read_image(path: Path, expected: tuple[int, int]) -> NDArray[np.uint8]:
     except (OSError, SyntaxError, ValueError) as err:
         raise DatasetFormatError(f"{path}: corrupt image ({err})") from err
     if array.shape[:2] != expected:
-        raise DatasetFormatError(f"{path}: image is {array.shape[1]}x{array.shape[0]}, expected {expected[1]}x{expected[0]}")
+        raise DatasetFormatError(
+            f"{path}: image is {array.shape[1]}x{array.shape[0]}, expected {expected[1]}x{expected[0]}"
+        )
     return array
 
 
@@ -343,14 +346,17 @@ class RouteWriter:
         for key, path in files.items():
             files[key] = self.partial_dir / path.relative_to(self.final_dir)
         for name, image in frame.images.items():
-            pil = Image.fromarray(np.asarray(image, dtype=np.uint8))
-            options: dict[str, Any] = {"quality": self.jpeg_quality} if self.info.image_format == "jpg" else {}
-            fmt = "JPEG" if self.info.image_format == "jpg" else "PNG"
-            atomic_write(files[f"rgb_{name}"], lambda f, pil=pil, options=options, fmt=fmt: pil.save(f, fmt, **options))
+            atomic_write(files[f"rgb_{name}"], partial(self._save_image, Image.fromarray(np.asarray(image, np.uint8))))
         atomic_write(files["lidar"], lambda f: np.save(f, np.asarray(frame.lidar, dtype=np.float32)))
         labels = frame.label_arrays()
         atomic_write(files["labels"], lambda f: np.savez_compressed(f, **labels))  # type: ignore[arg-type]
         self.num_frames += 1
+
+    def _save_image(self, image: Image.Image, handle: IO[bytes]) -> None:
+        if self.info.image_format == "jpg":
+            image.save(handle, "JPEG", quality=self.jpeg_quality)
+        else:
+            image.save(handle, "PNG")
 
     def close(self) -> None:
         """Write ``meta.json`` and publish the route (rename ``.partial`` away)."""

@@ -25,7 +25,7 @@ _CAMERA_YAW_DEG = {"front": 0.0, "left": 90.0, "right": -90.0, "rear": 180.0}
 
 
 def camera_to_ego(position: tuple[float, float, float], yaw_deg: float, pitch_deg: float = 0.0) -> NDArray[np.float64]:
-    """4×4 camera-to-ego transform for an OpenCV camera looking along ``yaw`` (CCW from x), pitched down by ``pitch``."""
+    """4×4 camera-to-ego transform of an OpenCV camera looking along ``yaw`` (CCW from x), pitched down."""
     yaw, pitch = math.radians(yaw_deg), math.radians(pitch_deg)
     forward = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), -math.sin(pitch)])
     right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
@@ -165,7 +165,12 @@ class SensorRig:
     @classmethod
     def default(cls, width: int = 256, height: int = 128, fov_deg: float = 100.0) -> SensorRig:
         """Four cameras (front, left, right, rear) at 2.3 m and a roof LiDAR at 2.5 m, TransFuser-like."""
-        offsets = {"front": (1.3, 0.0, 2.3), "left": (0.0, 0.5, 2.3), "right": (0.0, -0.5, 2.3), "rear": (-1.3, 0.0, 2.3)}
+        offsets = {
+            "front": (1.3, 0.0, 2.3),
+            "left": (0.0, 0.5, 2.3),
+            "right": (0.0, -0.5, 2.3),
+            "rear": (-1.3, 0.0, 2.3),
+        }
         cameras = tuple(
             CameraSpec.pinhole(name, width, height, fov_deg, offsets[name], _CAMERA_YAW_DEG[name])
             for name in CAMERA_NAMES

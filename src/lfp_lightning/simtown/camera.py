@@ -66,7 +66,7 @@ __all__ = ["CameraRenderer", "panda_lens_for"]
 loadPrcFileData(
     "lfp_lightning.simtown.camera",
     "load-display p3tinydisplay\naux-display p3tinydisplay\naudio-library-name null\n"
-    "textures-power-2 none\nsync-video 0\nframebuffer-multisample 0\nnotify-level-display error\n",
+    "sync-video 0\nframebuffer-multisample 0\nnotify-level-display error\n",
 )
 
 # OpenCV camera axes (x right, y down, z fwd) from Panda3D camera axes (x right, y fwd, z up): p_cv = M p_panda.
@@ -111,7 +111,8 @@ def _vertex_format() -> GeomVertexFormat:
 
 
 def _triangle_node(name: str, corners: NDArray[np.float32], colors: NDArray[np.uint8]) -> GeomNode:
-    """A GeomNode of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face, flat normals."""
+    """A GeomNode of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face (or ``[F,3,3]``
+    per corner), flat normals."""
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     normals[normals[:, 2] < 0] *= -1.0  # ground-like faces lit from above whatever their winding
@@ -119,7 +120,7 @@ def _triangle_node(name: str, corners: NDArray[np.float32], colors: NDArray[np.u
     record = np.zeros(count, dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 4)])
     record["p"] = corners.reshape(-1, 3)
     record["n"] = np.repeat(normals, 3, axis=0)
-    record["c"][:, :3] = np.repeat(colors, 3, axis=0)
+    record["c"][:, :3] = colors.reshape(-1, 3) if colors.ndim == 3 else np.repeat(colors, 3, axis=0)
     record["c"][:, 3] = 255
     vdata = GeomVertexData(name, _vertex_format(), Geom.UH_static)
     vdata.unclean_set_num_rows(count)
@@ -158,9 +159,7 @@ def _sky_dome(radius: float, zenith: tuple[float, ...], horizon: tuple[float, ..
              for c in range(cols - 1)]
     tris = np.array([[a, b, c] for a, b, c, d in quads] + [[a, c, d] for a, b, c, d in quads])
     flat_pts, flat_col = points.reshape(-1, 3), (np.clip(color, 0, 1) * 255).astype(np.uint8).reshape(-1, 3)
-    # per-face colour = mean of its corners (the dome is smooth enough at this resolution)
-    face_col = flat_col[tris].astype(np.float32).mean(axis=1).astype(np.uint8)
-    return _triangle_node("sky", flat_pts[tris].astype(np.float32), face_col)
+    return _triangle_node("sky", flat_pts[tris].astype(np.float32), flat_col[tris])
 
 
 class _ActorPool:
@@ -228,7 +227,7 @@ class CameraRenderer:
         rig: SensorRig,
         *,
         tile_m: float = 40.0,
-        near_m: float = 0.1,
+        near_m: float = 0.5,
         far_m: float = 160.0,
     ) -> None:
         _check_static(static)
@@ -282,7 +281,7 @@ class CameraRenderer:
         fb = FrameBufferProperties()
         fb.set_rgb_color(True)
         fb.set_color_bits(24)
-        fb.set_depth_bits(16)
+        fb.set_depth_bits(24)
         win = WindowProperties.size(spec.width, spec.height)
         buffer = self._engine.make_output(
             self._pipe, f"cam_{spec.name}", 0, fb, win, GraphicsPipe.BF_refuse_window, None, None
@@ -303,7 +302,7 @@ class CameraRenderer:
         if weather == self._weather:
             return
         self._weather = weather
-        self._ambient.node().set_color((*weather.ambient_color, 1.0))  # type: ignore[attr-defined]
+        self._ambient.node().set_color((*weather.ambient(), 1.0))  # type: ignore[attr-defined]
         sun = weather.sun_intensity()
         self._sun.node().set_color((*sun, 1.0))  # type: ignore[attr-defined]
         toward_sun = weather.sun_direction()
@@ -371,8 +370,9 @@ class CameraRenderer:
         images = {}
         for name, (_, texture, _, spec) in self._outputs.items():
             raw = np.frombuffer(texture.get_ram_image_as("RGB"), dtype=np.uint8)
-            image = raw.reshape(texture.get_y_size(), texture.get_x_size(), 3)[::-1, : spec.width]
-            images[name] = _post_process(np.ascontiguousarray(image[: spec.height]), weather, rng)
+            rows = raw.reshape(texture.get_y_size(), texture.get_x_size(), 3)  # bottom row first
+            image = np.ascontiguousarray(rows[: spec.height, : spec.width][::-1])
+            images[name] = _post_process(image, weather, rng)
         return images
 
     def close(self) -> None:

@@ -73,6 +73,15 @@ class Weather:
         alt, az = math.radians(self.sun_altitude_deg), math.radians(self.sun_azimuth_deg)
         return np.array([math.cos(alt) * math.cos(az), math.cos(alt) * math.sin(az), math.sin(alt)])
 
+    def ambient(self) -> RGB:
+        """Sky light: the ambient colour, brighter under clouds (diffuse light replaces the direct sun)."""
+        boost = 1.0 + 0.45 * self.cloudiness
+        return (
+            min(1.0, self.ambient_color[0] * boost),
+            min(1.0, self.ambient_color[1] * boost),
+            min(1.0, self.ambient_color[2] * boost),
+        )
+
     def sun_intensity(self) -> RGB:
         """Direct-sun colour after clouds and the sun's height (0 below the horizon)."""
         height = max(0.0, math.sin(math.radians(self.sun_altitude_deg)))

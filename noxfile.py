@@ -1,0 +1,35 @@
+"""nox sessions: ``nox`` (tests), ``nox -s lint``; arguments after ``--`` go to the tool.
+
+Sessions reuse their virtualenv between runs (torch is large); the CPU/CUDA
+torch build is whatever ``pip install torch==2.14.1`` resolves to here.
+"""
+
+from __future__ import annotations
+
+import nox
+
+nox.options.sessions = ["tests"]
+nox.options.reuse_existing_virtualenvs = True
+
+TORCH = ("torch==2.14.1", "torchvision==0.29.1")
+
+
+def _install(session: nox.Session, extras: str = "dev") -> None:
+    session.install(*TORCH)
+    session.install("-e", f".[{extras}]")
+
+
+@nox.session
+def tests(session: nox.Session) -> None:
+    """The test suite (fast by default; ``-- -m slow`` for the slow ones, ``-- -k NAME`` to select)."""
+    _install(session, "dev,sweeps")
+    session.run("python", "-m", "pytest", *session.posargs)
+
+
+@nox.session
+def lint(session: nox.Session) -> None:
+    """ruff check, ruff format --check, mypy on src/."""
+    _install(session)
+    session.run("ruff", "check", ".")
+    session.run("ruff", "format", "--check", ".")
+    session.run("mypy", "src/")

@@ -1,0 +1,238 @@
+"""Double-edge interpreter: predicted lanes → an ordered path to drive (paper Sec. III-E).
+
+The paper's ``Plan_path`` is the set of midpoints ``(point_l^j + point_r^j) / 2``
+of every lane station ``j`` whose left and right plan flags are both set. A
+set is not yet a path a controller can follow, so the interpreter orders it:
+
+1. Each lane (``lane_mask``: predicted ``exist`` logit > 0, or GT ``valid``)
+   yields *chunks* — runs of consecutive stations with both plan flags set —
+   in the lane's own station order (stations run along the lane).
+2. The first chunk is the one passing closest to the ego (origin of the ego
+   frame, x forward, y left). It is oriented so that it heads forward (+x) at
+   the ego and trimmed to start at the last station at or behind the ego's
+   projection, so the path begins at the ego.
+3. Chunks are then appended in driving order: a candidate is flipped if its
+   far end is nearer the current path end, its leading stations that are not
+   ahead of the path end (along the last path direction) are dropped (this
+   removes the overlap of a lane change and the shared station where one lane
+   ends and its successor begins), and among candidates whose first kept
+   station lies within ``join_distance`` of the path end the nearest wins;
+   near-ties (within ``tie_distance``) go to the chunk ending closest to the
+   target point, so a junction with two flagged branches turns towards it.
+   Chunks that never join (spurious plan flags far from the path) are dropped.
+
+The result of one frame is a ``PlannedPath``: points ``[K, 3]`` (metres, ego
+frame), per-point occupancy (either edge's ``occ`` flag at that station), the
+predicted target speed (m/s) and the predicted traffic signal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor
+
+from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
+from lfp_lightning.structures import LFPOutput, Signal
+
+__all__ = ["DoubleEdgeInterpreter", "PlannedPath"]
+
+
+@dataclass(frozen=True)
+class PlannedPath:
+    """One frame's plan: ``path [K, 3]`` metres ego frame (ordered, starts at the ego),
+    ``occupied [K]`` bool, ``speed`` m/s (the predicted target speed) and ``signal``."""
+
+    path: Tensor
+    occupied: Tensor
+    speed: float
+    signal: Signal
+
+    @property
+    def num_points(self) -> int:
+        return int(self.path.shape[0])
+
+
+@dataclass
+class _Chunk:
+    points: NDArray[np.float64]  # [n, 3]
+    occupied: NDArray[np.bool_]  # [n]
+
+    def flipped(self) -> _Chunk:
+        return _Chunk(self.points[::-1].copy(), self.occupied[::-1].copy())
+
+    def from_index(self, start: int) -> _Chunk:
+        return _Chunk(self.points[start:], self.occupied[start:])
+
+
+class DoubleEdgeInterpreter:
+    """Turn a double-edge (predicted or ground truth) into ordered paths.
+
+    Args:
+        join_distance: largest gap (metres) between the path end and the next
+            chunk's first station for the chunk to be appended; it must span a
+            lane change (one lane width plus one station spacing).
+        tie_distance: gaps within this many metres of the best count as a tie,
+            broken by the chunk end's distance to the target point.
+    """
+
+    def __init__(self, join_distance: float = 10.0, tie_distance: float = 0.5) -> None:
+        if join_distance <= 0:
+            raise ValueError(f"DoubleEdgeInterpreter: join_distance must be > 0 m, got {join_distance}")
+        if tie_distance < 0:
+            raise ValueError(f"DoubleEdgeInterpreter: tie_distance must be >= 0 m, got {tie_distance}")
+        self.join_distance = float(join_distance)
+        self.tie_distance = float(tie_distance)
+
+    def __call__(self, output: LFPOutput, target_point: Tensor | None = None) -> list[PlannedPath]:
+        return self.interpret(output, target_point)
+
+    def interpret(self, output: LFPOutput, target_point: Tensor | None = None) -> list[PlannedPath]:
+        """One ``PlannedPath`` per sample of ``output`` (a batch; a single sample is a batch of one).
+
+        Plan, occupancy and existence are logits > 0; the signal is the argmax
+        class. ``target_point`` ``[B, 2]`` (metres, ego frame) is optional.
+        """
+        lanes = output.lanes
+        batch = output.batch_size
+        if target_point is not None and tuple(target_point.shape) != (batch, 2):
+            raise ValueError(
+                f"DoubleEdgeInterpreter: target_point must have shape [{batch}, 2], got {list(target_point.shape)}"
+            )
+        if output.signal.shape != (batch, len(Signal)):
+            raise ValueError(
+                f"DoubleEdgeInterpreter: output.signal must have shape [{batch}, {len(Signal)}], "
+                f"got {list(output.signal.shape)}"
+            )
+        signals = output.signal.argmax(dim=1).tolist()
+        plans = []
+        for b in range(batch):
+            path, occupied = self.plan_path(
+                lanes.points[b],
+                lanes.plan[b] > 0,
+                lanes.exist[b] > 0,
+                occupied=lanes.occ[b] > 0,
+                target_point=None if target_point is None else target_point[b],
+            )
+            plans.append(PlannedPath(path, occupied, float(output.speed[b]), Signal(int(signals[b]))))
+        return plans
+
+    def plan_path(
+        self,
+        points: Tensor,
+        plan: Tensor,
+        lane_mask: Tensor,
+        occupied: Tensor | None = None,
+        target_point: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Ordered path of one frame.
+
+        Args:
+            points: ``[N_d, 2, P, 3]`` edge points (metres, ego frame).
+            plan: ``[N_d, 2, P]`` bool plan flags.
+            lane_mask: ``[N_d]`` bool, lanes to use.
+            occupied: optional ``[N_d, 2, P]`` bool occupancy flags.
+            target_point: optional ``[2]`` metres, ego frame.
+
+        Returns:
+            ``(path [K, 3] float32, occupied [K] bool)`` on the CPU; ``K = 0``
+            when no station is planned.
+        """
+        if points.dim() != 4 or points.shape[1] != 2 or points.shape[3] != 3:
+            raise ValueError(f"plan_path: points must be [N_d, 2, P, 3], got {list(points.shape)}")
+        if plan.shape != points.shape[:3] or plan.dtype != torch.bool:
+            raise ValueError(f"plan_path: plan must be bool {list(points.shape[:3])}, got {plan.dtype} {list(plan.shape)}")
+        if lane_mask.shape != points.shape[:1] or lane_mask.dtype != torch.bool:
+            raise ValueError(
+                f"plan_path: lane_mask must be bool [{points.shape[0]}], got {lane_mask.dtype} {list(lane_mask.shape)}"
+            )
+        if occupied is not None and (occupied.shape != plan.shape or occupied.dtype != torch.bool):
+            raise ValueError(
+                f"plan_path: occupied must be bool {list(plan.shape)}, got {occupied.dtype} {list(occupied.shape)}"
+            )
+        pts = points.detach().double().cpu().numpy()
+        both = (plan[:, 0] & plan[:, 1] & lane_mask[:, None]).cpu().numpy()
+        occ = np.zeros(both.shape, bool) if occupied is None else (occupied[:, 0] | occupied[:, 1]).cpu().numpy()
+        target = None if target_point is None else target_point.detach().double().cpu().numpy()
+        chunks = _lane_chunks(pts, both, occ)
+        path, occ_path = self._chain(chunks, target)
+        return torch.as_tensor(path, dtype=torch.float32), torch.as_tensor(occ_path, dtype=torch.bool)
+
+    def _chain(
+        self, chunks: list[_Chunk], target: NDArray[np.float64] | None
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        if not chunks:
+            return np.zeros((0, 3)), np.zeros(0, bool)
+        ego = np.zeros((1, 2))
+        distances = [float(project_to_polyline(ego, c.points)[0][0]) for c in chunks]
+        first_index = int(np.argmin(distances))
+        parts = [_start_at_ego(chunks[first_index])]
+        remaining = [c for k, c in enumerate(chunks) if k != first_index]
+        while remaining:
+            path = np.concatenate([p.points for p in parts])
+            end, heading = path[-1, :2], _end_heading(path)
+            candidates = []
+            for k, chunk in enumerate(remaining):
+                if np.linalg.norm(chunk.points[-1, :2] - end) < np.linalg.norm(chunk.points[0, :2] - end):
+                    chunk = chunk.flipped()
+                ahead = (chunk.points[:, :2] - end) @ heading > 1e-6
+                if not ahead.any():
+                    continue
+                kept = chunk.from_index(int(np.argmax(ahead)))
+                gap = float(np.linalg.norm(kept.points[0, :2] - end))
+                if gap <= self.join_distance:
+                    candidates.append((gap, k, kept))
+            if not candidates:
+                break
+            best_gap = min(c[0] for c in candidates)
+            ties = [c for c in candidates if c[0] <= best_gap + self.tie_distance]
+            if target is not None and len(ties) > 1:
+                chosen = min(ties, key=lambda c: (float(np.linalg.norm(c[2].points[-1, :2] - target)), c[0], c[1]))
+            else:
+                chosen = min(ties, key=lambda c: (c[0], c[1]))
+            parts.append(chosen[2])
+            del remaining[chosen[1]]
+        return np.concatenate([p.points for p in parts]), np.concatenate([p.occupied for p in parts])
+
+
+def _lane_chunks(points: NDArray[np.float64], both: NDArray[np.bool_], occ: NDArray[np.bool_]) -> list[_Chunk]:
+    """Runs of consecutive planned stations of every lane, as midpoints ``[n, 3]`` (paper's Plan_path)."""
+    chunks = []
+    for lane in range(points.shape[0]):
+        stations = np.flatnonzero(both[lane])
+        if stations.size == 0:
+            continue
+        breaks = np.flatnonzero(np.diff(stations) > 1) + 1
+        for run in np.split(stations, breaks):
+            mid = 0.5 * (points[lane, 0, run] + points[lane, 1, run])
+            chunks.append(_Chunk(mid, occ[lane, run].copy()))
+    return chunks
+
+
+def _start_at_ego(chunk: _Chunk) -> _Chunk:
+    """Orient the first chunk forward (+x) at the ego; keep it from the last station at/behind the ego."""
+    if chunk.points.shape[0] == 1:
+        return chunk
+    segment = _ego_segment(chunk.points)
+    if chunk.points[segment + 1, 0] < chunk.points[segment, 0]:
+        chunk = chunk.flipped()
+        segment = _ego_segment(chunk.points)
+    return chunk.from_index(segment)
+
+
+def _ego_segment(points: NDArray[np.float64]) -> int:
+    """Index of the segment of ``points [n >= 2, 3]`` holding the ego's projection."""
+    _, arc = project_to_polyline(np.zeros((1, 2)), points)
+    cum = cumulative_length(points)
+    segment = int(np.searchsorted(cum, arc[0], side="right")) - 1
+    return min(max(segment, 0), points.shape[0] - 2)
+
+
+def _end_heading(path: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit direction ``[2]`` of the path's last step (from the ego for a one-point path; +x if degenerate)."""
+    step = path[-1, :2] - path[-2, :2] if path.shape[0] >= 2 else path[-1, :2]
+    norm = float(np.linalg.norm(step))
+    return step / norm if norm > 1e-9 else np.array([1.0, 0.0])
