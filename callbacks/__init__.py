@@ -1,3 +1,34 @@
-"""Lightning callbacks of lfp-lightning, importable as ``lfp_lightning.callbacks``."""
+"""Lightning callbacks of lfp-lightning, importable as ``lfp_lightning.callbacks``.
 
-__all__: list[str] = []
+* ``LanePlotCallback`` — paper-style figure (cameras with projected predicted
+  lanes, BEV of GT vs prediction) to disk and to image-taking loggers.
+* ``LatencyCallback`` — forward latency (ms) and frames per second.
+* ``LidarFeatureCountCallback`` — LiDAR pillars before/after lane-level sampling.
+* ``pruning_callback`` / ``StrictPruningCallback`` — Optuna pruning glue
+  (needs the ``sweeps`` extra; imported lazily).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from lfp_lightning.callbacks.lane_plot import LanePlotCallback, lane_figure
+from lfp_lightning.callbacks.latency import LatencyCallback
+from lfp_lightning.callbacks.lidar_counts import LidarFeatureCountCallback
+
+__all__ = [
+    "LanePlotCallback",
+    "LatencyCallback",
+    "LidarFeatureCountCallback",
+    "StrictPruningCallback",
+    "lane_figure",
+    "pruning_callback",
+]
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("StrictPruningCallback", "pruning_callback"):
+        from lfp_lightning.callbacks import pruning
+
+        return getattr(pruning, name)
+    raise AttributeError(f"module 'lfp_lightning.callbacks' has no attribute {name!r}")

@@ -106,10 +106,11 @@ def left_turn_scene(p: int = 10, flag_straight_branch: bool = False) -> Scene:
     exit_north = segment((25.0, 10.0), (25.0, 40.0))
     through = segment((15.0, 0.0), (35.0, 0.0))
     exit_east = segment((35.0, 0.0), (55.0, 0.0))
-    lanes = [edges(c, p) for c in (exit_east, turn, through, approach, exit_north)]
+    # the straight branch sits in a lower slot than the turn, so only the target point can pick the turn
+    lanes = [edges(c, p) for c in (exit_east, through, turn, approach, exit_north)]
     on = np.ones((2, p), bool)
     branch = on if flag_straight_branch else ~on
-    plans = [branch, on, branch, on, on]
+    plans = [branch, branch, on, on, on]
     route = np.concatenate([approach, turn[1:], exit_north[1:]])
     return stack_scene(lanes, plans, route, (25.0, 40.0))
 

@@ -68,12 +68,17 @@ class KinematicBicycle:
         return BicycleState(x, y, yaw, max(0.0, state.speed + accel * self.dt))
 
     @staticmethod
-    def to_ego_frame(state: BicycleState, points: ArrayLike) -> NDArray[np.float64]:
-        """World points ``[K, 2|3]`` in the ego frame (x forward, y left, origin at the rear axle) as ``[K, 3]``."""
+    def to_ego_frame(state: BicycleState, points: ArrayLike, origin_x: float = 0.0) -> NDArray[np.float64]:
+        """World points ``[K, 2|3]`` in the ego frame (x forward, y left) as ``[K, 3]``.
+
+        The ego frame's origin lies ``origin_x`` metres ahead of the rear axle
+        (0: the rear axle; half the wheelbase: about the footprint centre that
+        SimTown's labels use).
+        """
         world = np.asarray(points, dtype=np.float64)
         if world.ndim != 2 or world.shape[1] not in (2, 3):
             raise ValueError(f"to_ego_frame: points must be [K, 2] or [K, 3], got {list(world.shape)}")
         dx, dy = world[:, 0] - state.x, world[:, 1] - state.y
         cos, sin = math.cos(state.yaw), math.sin(state.yaw)
         z = world[:, 2] if world.shape[1] == 3 else np.zeros(world.shape[0])
-        return np.stack([cos * dx + sin * dy, -sin * dx + cos * dy, z], axis=1)
+        return np.stack([cos * dx + sin * dy - origin_x, -sin * dx + cos * dy, z], axis=1)

@@ -13,13 +13,15 @@ defaults to 0. **CARLA's steer is positive to the right**, so
 
 Longitudinal: throttle = ``clip(PID(v* − v), 0, max_throttle)`` on the
 predicted target speed ``v*``. Brake = 1 (throttle 0) when the predicted
-signal is red, when an occupied path point lies ahead within
-``stop_min_distance + stop_time_gap · v`` metres of path, when the path is
+signal is red, when an occupied path point lies ahead of the ego-frame
+origin within ``stop_min_distance + stop_time_gap · v`` metres of path, when the path is
 empty, when ``v* < brake_speed`` or when ``v > brake_ratio · v*`` (the last two
 as in TransFuser's controller). Yellow is not treated as red.
 
-The ego frame's origin is assumed at the rear axle; if it is elsewhere on the
-vehicle's axis, ``rear_axle_x`` gives the rear axle's x in the ego frame.
+Pure pursuit steers the rear axle. ``rear_axle_x`` is the rear axle's x in
+the ego frame: the default ``-1.45`` m fits an origin at the footprint centre
+(SimTown's labels, the usual CARLA agent frame) of a 2.9 m wheelbase car; use
+0 for an ego frame at the rear axle.
 """
 
 from __future__ import annotations
@@ -89,18 +91,20 @@ class PIDController:
         brake_ratio: float = 1.1,
         stop_min_distance: float = 4.0,
         stop_time_gap: float = 1.5,
-        rear_axle_x: float = 0.0,
+        rear_axle_x: float = -1.45,
     ) -> None:
         if not 0 < lookahead_min <= lookahead_max:
             raise ValueError(
                 f"PIDController: need 0 < lookahead_min <= lookahead_max, got {lookahead_min}, {lookahead_max}"
             )
         if wheelbase <= 0 or max_steer_angle <= 0:
-            raise ValueError(f"PIDController: wheelbase and max_steer_angle must be > 0, got {wheelbase}, {max_steer_angle}")
+            raise ValueError(
+                f"PIDController: wheelbase and max_steer_angle must be > 0, got {wheelbase}, {max_steer_angle}"
+            )
         if not 0 < max_throttle <= 1:
             raise ValueError(f"PIDController: max_throttle must lie in (0, 1], got {max_throttle}")
         self.lateral = lateral or PID(kp=1.0, ki=0.0, kd=0.0, dt=dt)
-        self.longitudinal = longitudinal or PID(kp=0.5, ki=0.1, kd=0.0, dt=dt)
+        self.longitudinal = longitudinal or PID(kp=0.5, ki=0.5, kd=0.0, dt=dt)
         self.wheelbase, self.max_steer_angle = wheelbase, max_steer_angle
         self.lookahead_time, self.lookahead_min, self.lookahead_max = lookahead_time, lookahead_min, lookahead_max
         self.max_throttle, self.brake_speed, self.brake_ratio = max_throttle, brake_speed, brake_ratio
@@ -115,11 +119,11 @@ class PIDController:
         """One control step for the current plan and measured ego speed (m/s)."""
         if plan.num_points == 0:
             return VehicleControl(steer=0.0, throttle=0.0, brake=1.0)
-        path = plan.path.double().cpu().numpy()[:, :2] - np.array([self.rear_axle_x, 0.0])
+        path = plan.path.double().cpu().numpy()[:, :2]
         speed = max(float(ego_speed), 0.0)
-        _, arc = project_to_polyline(np.zeros((1, 2)), path)
-        ego_s = float(arc[0])
-        steer = self._steer(path, ego_s, speed)
+        rear_axle = np.array([[self.rear_axle_x, 0.0]])
+        steer = self._steer(path - rear_axle, float(project_to_polyline(rear_axle, path)[1][0]), speed)
+        ego_s = float(project_to_polyline(np.zeros((1, 2)), path)[1][0])
         if self._must_stop(plan, path, ego_s, speed):
             return VehicleControl(steer=steer, throttle=0.0, brake=1.0)
         target = max(plan.speed, 0.0)
@@ -128,9 +132,10 @@ class PIDController:
         throttle = float(np.clip(self.longitudinal.step(target - speed), 0.0, self.max_throttle))
         return VehicleControl(steer=steer, throttle=throttle, brake=0.0)
 
-    def _steer(self, path: np.ndarray, ego_s: float, speed: float) -> float:
+    def _steer(self, path: np.ndarray, axle_s: float, speed: float) -> float:
+        """Steer from the look-ahead point; ``path [K, 2]`` relative to the rear axle, ``axle_s`` its arc length."""
         lookahead = float(np.clip(self.lookahead_time * speed, self.lookahead_min, self.lookahead_max))
-        x, y = point_at_arc_length(path, ego_s + lookahead)
+        x, y = point_at_arc_length(path, axle_s + lookahead)
         dist2 = x * x + y * y
         if dist2 < 1e-2:
             return 0.0

@@ -5,8 +5,9 @@ of every lane station ``j`` whose left and right plan flags are both set. A
 set is not yet a path a controller can follow, so the interpreter orders it:
 
 1. Each lane (``lane_mask``: predicted ``exist`` logit > 0, or GT ``valid``)
-   yields *chunks* — runs of consecutive stations with both plan flags set —
-   in the lane's own station order (stations run along the lane).
+   yields one *chunk*: the midpoints of its stations with both plan flags
+   set, in the lane's own station order (stations run along the lane); an
+   unflagged station between flagged ones is bridged, not a break.
 2. The first chunk is the one passing closest to the ego (origin of the ego
    frame, x forward, y left). It is oriented so that it heads forward (+x) at
    the ego and trimmed to start at the last station at or behind the ego's
@@ -51,6 +52,20 @@ class PlannedPath:
     speed: float
     signal: Signal
 
+    def __post_init__(self) -> None:
+        if self.path.dim() != 2 or self.path.shape[1] != 3 or not self.path.is_floating_point():
+            raise ValueError(
+                f"PlannedPath.path: expected float [K, 3] metres, got {self.path.dtype} {list(self.path.shape)}"
+            )
+        if self.occupied.dtype != torch.bool or tuple(self.occupied.shape) != (self.path.shape[0],):
+            raise ValueError(
+                f"PlannedPath.occupied: expected bool [{self.path.shape[0]}], "
+                f"got {self.occupied.dtype} {list(self.occupied.shape)}"
+            )
+        if not np.isfinite(self.speed):
+            raise ValueError(f"PlannedPath.speed: expected a finite speed in m/s, got {self.speed}")
+        object.__setattr__(self, "signal", Signal(self.signal))
+
     @property
     def num_points(self) -> int:
         return int(self.path.shape[0])
@@ -74,12 +89,13 @@ class DoubleEdgeInterpreter:
     Args:
         join_distance: largest gap (metres) between the path end and the next
             chunk's first station for the chunk to be appended; it must span a
-            lane change (one lane width plus one station spacing).
+            lane change (one lane width plus one or two station spacings; the
+            tiny config's 10 stations over up to 80 m are ~8 m apart).
         tie_distance: gaps within this many metres of the best count as a tie,
             broken by the chunk end's distance to the target point.
     """
 
-    def __init__(self, join_distance: float = 10.0, tie_distance: float = 0.5) -> None:
+    def __init__(self, join_distance: float = 15.0, tie_distance: float = 0.5) -> None:
         if join_distance <= 0:
             raise ValueError(f"DoubleEdgeInterpreter: join_distance must be > 0 m, got {join_distance}")
         if tie_distance < 0:
@@ -144,7 +160,9 @@ class DoubleEdgeInterpreter:
         if points.dim() != 4 or points.shape[1] != 2 or points.shape[3] != 3:
             raise ValueError(f"plan_path: points must be [N_d, 2, P, 3], got {list(points.shape)}")
         if plan.shape != points.shape[:3] or plan.dtype != torch.bool:
-            raise ValueError(f"plan_path: plan must be bool {list(points.shape[:3])}, got {plan.dtype} {list(plan.shape)}")
+            raise ValueError(
+                f"plan_path: plan must be bool {list(points.shape[:3])}, got {plan.dtype} {list(plan.shape)}"
+            )
         if lane_mask.shape != points.shape[:1] or lane_mask.dtype != torch.bool:
             raise ValueError(
                 f"plan_path: lane_mask must be bool [{points.shape[0]}], got {lane_mask.dtype} {list(lane_mask.shape)}"
@@ -199,16 +217,18 @@ class DoubleEdgeInterpreter:
 
 
 def _lane_chunks(points: NDArray[np.float64], both: NDArray[np.bool_], occ: NDArray[np.bool_]) -> list[_Chunk]:
-    """Runs of consecutive planned stations of every lane, as midpoints ``[n, 3]`` (paper's Plan_path)."""
+    """One chunk per lane: the midpoints ``[n, 3]`` of its planned stations in station order (paper's Plan_path).
+
+    A lane's planned stations stay one chunk even when a station in between is
+    not flagged (a missed flag is bridged along the lane, not a reason to drop
+    the rest of the lane).
+    """
     chunks = []
     for lane in range(points.shape[0]):
         stations = np.flatnonzero(both[lane])
-        if stations.size == 0:
-            continue
-        breaks = np.flatnonzero(np.diff(stations) > 1) + 1
-        for run in np.split(stations, breaks):
-            mid = 0.5 * (points[lane, 0, run] + points[lane, 1, run])
-            chunks.append(_Chunk(mid, occ[lane, run].copy()))
+        if stations.size:
+            mid = 0.5 * (points[lane, 0, stations] + points[lane, 1, stations])
+            chunks.append(_Chunk(mid, occ[lane, stations].copy()))
     return chunks
 
 

@@ -56,11 +56,20 @@ from panda3d.core import (
 )
 
 from lfp_lightning.data.rig import CameraSpec, SensorRig
+from lfp_lightning.simtown.actor_shapes import (
+    BOX_FACES,
+    LIGHT_HEAD_SIZE,
+    Part,
+    actor_parts,
+    light_head_parts,
+    part_corners,
+    pose_of,
+)
 from lfp_lightning.simtown.scene import ActorBox, LightHead, SceneSnapshot, StaticMesh, SurfaceClass
 from lfp_lightning.simtown.weather import Weather
 from lfp_lightning.structures import Agent, Signal
 
-__all__ = ["CameraRenderer", "panda_lens_for"]
+__all__ = ["CameraRenderer", "decal_depth_offset", "panda_lens_for"]
 
 # Software rasteriser only: no X11, GLX or EGL module is ever loaded.
 loadPrcFileData(
@@ -72,6 +81,14 @@ loadPrcFileData(
 # OpenCV camera axes (x right, y down, z fwd) from Panda3D camera axes (x right, y fwd, z up): p_cv = M p_panda.
 _CV_FROM_PANDA = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
 _WET_CLASSES = (SurfaceClass.ROAD, SurfaceClass.MARKING, SurfaceClass.SIDEWALK)
+# Decals: roads lie a few cm above the terrain and markings a few cm above roads (world_mesh). The software
+# rasteriser snaps vertices to whole pixels, which tilts each triangle's depth plane; on ground seen at a
+# grazing angle half a pixel is worth 0.5 * d^2 / (fy * h) metres of depth at range d (h: camera height),
+# i.e. a constant 0.5 * near / (fy * h) in window depth. A depth offset of one pixel's worth per decal layer
+# (Panda3D DepthOffsetAttrib; tinydisplay counts 1/65536 of the depth range) keeps each layer above the one
+# below; what it costs is about one pixel of overdraw where a decal meets a solid (a tyre on the road).
+_DECAL_LAYER = {SurfaceClass.ROAD: 1, SurfaceClass.SIDEWALK: 1, SurfaceClass.MARKING: 2}
+_DEPTH_UNITS = 65536
 _LAMP_ON = {Signal.RED: (255, 30, 20), Signal.YELLOW: (255, 200, 0), Signal.GREEN: (40, 255, 90)}
 _LAMP_OFF = {Signal.RED: (70, 15, 15), Signal.YELLOW: (70, 55, 10), Signal.GREEN: (15, 60, 25)}
 
@@ -102,6 +119,13 @@ def panda_lens_for(camera: CameraSpec, near_m: float, far_m: float) -> Perspecti
     return lens
 
 
+def decal_depth_offset(rig: SensorRig, near_m: float) -> int:
+    """Depth-buffer units worth one pixel of vertex snapping on the ground, for the lowest, widest camera."""
+    height = min(max(float(c.extrinsics[2, 3]), 0.3) for c in rig.cameras)
+    focal = min(float(c.intrinsics[1, 1]) for c in rig.cameras)
+    return max(1, math.ceil(_DEPTH_UNITS * near_m / (focal * height)))
+
+
 def _vertex_format() -> GeomVertexFormat:
     array = GeomVertexArrayFormat()
     array.add_column(InternalName.get_vertex(), 3, GeomEnums.NT_float32, GeomEnums.C_point)
@@ -110,12 +134,15 @@ def _vertex_format() -> GeomVertexFormat:
     return GeomVertexFormat.register_format(GeomVertexFormat(array))
 
 
-def _triangle_node(name: str, corners: NDArray[np.float32], colors: NDArray[np.uint8]) -> GeomNode:
+def _triangle_node(
+    name: str, corners: NDArray[np.float32], colors: NDArray[np.uint8], *, normals_up: bool = True
+) -> GeomNode:
     """A GeomNode of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face (or ``[F,3,3]``
-    per corner), flat normals."""
+    per corner), flat normals (turned upwards when ``normals_up``: ground is lit from above whatever its winding)."""
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    normals[normals[:, 2] < 0] *= -1.0  # ground-like faces lit from above whatever their winding
+    if normals_up:
+        normals[normals[:, 2] < 0] *= -1.0
     count = corners.shape[0] * 3
     record = np.zeros(count, dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 4)])
     record["p"] = corners.reshape(-1, 3)
@@ -136,13 +163,9 @@ def _triangle_node(name: str, corners: NDArray[np.float32], colors: NDArray[np.u
 
 
 def _unit_box() -> GeomNode:
-    """Axis-aligned white box of side 1 centred at the origin, outward normals."""
-    corners = np.array(
-        [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], dtype=np.float32
-    )  # index = 4*ix + 2*iy + iz
-    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-    faces = np.array([[a, b, c] for a, b, c, d in quads] + [[a, c, d] for a, b, c, d in quads])
-    return _triangle_node("box", corners[faces], np.full((len(faces), 3), 255, np.uint8))
+    """White box of side 1 centred at the origin with outward normals (scaled per actor part)."""
+    corners = part_corners(np.eye(4), ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))).astype(np.float32)
+    return _triangle_node("box", corners[BOX_FACES], np.full((len(BOX_FACES), 3), 255, np.uint8), normals_up=False)
 
 
 def _sky_dome(radius: float, zenith: tuple[float, ...], horizon: tuple[float, ...]) -> GeomNode:
@@ -195,17 +218,10 @@ class _ActorPool:
         return self._items[:count]
 
 
-def _pose(center: NDArray[np.floating[Any]], yaw: float) -> NDArray[np.float64]:
-    c, s = math.cos(yaw), math.sin(yaw)
-    pose = np.eye(4)
-    pose[:2, :2] = [[c, -s], [s, c]]
-    pose[:3, 3] = np.asarray(center, dtype=np.float64)
-    return pose
-
-
-def _place(node: NodePath, offset: tuple[float, float, float], scale: tuple[float, float, float]) -> None:
-    node.set_pos(*offset)
-    node.set_scale(max(scale[0], 1e-3), max(scale[1], 1e-3), max(scale[2], 1e-3))
+def _place(node: NodePath, part: Part) -> None:
+    (x, y, z), (sx, sy, sz) = part
+    node.set_pos(x, y, z)
+    node.set_scale(max(sx, 1e-3), max(sy, 1e-3), max(sz, 1e-3))
 
 
 def _rgba(color: tuple[int, int, int] | tuple[float, ...], alpha: float = 1.0) -> tuple[float, float, float, float]:
@@ -230,9 +246,9 @@ class CameraRenderer:
         near_m: float = 0.5,
         far_m: float = 160.0,
     ) -> None:
-        _check_static(static)
         self._rig = rig
         self._far = far_m
+        self._decal_offset = decal_depth_offset(rig, near_m)
         self._root = NodePath("simtown")
         self._box = _unit_box()
         self._wet_nodes: list[NodePath] = []
@@ -259,21 +275,24 @@ class CameraRenderer:
 
     # ------------------------------------------------------------------ setup
     def _build_static(self, static: StaticMesh, tile_m: float) -> None:
+        """One GeomNode per (tile, surface class): culled per tile, decal classes lifted by a depth offset."""
         static_np = self._root.attach_new_node("static")
         corners = static.vertices[static.faces].astype(np.float32)  # [F,3,3]
-        centroid = corners.mean(axis=1)
-        tile = np.floor(centroid[:, :2] / tile_m).astype(np.int64)
-        wet = np.isin(static.face_class, np.array(_WET_CLASSES, dtype=np.uint8))
-        key = (tile[:, 0] * 1_000_003 + tile[:, 1]) * 2 + wet
+        tile = np.floor(corners.mean(axis=1)[:, :2] / tile_m).astype(np.int64)
+        face_class = np.asarray(static.face_class, dtype=np.int64)
+        key = (tile[:, 0] * 1_000_003 + tile[:, 1]) * 256 + face_class
         order = np.argsort(key, kind="stable")
         uniq, starts = np.unique(key[order], return_index=True)
         bounds = [*starts.tolist(), len(order)]
         for index in range(len(uniq)):
             faces = order[bounds[index] : bounds[index + 1]]
+            surface = int(face_class[faces[0]])
             node = static_np.attach_new_node(_triangle_node(f"tile{index}", corners[faces], static.face_colors[faces]))
-            if wet[faces[0]]:
+            if surface in _DECAL_LAYER:
+                node.set_depth_offset(_DECAL_LAYER[surface] * self._decal_offset)
+            if surface in _WET_CLASSES:
                 self._wet_nodes.append(node)
-        static_np.set_two_sided(True)  # the town's winding is not guaranteed; tiles stay separate for culling
+        static_np.set_two_sided(True)  # the town's winding is not guaranteed
 
     def _make_camera(
         self, spec: CameraSpec, near_m: float, far_m: float
@@ -389,56 +408,42 @@ class CameraRenderer:
         self.close()
 
 
-def _check_static(static: StaticMesh) -> None:
-    v, f = np.asarray(static.vertices), np.asarray(static.faces)
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"StaticMesh.vertices: expected [V,3], got {list(v.shape)}")
-    if f.ndim != 2 or f.shape[1] != 3:
-        raise ValueError(f"StaticMesh.faces: expected [F,3], got {list(f.shape)}")
-    if f.size and (f.min() < 0 or f.max() >= len(v)):
-        raise ValueError(f"StaticMesh.faces: indices must lie in [0, {len(v)}), got [{f.min()}, {f.max()}]")
-    if np.asarray(static.face_colors).shape != (len(f), 3):
-        raise ValueError(f"StaticMesh.face_colors: expected [{len(f)},3], got {list(np.shape(static.face_colors))}")
-    if np.asarray(static.face_class).shape != (len(f),):
-        raise ValueError(f"StaticMesh.face_class: expected [{len(f)}], got {list(np.shape(static.face_class))}")
-
-
 def _place_vehicle(actor: ActorBox, parts: dict[str, NodePath], lamps_on: bool) -> None:
+    """Body and cabin as in ``actor_parts``; head and tail lamps (emissive at night) on the body's ends."""
     length, width, height = (float(s) for s in actor.size)
-    parts["root"].set_mat(_panda_mat(_pose(actor.center, actor.yaw)))
-    body_h = 0.55 * height
-    _place(parts["body"], (0.0, 0.0, -0.5 * height + 0.5 * body_h), (length, width, body_h))
-    _place(parts["cabin"], (-0.05 * length, 0.0, 0.5 * height - 0.225 * height), (0.55 * length, 0.92 * width, 0.45 * height))
+    parts["root"].set_mat(_panda_mat(pose_of(actor.center, actor.yaw)))
+    for name, part in actor_parts(actor).items():
+        _place(parts[name], part)
     body = _rgba(actor.color)
     parts["body"].set_color(body)
     parts["cabin"].set_color(0.15 + 0.25 * body[0], 0.18 + 0.25 * body[1], 0.22 + 0.25 * body[2], 1.0)
     lamp_z = -0.5 * height + 0.38 * height
     lamp = (0.06, 0.22 * width, 0.1 * height)
     for side, y in (("l", 0.33 * width), ("r", -0.33 * width)):
-        _place(parts[f"head_{side}"], (0.5 * length, y, lamp_z), lamp)
-        _place(parts[f"tail_{side}"], (-0.5 * length, y, lamp_z), lamp)
+        _place(parts[f"head_{side}"], ((0.5 * length, y, lamp_z), lamp))
+        _place(parts[f"tail_{side}"], ((-0.5 * length, y, lamp_z), lamp))
         parts[f"head_{side}"].set_color((1.0, 0.97, 0.85, 1.0) if lamps_on else (0.75, 0.75, 0.72, 1.0))
         parts[f"tail_{side}"].set_color((1.0, 0.1, 0.08, 1.0) if lamps_on else (0.55, 0.06, 0.05, 1.0))
 
 
 def _place_pedestrian(actor: ActorBox, parts: dict[str, NodePath]) -> None:
-    length, width, height = (float(s) for s in actor.size)
-    parts["root"].set_mat(_panda_mat(_pose(actor.center, actor.yaw)))
-    body_h = 0.82 * height
-    _place(parts["body"], (0.0, 0.0, -0.5 * height + 0.5 * body_h), (length, width, body_h))
-    _place(parts["head"], (0.0, 0.0, 0.5 * height - 0.09 * height), (0.6 * length, 0.6 * width, 0.18 * height))
+    parts["root"].set_mat(_panda_mat(pose_of(actor.center, actor.yaw)))
+    for name, part in actor_parts(actor).items():
+        _place(parts[name], part)
     parts["body"].set_color(_rgba(actor.color))
     parts["head"].set_color(0.85, 0.68, 0.55, 1.0)
 
 
 def _place_light(head: LightHead, parts: dict[str, NodePath]) -> None:
-    """Housing 0.35×0.35×1.0 m centred at ``position``; lamps on the face pointing along ``yaw``."""
-    parts["root"].set_mat(_panda_mat(_pose(head.position, head.yaw)))
-    _place(parts["housing"], (0.0, 0.0, 0.0), (0.35, 0.35, 1.0))
+    """Housing ``LIGHT_HEAD_SIZE`` centred at ``position``; lamps on the face pointing along ``yaw``."""
+    parts["root"].set_mat(_panda_mat(pose_of(head.position, head.yaw)))
+    _place(parts["housing"], light_head_parts()["housing"])
     parts["housing"].set_color(0.12, 0.12, 0.12, 1.0)
-    state = Signal(int(head.state))
+    state = int(head.state)
+    depth, _, height = LIGHT_HEAD_SIZE
+    lamp_size = (0.04, 0.24, 0.24)
     for signal, name, z in ((Signal.RED, "red", 0.3), (Signal.YELLOW, "yellow", 0.0), (Signal.GREEN, "green", -0.3)):
-        _place(parts[name], (0.19, 0.0, z), (0.04, 0.24, 0.24))
+        _place(parts[name], ((0.5 * depth + 0.02, 0.0, z * height), lamp_size))
         parts[name].set_color(_rgba(_LAMP_ON[signal] if state == signal else _LAMP_OFF[signal]))
 
 

@@ -1,0 +1,207 @@
+"""LFPAgent: the CARLA leaderboard (1.0) agent that drives with LFP (paper Sec. III-E).
+
+The same class runs under CARLA's ``leaderboard_evaluator.py`` (``get_entry_point``
+returns its name) and in SimTown's closed-loop runner, which produces the same
+CARLA-format ``input_data``: ``{sensor id: (frame, data)}`` with BGRA images
+``rgb_<camera>``, a ``lidar`` point cloud ``[N, 4]`` in CARLA's left-handed
+sensor frame, ``gps`` ``[lat, lon, alt]``, ``imu`` ``[ax, ay, az, gx, gy, gz,
+compass]`` and ``speed`` ``{"speed": m/s}``.
+
+Per step: GNSS + compass → ego pose (``carla_io``), the route planner →
+target point in the ego frame, sensors → ``SensorBatch`` (B = 1), ``LFPNet``
+→ ``LFPOutput``, ``DoubleEdgeInterpreter`` → ``PlannedPath``,
+``PIDController`` → steer / throttle / brake. ``run_step`` returns a
+``carla.VehicleControl`` when ``carla`` is importable, else the planning
+package's ``VehicleControl`` dataclass (same fields).
+
+The ego frame of the rig (``data/rig.py``) has its origin under the centre of
+the ego's footprint; the controller is told that the rear axle sits
+``rear_axle_x`` metres along x from it (−1.45 m for SimTown's ego).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from lfp_lightning.agents.carla_io import (
+    GeoReference,
+    bgra_to_rgb_chw,
+    carla_lidar_to_ego,
+    carla_sensor_specs,
+    flip_y,
+    yaw_from_compass,
+)
+from lfp_lightning.agents.route_planner import RoutePlanner, downsample_route, world_to_ego
+from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController, PlannedPath, VehicleControl
+from lfp_lightning.structures import LFPOutput, SensorBatch
+
+__all__ = ["LFPAgent", "get_entry_point", "make_control", "sensor_batch_from_carla"]
+
+
+def get_entry_point() -> str:
+    """Leaderboard hook: the agent class name in this module."""
+    return "LFPAgent"
+
+
+def make_control(steer: float, throttle: float, brake: float) -> Any:
+    """``carla.VehicleControl`` when CARLA's Python API is installed, else ``planning.VehicleControl``."""
+    try:
+        import carla  # type: ignore[import-not-found]
+    except ImportError:
+        return VehicleControl(steer=float(steer), throttle=float(throttle), brake=float(brake))
+    return carla.VehicleControl(steer=float(steer), throttle=float(throttle), brake=float(brake))
+
+
+def _reading(input_data: Mapping[str, Any], key: str) -> Any:
+    if key not in input_data:
+        raise ValueError(f"input_data: missing sensor {key!r}; got {sorted(input_data)}")
+    value = input_data[key]
+    return value[1] if isinstance(value, tuple) and len(value) == 2 else value
+
+
+def ego_pose_from_carla(input_data: Mapping[str, Any], geo: GeoReference) -> tuple[np.ndarray, float]:
+    """``(position [2] right-handed world metres, yaw rad)`` from the ``gps`` and ``imu`` readings."""
+    gps = np.asarray(_reading(input_data, "gps"), dtype=np.float64).reshape(-1)
+    imu = np.asarray(_reading(input_data, "imu"), dtype=np.float64).reshape(-1)
+    if gps.shape[0] < 2 or imu.shape[0] < 7:
+        raise ValueError(f"input_data: gps needs [lat, lon, alt] and imu 7 values, got {gps.shape} / {imu.shape}")
+    x, y = geo.to_location(float(gps[0]), float(gps[1]))
+    return flip_y([x, y]), yaw_from_compass(float(imu[6]))
+
+
+def sensor_batch_from_carla(
+    input_data: Mapping[str, Any], rig: SensorRig, target_point_ego: np.ndarray, speed: float
+) -> SensorBatch:
+    """A ``SensorBatch`` of one frame from CARLA-format readings (cameras in ``rig`` order)."""
+    images = []
+    for camera in rig.cameras:
+        key = f"rgb_{camera.name}"
+        image = bgra_to_rgb_chw(np.asarray(_reading(input_data, key)), key)
+        if image.shape[1:] != (camera.height, camera.width):
+            raise ValueError(f"{key}: expected {camera.height}x{camera.width} pixels, got {list(image.shape[1:])}")
+        images.append(image)
+    points = carla_lidar_to_ego(np.asarray(_reading(input_data, "lidar")), rig.lidar)
+    n = max(points.shape[0], 1)
+    lidar = np.zeros((1, n, 4), np.float32)
+    lidar[0, : points.shape[0]] = points
+    return SensorBatch(
+        images=torch.from_numpy(np.stack(images)[None]),
+        intrinsics=torch.from_numpy(rig.intrinsics()[None]),
+        extrinsics=torch.from_numpy(rig.extrinsics()[None]),
+        lidar=torch.from_numpy(lidar),
+        lidar_counts=torch.tensor([points.shape[0]], dtype=torch.long),
+        target_point=torch.tensor([[float(target_point_ego[0]), float(target_point_ego[1])]], dtype=torch.float32),
+        ego_speed=torch.tensor([float(speed)], dtype=torch.float32),
+    ).validate()
+
+
+def load_net(checkpoint: str | Path, map_location: str = "cpu") -> nn.Module:
+    """The ``LFPNet`` of an ``LFPModule`` Lightning checkpoint."""
+    from lfp_lightning.module import LFPModule
+
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise ValueError(f"checkpoint: {path} does not exist")
+    module = LFPModule.load_from_checkpoint(str(path), map_location=map_location)
+    return module.net
+
+
+class LFPAgent:
+    """Leaderboard agent (``setup``, ``sensors``, ``set_global_plan``, ``run_step``, ``destroy``).
+
+    Args:
+        net: an ``LFPNet`` (or anything mapping ``SensorBatch`` → ``LFPOutput``); when ``None``,
+            ``setup(path)`` loads it from an ``LFPModule`` checkpoint.
+        rig: the sensor rig the network was trained with.
+        interpreter / controller: injected planning components.
+        planner: route planner (target points).
+        geo: the map's GNSS reference.
+        device: torch device for the network.
+    """
+
+    def __init__(
+        self,
+        net: nn.Module | None = None,
+        rig: SensorRig | None = None,
+        interpreter: DoubleEdgeInterpreter | None = None,
+        controller: PIDController | None = None,
+        planner: RoutePlanner | None = None,
+        geo: GeoReference | None = None,
+        device: str = "cpu",
+        rear_axle_x: float = -1.45,
+    ) -> None:
+        self.net = net
+        self.rig = rig or SensorRig.default()
+        self.interpreter = interpreter or DoubleEdgeInterpreter()
+        self.controller = controller or PIDController(rear_axle_x=rear_axle_x)
+        self.planner = planner or RoutePlanner()
+        self.geo = geo or GeoReference()
+        self.device = torch.device(device)
+        self.last_plan: PlannedPath | None = None
+        self.last_output: LFPOutput | None = None
+        self.last_target_ego: np.ndarray | None = None
+        self._plan_set = False
+        if self.net is not None:
+            self.net.to(self.device).eval()
+
+    # ---------------------------------------------------------------- leaderboard interface
+    def setup(self, config: str | Path | None) -> None:
+        """Leaderboard's ``setup(path_to_conf_file)``: a checkpoint path loads the network (unless one was given)."""
+        if self.net is None:
+            if config is None:
+                raise ValueError("LFPAgent.setup: no network given and no checkpoint path")
+            self.net = load_net(config, map_location=str(self.device))
+            self.net.to(self.device).eval()
+        self.controller.reset()
+
+    def sensors(self) -> list[dict[str, Any]]:
+        return carla_sensor_specs(self.rig)
+
+    def set_global_plan(
+        self,
+        global_plan_gps: Sequence[tuple[Mapping[str, float], Any]],
+        global_plan_world_coord: Sequence[tuple[Any, Any]] | None = None,
+    ) -> None:
+        """Leaderboard route: ``[({"lat", "lon", "z"}, road_option), ...]``; downsampled, converted to metres."""
+        if not global_plan_gps:
+            raise ValueError("LFPAgent.set_global_plan: the global plan is empty")
+        points = []
+        for item, _option in global_plan_gps:
+            x, y = self.geo.to_location(float(item["lat"]), float(item["lon"]))
+            points.append(flip_y([x, y]))
+        route = np.asarray(points)
+        self.planner.set_route(route[downsample_route(route)])
+        self._plan_set = True
+
+    def run_step(self, input_data: Mapping[str, Any], timestamp: float) -> Any:
+        """One control step (20 Hz) from CARLA-format ``input_data``."""
+        if self.net is None:
+            raise RuntimeError("LFPAgent.run_step: call setup(checkpoint) first (no network)")
+        if not self._plan_set:
+            raise RuntimeError("LFPAgent.run_step: call set_global_plan first")
+        position, yaw = ego_pose_from_carla(input_data, self.geo)
+        speed_reading = _reading(input_data, "speed")
+        speed = float(speed_reading["speed"] if isinstance(speed_reading, Mapping) else speed_reading)
+        if not math.isfinite(speed):
+            raise ValueError(f"input_data['speed']: expected a finite speed, got {speed}")
+        target_world = self.planner.run_step(position)
+        target_ego = world_to_ego(target_world, position, yaw)
+        sensors = sensor_batch_from_carla(input_data, self.rig, target_ego, speed).to(self.device)
+        with torch.no_grad():
+            output = self.net(sensors)
+        plan = self.interpreter(output, sensors.target_point)[0]
+        control = self.controller.step(plan, speed)
+        self.last_plan, self.last_output, self.last_target_ego = plan, output, target_ego
+        return make_control(control.steer, control.throttle, control.brake)
+
+    def destroy(self) -> None:
+        self.net = None
+        self.last_plan = self.last_output = None

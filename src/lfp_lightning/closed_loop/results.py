@@ -1,0 +1,162 @@
+"""Leaderboard-1.0 results file: a global record plus one record per route.
+
+Shape of ``carla-simulator/leaderboard`` 1.0 checkpoints::
+
+    {"_checkpoint": {"global_record": {...}, "progress": [done, total], "records": [...]},
+     "entry_status": "Finished", "eligible": true, "labels": [...], "values": [...], "sensors": [...]}
+
+A route record holds ``index``, ``route_id``, ``status``, ``infractions``
+(lists of messages per key), ``scores`` (``score_route`` = RC %,
+``score_penalty`` in [0, 1], ``score_composed`` = DS %) and ``meta``
+(``route_length``, ``duration_game``, ``duration_system``). The global record
+holds the mean scores over routes, their sample standard deviation and the
+infractions per kilometre driven. Per-kilometre rates here are
+(all infractions of a key) / (all kilometres driven, RC × length summed over
+routes, at least 1 m per route), a pooled rate; leaderboard 1.0 instead sums
+per-route rates (a known quirk), which over-weights short routes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from lfp_lightning.closed_loop.scoring import InfractionKind, RouteScore, RouteStatus
+
+__all__ = ["global_record", "results_document", "route_record", "summary", "write_results"]
+
+LABELS = [
+    "Avg. driving score",
+    "Avg. route completion",
+    "Avg. infraction penalty",
+    "Collisions with pedestrians",
+    "Collisions with vehicles",
+    "Collisions with layout",
+    "Red lights infractions",
+    "Stop sign infractions",
+    "Off-road infractions",
+    "Route deviations",
+    "Route timeouts",
+    "Agent blocked",
+]
+_VALUE_KEYS = [
+    InfractionKind.COLLISION_PEDESTRIAN,
+    InfractionKind.COLLISION_VEHICLE,
+    InfractionKind.COLLISION_LAYOUT,
+    InfractionKind.RED_LIGHT,
+    InfractionKind.STOP_SIGN,
+    InfractionKind.OUTSIDE_ROUTE_LANES,
+    InfractionKind.ROUTE_DEVIATION,
+    InfractionKind.ROUTE_TIMEOUT,
+    InfractionKind.VEHICLE_BLOCKED,
+]
+
+
+def route_record(index: int, score: RouteScore) -> dict[str, Any]:
+    """The leaderboard record of one route."""
+    infractions: dict[str, list[str]] = {kind.value: [] for kind in InfractionKind}
+    for infraction in score.infractions:
+        infractions[infraction.kind.value].append(infraction.message)
+    meta = {"route_length": score.route_length_m, "duration_game": score.duration_s, **score.meta}
+    return {
+        "index": index,
+        "route_id": score.route_id,
+        "status": score.status.value,
+        "infractions": infractions,
+        "scores": {
+            "score_route": score.route_completion,
+            "score_penalty": score.penalty,
+            "score_composed": score.driving_score,
+        },
+        "meta": meta,
+    }
+
+
+def summary(scores: Sequence[RouteScore]) -> dict[str, float]:
+    """``{"DS", "RC", "IS"}``: means over routes (DS, RC in percent; IS in [0, 1])."""
+    if not scores:
+        raise ValueError("summary: no route scores")
+    n = len(scores)
+    return {
+        "DS": sum(s.driving_score for s in scores) / n,
+        "RC": sum(s.route_completion for s in scores) / n,
+        "IS": sum(s.penalty for s in scores) / n,
+    }
+
+
+def global_record(scores: Sequence[RouteScore]) -> dict[str, Any]:
+    """Mean scores, their standard deviation and infractions per km over all routes."""
+    means = summary(scores)
+    mean = {"score_composed": means["DS"], "score_route": means["RC"], "score_penalty": means["IS"]}
+    values = {
+        "score_composed": [s.driving_score for s in scores],
+        "score_route": [s.route_completion for s in scores],
+        "score_penalty": [s.penalty for s in scores],
+    }
+    if len(scores) > 1:
+        std: dict[str, Any] = {
+            k: math.sqrt(sum((v - mean[k]) ** 2 for v in vs) / (len(vs) - 1)) for k, vs in values.items()
+        }
+    else:
+        std = dict.fromkeys(values, "NaN")
+    km = sum(max(s.route_completion / 100.0 * s.route_length_m / 1000.0, 0.001) for s in scores)
+    infractions = {kind.value: sum(s.count(kind) for s in scores) / km for kind in InfractionKind}
+    failed = [s for s in scores if s.status != RouteStatus.COMPLETED]
+    meta: dict[str, Any] = {"km_driven": km, "routes": len(scores)}
+    if failed:
+        meta["exceptions"] = [(s.route_id, i, s.status.value) for i, s in enumerate(scores) if s in failed]
+    return {
+        "index": -1,
+        "route_id": -1,
+        "status": "Failed" if failed else "Completed",
+        "infractions": infractions,
+        "scores": mean,
+        "scores_std_dev": std,
+        "meta": meta,
+    }
+
+
+def results_document(
+    scores: Sequence[RouteScore], total_routes: int | None = None, sensors: Sequence[str] = ()
+) -> dict[str, Any]:
+    """The whole results file (see module docstring)."""
+    record = global_record(scores)
+    values = [
+        f"{record['scores']['score_composed']:.3f}",
+        f"{record['scores']['score_route']:.3f}",
+        f"{record['scores']['score_penalty']:.3f}",
+        *[f"{record['infractions'][k.value]:.3f}" for k in _VALUE_KEYS],
+    ]
+    total = len(scores) if total_routes is None else total_routes
+    return {
+        "_checkpoint": {
+            "global_record": record,
+            "progress": [len(scores), total],
+            "records": [route_record(i, s) for i, s in enumerate(scores)],
+        },
+        "entry_status": "Finished" if len(scores) == total else "Started",
+        "eligible": True,
+        "labels": LABELS,
+        "values": values,
+        "sensors": list(sensors),
+    }
+
+
+def write_results(path: str | os.PathLike[str], document: dict[str, Any]) -> Path:
+    """Write ``document`` as JSON atomically (temp file in the same folder + ``os.replace``)."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    handle, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    try:
+        with os.fdopen(handle, "w") as stream:
+            json.dump(document, stream, indent=2)
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out

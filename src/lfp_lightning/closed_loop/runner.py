@@ -1,0 +1,398 @@
+"""Closed-loop runner: an agent drives the ego through SUMO traffic in SimTown, scored by leaderboard-1.0 rules.
+
+Simulation rate: 20 Hz (``vehicle.CONTROL_DT_S`` = SUMO's step length). Each
+step:
+
+1. the sensors the agent declared are produced in CARLA format from the
+   current scene (``CarlaSensorSuite``; cameras and LiDAR only if asked for);
+2. ``agent.run_step(input_data, t)`` returns steer / throttle / brake;
+3. the ego's ``VehicleModel`` (kinematic bicycle with actuator limits)
+   advances one step;
+4. the ego is placed in SUMO with ``vehicle.moveToXY(..., keepRoute=2)`` (its
+   front bumper, SUMO's reference point), so SUMO maps it onto the nearest
+   lane and the background traffic (``simtown.traffic.TrafficSimulation``:
+   random trips and walks) follows, yields to and brakes for it; then SUMO
+   steps once;
+5. the world is checked for the scorer (``scoring.RouteScorer``): contacts of
+   the ego's footprint with vehicle and pedestrian footprints (separating-axis
+   test on oriented rectangles), red lights (the ego's front bumper crosses a
+   route stop line while SUMO shows red for that link), and whether the ego's
+   centre is on a lane the route allows (every passenger lane of the route's
+   edges and the junction lanes between them — same direction only).
+
+What it does **not** model (honest limits): no static-object collisions
+(buildings, poles, parked props are not tested: ``collisions_layout`` never
+fires); no stop signs (SUMO towns have none); SUMO background vehicles can
+still run into the ego from behind when it brakes harder than SUMO's driver
+model expects (that counts as a collision, as in CARLA); pedestrians are SUMO
+walkers on sidewalks and crossings only; the ego's physics is kinematic
+(no tyre slip, no suspension, no pitch on slopes).
+
+Agents: anything with ``sensors()``, ``set_global_plan(gps, world)``,
+``run_step(input_data, timestamp)`` returning an object with ``steer``,
+``throttle``, ``brake``, and optionally ``setup`` / ``destroy``. An agent with
+``attach_world(view)`` also gets a ``WorldView`` (privileged: the expert).
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from lfp_lightning.agents.carla_io import GeoReference, flip_y
+from lfp_lightning.closed_loop.carla_sensors import CarlaSensorSuite, EgoKinematics
+from lfp_lightning.closed_loop.routes import Route, net_offset, sumo_to_carla
+from lfp_lightning.closed_loop.scoring import CollisionKind, ContactEvent, RouteScore, RouteScorer, StepObservation
+from lfp_lightning.closed_loop.vehicle import CONTROL_DT_S, VehicleCommand, VehicleModel, VehicleState
+from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot
+from lfp_lightning.simtown.towns import Town
+from lfp_lightning.simtown.traffic import EGO_ID, EGO_SIZE, EgoState, TrafficConfig, TrafficSimulation
+from lfp_lightning.simtown.weather import weather_by_name
+from lfp_lightning.simtown.world_mesh import LightMount, traffic_light_mounts
+from lfp_lightning.structures import Agent
+
+__all__ = ["ClosedLoopRunner", "RunnerConfig", "WorldView", "boxes_overlap"]
+
+
+def boxes_overlap(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+    """Separating-axis test of two convex polygons ``[4, 2]`` (oriented rectangles)."""
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        for edge in edges:
+            axis = np.array([-edge[1], edge[0]])
+            pa, pb = a @ axis, b @ axis
+            if pa.max() < pb.min() or pb.max() < pa.min():
+                return False
+    return True
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """Simulation settings of a closed-loop run."""
+
+    seed: int = 0
+    weather: str = "ClearNoon"
+    warmup_s: float = 20.0  # background traffic runs this long before the ego enters
+    vehicles_per_lane_km: float = 10.0
+    pedestrians_per_km: float = 6.0
+    clear_radius_m: float = 12.0  # background vehicles this close to the ego's start are removed
+    max_steps: int | None = None  # stop early (tests, benchmarks); the route is then scored as it stands
+    lane_tolerance_m: float = 0.3  # extra half-width when testing "on a route lane"
+
+
+@dataclass
+class WorldView:
+    """Privileged read access for expert agents (``attach_world``): route, actors and light states."""
+
+    route: Route
+    api: Any
+    offset: tuple[float, float]  # agent world (right-handed CARLA world) = SUMO frame − offset
+    actors: list[ActorBox] = field(default_factory=list)
+    ego_arc_m: float = 0.0
+
+    def light_ahead(self, horizon_m: float) -> tuple[str, float]:
+        """(SUMO state char, distance m) of the next route stop line within ``horizon_m``; ``("", inf)`` if none."""
+        for stop in self.route.stop_lines:
+            distance = stop.arc_m - self.ego_arc_m
+            if 0.0 <= distance <= horizon_m:
+                state = self.api.trafficlight.getRedYellowGreenState(stop.tls_id)
+                return (state[stop.link_index] if stop.link_index < len(state) else "o"), distance
+        return "", math.inf
+
+
+class _RouteLanes:
+    """KD-tree of the lanes a route may use (centre points with half widths)."""
+
+    def __init__(self, town: Town, route: Route, tolerance: float) -> None:
+        net = town.net
+        lane_ids: set[str] = set(route.lane_ids())
+        for edge_id in route.edges:
+            lane_ids.update(ln.getID() for ln in net.getEdge(edge_id).getLanes() if ln.allows("passenger"))
+        for a, b in zip(route.edges[:-1], route.edges[1:], strict=True):
+            for conn in net.getEdge(a).getOutgoing().get(net.getEdge(b), []):
+                via = conn.getViaLaneID()
+                while via and via in town.lanes and via not in lane_ids:
+                    lane_ids.add(via)
+                    outgoing = net.getLane(via).getOutgoing()
+                    via = outgoing[0].getViaLaneID() if outgoing else ""
+        points, widths = [], []
+        for lane_id in sorted(lane_ids):
+            if lane_id in town.lanes:
+                lane = town.lanes[lane_id]
+                points.append(lane.centre[:, :2])
+                widths.append(np.full(len(lane.centre), lane.width / 2.0 + tolerance))
+        self.tree = cKDTree(np.concatenate(points))
+        self.half_width = np.concatenate(widths)
+
+    def contains(self, xy: NDArray[np.float64]) -> bool:
+        distances, index = self.tree.query(xy, k=4)
+        return bool((np.atleast_1d(distances) <= self.half_width[np.atleast_1d(index)]).any())
+
+
+class ClosedLoopRunner:
+    """Drive routes of one town with an agent (see module docstring).
+
+    Args:
+        town: the SimTown town (its SUMO network).
+        rig: the sensor rig (cameras and LiDAR are built lazily, only if an agent asks for them).
+        vehicle: the ego's vehicle model.
+        config: simulation settings.
+        work_dir: SUMO demand files (a temporary folder by default).
+    """
+
+    def __init__(
+        self,
+        town: Town,
+        rig: SensorRig | None = None,
+        vehicle: VehicleModel | None = None,
+        config: RunnerConfig | None = None,
+        work_dir: str | Path | None = None,
+    ) -> None:
+        self.town = town
+        self.rig = rig or SensorRig.default()
+        self.vehicle = vehicle or VehicleModel()
+        self.config = config or RunnerConfig()
+        self.work_dir = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="lfp-closed-loop-"))
+        self.offset = net_offset(town)
+        self.geo = GeoReference()
+        self._mounts: list[LightMount] = traffic_light_mounts(town)
+        self._cameras: Any = None
+        self._lidar: Any = None
+        self.steps_run = 0
+        self.wall_s = 0.0
+
+    # ---------------------------------------------------------------- sensors
+    def _sensor_suite(self, types: set[str]) -> CarlaSensorSuite:
+        static = None
+        if ("sensor.camera.rgb" in types and self._cameras is None) or (
+            "sensor.lidar.ray_cast" in types and self._lidar is None
+        ):
+            from lfp_lightning.simtown.world_mesh import build_static_mesh
+
+            static = build_static_mesh(self.town, seed=self.config.seed)
+        if "sensor.camera.rgb" in types and self._cameras is None:
+            from lfp_lightning.simtown.camera import CameraRenderer
+
+            self._cameras = CameraRenderer(static, self.rig)  # type: ignore[arg-type]
+        if "sensor.lidar.ray_cast" in types and self._lidar is None:
+            from lfp_lightning.simtown.lidar import LidarSimulator
+
+            self._lidar = LidarSimulator(static, self.rig.lidar)  # type: ignore[arg-type]
+        return CarlaSensorSuite(
+            self.rig, self._cameras, self._lidar, weather_by_name(self.config.weather), self.geo, self.config.seed
+        )
+
+    def close(self) -> None:
+        if self._cameras is not None:
+            self._cameras.close()
+            self._cameras = None
+
+    # ---------------------------------------------------------------- helpers
+    def global_plan(self, route: Route) -> tuple[list[tuple[dict[str, float], int]], list[tuple[NDArray, int]]]:
+        """Leaderboard-style global plan: GNSS dicts and CARLA world points (road option 4 = LANEFOLLOW)."""
+        carla = sumo_to_carla(route.points, self.offset)
+        gps = []
+        for x, y, z in carla:
+            lat, lon, alt = self.geo.to_gnss(float(x), float(y), float(z))
+            gps.append(({"lat": lat, "lon": lon, "z": alt}, 4))
+        return gps, [(p, 4) for p in carla]
+
+    def _ego_box(self, state: VehicleState) -> ActorBox:
+        cx, cy = self.vehicle.centre(state)
+        return ActorBox(int(Agent.VEHICLE), np.array([cx, cy, EGO_SIZE[2] / 2]), state.yaw, np.array(EGO_SIZE), (255,) * 3)
+
+    def _place(self, api: Any, state: VehicleState) -> None:
+        cx, cy = self.vehicle.centre(state)
+        half = EGO_SIZE[0] / 2.0
+        fx, fy = cx + half * math.cos(state.yaw), cy + half * math.sin(state.yaw)
+        api.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, 90.0 - math.degrees(state.yaw), 2)
+        api.vehicle.setSpeed(EGO_ID, max(state.speed, 0.0))
+
+    def _contacts(self, state: VehicleState, actors: list[ActorBox]) -> tuple[ContactEvent, ...]:
+        ego = self._ego_box(state)
+        corners = ego.footprint()
+        found = []
+        for k, actor in enumerate(actors):
+            reach = 0.5 * (np.hypot(*actor.size[:2]) + np.hypot(*ego.size[:2]))
+            if np.linalg.norm(actor.center[:2] - ego.center[:2]) > reach:
+                continue
+            if boxes_overlap(corners, actor.footprint()):
+                kind = CollisionKind.PEDESTRIAN if actor.kind == int(Agent.PEDESTRIAN) else CollisionKind.VEHICLE
+                found.append(ContactEvent(self._actor_ids[k], kind))
+        return tuple(found)
+
+    def _actors(self, sim: TrafficSimulation) -> list[ActorBox]:
+        api = sim.raw()
+        self._actor_ids = [v for v in sorted(api.vehicle.getIDList()) if v != EGO_ID] + sorted(api.person.getIDList())
+        return sim.actors()
+
+    def _insert_ego(self, sim: TrafficSimulation, route: Route, state: VehicleState) -> None:
+        api = sim.raw()
+        cx, cy = self.vehicle.centre(state)
+        for vid in list(api.vehicle.getIDList()):
+            x, y = api.vehicle.getPosition(vid)
+            if math.hypot(x - cx, y - cy) < self.config.clear_radius_m:
+                api.vehicle.remove(vid)
+        route_name = f"lfp_{route.route_id}"
+        api.route.add(route_name, list(route.edges))
+        first_lane = self.town.lanes[route.segments[0].lane_id]
+        api.vehicle.add(
+            EGO_ID,
+            route_name,
+            typeID="ego_type",
+            depart="now",
+            departLane=str(first_lane.index) if not first_lane.internal else "best",
+            departPos=f"{max(route.start_pos_m, 0.0):.2f}",
+            departSpeed="0",
+        )
+        api.vehicle.setSpeedMode(EGO_ID, 0)
+        api.vehicle.setLaneChangeMode(EGO_ID, 0)
+        self._place(api, state)
+        api.simulationStep()
+        if EGO_ID not in api.vehicle.getIDList():
+            raise RuntimeError(f"route {route.route_id!r}: SUMO did not insert the ego vehicle")
+
+    # ---------------------------------------------------------------- main loop
+    def run_route(
+        self, route: Route, agent: Any, index: int = 0, on_step: Callable[[int, RouteScorer], None] | None = None
+    ) -> RouteScore:
+        """Drive ``route`` with ``agent`` until the scorer ends it (or ``config.max_steps``); return its score."""
+        cfg = self.config
+        specs = list(agent.sensors())
+        suite = self._sensor_suite(set(t for t in (s.get("type") for s in specs) if t))
+        suite.check(specs)
+        scorer = RouteScorer(route.route_id, route.points)
+        traffic = TrafficConfig(
+            step_s=CONTROL_DT_S,
+            warmup_s=cfg.warmup_s,
+            vehicles_per_lane_km=cfg.vehicles_per_lane_km,
+            pedestrians_per_km=cfg.pedestrians_per_km,
+        )
+        duration = cfg.warmup_s + scorer.timeout_s + 30.0
+        sim = TrafficSimulation(self.town, cfg.seed * 1000 + index, self.work_dir / route.route_id, traffic, duration)
+        start = route.points[1, :2] - route.points[0, :2]
+        yaw = math.atan2(start[1], start[0])
+        state = self.vehicle.from_centre(float(route.points[0, 0]), float(route.points[0, 1]), yaw)
+        gps_plan, world_plan = self.global_plan(route)
+        started = time.perf_counter()
+        steps = 0
+        with sim:
+            sim.advance(cfg.warmup_s)
+            self._insert_ego(sim, route, state)
+            api = sim.raw()
+            lanes = _RouteLanes(self.town, route, cfg.lane_tolerance_m)
+            view = WorldView(route, api, self.offset)
+            if hasattr(agent, "attach_world"):
+                agent.attach_world(view)
+            agent.set_global_plan(gps_plan, world_plan)
+            t0 = sim.time_s
+            arc = 0.0
+            prev_yaw, prev_speed = state.yaw, state.speed
+            while True:
+                actors = self._actors(sim)
+                centre = self.vehicle.centre(state)
+                arc = self._arc(route, centre, arc)
+                view.actors, view.ego_arc_m = actors, arc
+                snapshot = None
+                if {"sensor.camera.rgb", "sensor.lidar.ray_cast"} & {s.get("type") for s in specs}:
+                    snapshot = self._snapshot(sim, state, route)
+                z = float(np.interp(arc, _arc(route.points), route.points[:, 2]))
+                rh = flip_y(sumo_to_carla([centre[0], centre[1]], self.offset))
+                kin = EgoKinematics(
+                    float(rh[0]),
+                    float(rh[1]),
+                    z,
+                    state.yaw,
+                    state.speed,
+                    (state.speed - prev_speed) / CONTROL_DT_S,
+                    _wrap(state.yaw - prev_yaw) / CONTROL_DT_S,
+                )
+                input_data = suite.read(specs, steps, snapshot, kin)
+                control = agent.run_step(input_data, sim.time_s - t0)
+                command = VehicleCommand(float(control.steer), float(control.throttle), float(control.brake))
+                prev_yaw, prev_speed = state.yaw, state.speed
+                front_before = self._front_arc(route, state, arc)
+                state = self.vehicle.step(state, command)
+                self._place(api, state)
+                api.simulationStep()
+                steps += 1
+                actors = self._actors(sim)
+                centre = self.vehicle.centre(state)
+                new_arc = self._arc(route, centre, arc)
+                red = self._red_lights(api, route, front_before, self._front_arc(route, state, new_arc), centre)
+                observation = StepObservation(
+                    time_s=sim.time_s - t0,
+                    position=(float(centre[0]), float(centre[1])),
+                    speed=state.speed,
+                    contacts=self._contacts(state, actors),
+                    red_lights=red,
+                    off_route_lanes=not lanes.contains(np.asarray(centre)),
+                )
+                ended = scorer.update(observation)
+                if on_step is not None:
+                    on_step(steps, scorer)
+                if ended or (cfg.max_steps is not None and steps >= cfg.max_steps):
+                    break
+        if hasattr(agent, "destroy"):
+            agent.destroy()
+        wall = time.perf_counter() - started
+        self.steps_run += steps
+        self.wall_s += wall
+        score = scorer.finish()
+        score.meta.update(
+            {"duration_system": wall, "steps": steps, "steps_per_second": steps / max(wall, 1e-9), "town": route.town}
+        )
+        return score
+
+    def _snapshot(self, sim: TrafficSimulation, state: VehicleState, route: Route) -> SceneSnapshot:
+        cx, cy = self.vehicle.centre(state)
+        api = sim.raw()
+        z_sumo = float(api.vehicle.getPosition3D(EGO_ID)[2])
+        ego = EgoState(cx, cy, state.yaw, state.speed, "", 0.0, route.edges, 0, 0.0, z_sumo)
+        return sim.snapshot(ego, self._mounts)
+
+    @staticmethod
+    def _arc(route: Route, xy: tuple[float, float], previous: float) -> float:
+        """Arc length of the ego's projection on the route, searched near the previous one."""
+        arc = _arc(route.points)
+        window = (arc >= previous - 10.0) & (arc <= previous + 30.0)
+        idx = np.flatnonzero(window)
+        lo, hi = max(int(idx[0]) if idx.size else 0, 0), min(int(idx[-1]) + 2 if idx.size else len(arc), len(arc))
+        if hi - lo < 2:
+            lo, hi = max(0, len(arc) - 2), len(arc)
+        _, s = project_to_polyline(np.asarray([xy]), route.points[lo:hi])
+        return float(arc[lo] + s[0])
+
+    def _front_arc(self, route: Route, state: VehicleState, centre_arc: float) -> float:
+        return centre_arc + EGO_SIZE[0] / 2.0
+
+    def _red_lights(
+        self, api: Any, route: Route, before: float, after: float, centre: tuple[float, float]
+    ) -> tuple[str, ...]:
+        crossed = []
+        for stop in route.stop_lines:
+            if before < stop.arc_m <= after:
+                state = api.trafficlight.getRedYellowGreenState(stop.tls_id)
+                char = state[stop.link_index] if stop.link_index < len(state) else "o"
+                if char in "rR":
+                    crossed.append(f"{stop.tls_id}:{stop.link_index}")
+        return tuple(crossed)
+
+
+def _arc(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points[:, :2], axis=0), axis=1))])
+
+
+def _wrap(angle: float) -> float:
+    return math.atan2(math.sin(angle), math.cos(angle))

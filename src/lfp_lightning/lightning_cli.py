@@ -1,0 +1,45 @@
+"""``lfp fit|validate|test|predict``: LightningCLI over ``LFPModule`` and any ``LightningDataModule``.
+
+The model is always ``LFPModule``; its components (``net`` and the parts
+inside it, ``loss``, ``metrics``) are chosen with ``class_path`` in YAML, so
+an ablation is a config file (``configs/variants/{A,B,C,D}.yaml``) laid over
+a base config (``configs/tiny.yaml``, ``configs/paper.yaml``)::
+
+    lfp fit --config configs/tiny.yaml --config configs/variants/C.yaml
+    lfp fit --config configs/tiny.yaml --print_config
+
+The data is any ``LightningDataModule`` given by ``data.class_path``
+(``lfp_lightning.data.LFPDataModule`` in the shipped configs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from lightning.pytorch import LightningDataModule
+from lightning.pytorch.cli import LightningCLI
+
+from lfp_lightning.module import LFPModule
+
+__all__ = ["LFPLightningCLI", "main"]
+
+
+class LFPLightningCLI(LightningCLI):
+    """LightningCLI with LFP defaults (configs overwrite their saved copy in the log folder)."""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run LightningCLI on ``argv`` (starting at the subcommand); return the exit status."""
+    try:
+        LFPLightningCLI(
+            LFPModule,
+            LightningDataModule,
+            subclass_mode_data=True,
+            args=None if argv is None else list(argv),
+            save_config_kwargs={"overwrite": True},
+            auto_configure_optimizers=False,
+        )
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
+    return 0

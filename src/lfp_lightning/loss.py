@@ -1,0 +1,209 @@
+"""The LFP training loss (paper Sec. III-F).
+
+``total = γ L_roi + δ L_int + ε L_dir + ε' L_occ + ζ L_plan + η L_edg + θ L_spd + ι L_sig
++ w_exist L_exist + w_W L_W`` with the paper's weights ``3:2:1:3:4:5:1:0.1``.
+
+Ground-truth lanes are paired with predicted slots by
+``lfp_lightning.matching.match_lanes`` (the matcher the metrics use); the
+paper's ``N_gt`` is the number of matched pairs in the batch, and every lane
+term is a sum over those pairs divided by ``N_gt`` (DETR style, so the loss
+does not grow with the batch size):
+
+* ``L_roi`` and ``L_edg``: L1 (Manhattan) distance between the coarse prior
+  ``R_lane`` (resp. the predicted points) and the ground-truth edge points,
+  summed over both edges' points and x/y/z as in the paper's ``L_roi``
+  equation (``point_reduction="sum"``) or averaged over them (``"mean"``).
+* ``L_int``, ``L_dir`` (per lane) and ``L_occ`` (per point):
+  ``torchvision.ops.sigmoid_focal_loss``.
+* ``L_plan`` (per point): ``(ρ (1 − e^{−CE}))^γ_plan · CE / D_p2t``, with
+  ``CE`` the binary cross-entropy and ``D_p2t`` the BEV distance (m) from the
+  ground-truth edge point to the target point, clamped below at 1 m.
+* ``L_exist``: focal loss on every predicted slot (1 for matched slots).
+* ``L_W``: binary cross-entropy between ``W_lane`` and the detached target
+  ``exp(−mean|R_lane − gt| / τ)`` of each matched lane (DESIGN.md, CQF).
+* ``L_spd``: SmoothL1 to the expert's speed (m/s); ``L_sig``: cross-entropy
+  over the four signal classes (both averaged over the batch).
+
+``L_roi`` and ``L_W`` are zero for samples whose prior is not learned
+(``output.aux["lane_prior_learned"]`` False, ablation A).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torchvision.ops import sigmoid_focal_loss
+
+from lfp_lightning.matching import LaneMatch, match_lanes
+from lfp_lightning.model.recording import RecordsInitArgs
+from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput
+
+__all__ = ["LFPLoss", "LFPLossTerms"]
+
+
+@dataclass
+class LFPLossTerms:
+    """Every loss term (unweighted, scalars) and the weighted ``total``."""
+
+    total: Tensor
+    roi: Tensor
+    intersection: Tensor
+    direction: Tensor
+    occupancy: Tensor
+    plan: Tensor
+    edge: Tensor
+    speed: Tensor
+    signal: Tensor
+    exist: Tensor
+    lane_weight: Tensor
+    num_matched: int
+
+    def as_dict(self) -> dict[str, Tensor]:
+        """``{"total": ..., "roi": ...}`` (tensors only)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "num_matched"}
+
+
+class LFPLoss(RecordsInitArgs, nn.Module):
+    """Weighted LFP loss; ``forward(output, batch) -> LFPLossTerms`` (``batch.labels`` required)."""
+
+    def __init__(
+        self,
+        gamma: float = 3.0,
+        delta: float = 2.0,
+        epsilon: float = 1.0,
+        varepsilon: float = 3.0,
+        zeta: float = 4.0,
+        eta: float = 5.0,
+        theta: float = 1.0,
+        iota: float = 0.1,
+        rho: float = 0.25,
+        plan_gamma: float = 2.0,
+        focal_alpha: float = 0.25,
+        focal_gamma: float = 2.0,
+        exist_weight: float = 1.0,
+        lane_weight_weight: float = 1.0,
+        lane_weight_tau: float = 1.0,
+        min_target_distance: float = 1.0,
+        point_reduction: Literal["sum", "mean"] = "sum",
+        match_point_weight: float = 1.0,
+        match_exist_weight: float = 1.0,
+    ) -> None:
+        super().__init__()
+        if point_reduction not in ("sum", "mean"):
+            raise ValueError(f"point_reduction: expected 'sum' or 'mean', got {point_reduction!r}")
+        if lane_weight_tau <= 0 or min_target_distance <= 0:
+            raise ValueError(
+                f"lane_weight_tau and min_target_distance must be > 0, got {lane_weight_tau}, {min_target_distance}"
+            )
+        self.weights = {
+            "roi": gamma,
+            "intersection": delta,
+            "direction": epsilon,
+            "occupancy": varepsilon,
+            "plan": zeta,
+            "edge": eta,
+            "speed": theta,
+            "signal": iota,
+            "exist": exist_weight,
+            "lane_weight": lane_weight_weight,
+        }
+        self.rho, self.plan_gamma = rho, plan_gamma
+        self.focal_alpha, self.focal_gamma = focal_alpha, focal_gamma
+        self.lane_weight_tau, self.min_target_distance = lane_weight_tau, min_target_distance
+        self.point_reduction = point_reduction
+        self.match_point_weight, self.match_exist_weight = match_point_weight, match_exist_weight
+
+    def match(self, output: LFPOutput, batch: LFPBatch) -> LaneMatch:
+        """The Hungarian pairing used by this loss (``lfp_lightning.matching.match_lanes``)."""
+        labels = _labels(batch)
+        return match_lanes(
+            output.lanes.points.detach(),
+            labels.lanes.points,
+            labels.lanes.valid,
+            output.lanes.exist.detach(),
+            point_weight=self.match_point_weight,
+            exist_weight=self.match_exist_weight,
+        )
+
+    def _point_l1(self, pred: Tensor, gt: Tensor) -> Tensor:
+        """``[K, 2, P, 3]`` pairs -> ``[K]`` L1 per lane (sum or mean over points and x/y/z)."""
+        diff = (pred - gt).abs().flatten(1)
+        return diff.sum(1) if self.point_reduction == "sum" else diff.mean(1)
+
+    def _focal(self, logits: Tensor, targets: Tensor) -> Tensor:
+        return sigmoid_focal_loss(
+            logits, targets.to(logits.dtype), alpha=self.focal_alpha, gamma=self.focal_gamma, reduction="sum"
+        )
+
+    def plan_loss(self, logits: Tensor, targets: Tensor, gt_points: Tensor, target_point: Tensor) -> Tensor:
+        """Paper ``L_plan`` summed over ``logits [K, 2, P]``; ``gt_points [K, 2, P, 3]``, ``target_point [K, 2]``."""
+        ce = F.binary_cross_entropy_with_logits(logits, targets.to(logits.dtype), reduction="none")
+        modulation = (self.rho * (1 - torch.exp(-ce))) ** self.plan_gamma
+        distance = (gt_points[..., :2] - target_point[:, None, None, :]).norm(dim=-1)
+        return (modulation * ce / distance.clamp(min=self.min_target_distance)).sum()
+
+    def forward(self, output: LFPOutput, batch: LFPBatch) -> LFPLossTerms:
+        labels = _labels(batch)
+        gt = labels.lanes
+        pred = output.lanes
+        b, n_d, _, p, _ = pred.points.shape
+        match = self.match(output, batch)
+        k = match.num_matched
+        norm = max(k, 1)
+        mb, mp, mg = match.batch, match.pred, match.gt
+        gt_points = gt.points[mb, mg].to(pred.points.dtype)
+        zero = pred.points.sum() * 0.0
+
+        edge = self._point_l1(pred.points[mb, mp], gt_points).sum() / norm
+        intersection = self._focal(pred.intersection[mb, mp], gt.intersection[mb, mg]) / norm
+        direction = self._focal(pred.direction[mb, mp], gt.direction[mb, mg]) / norm
+        occupancy = self._focal(pred.occ[mb, mp], gt.occ[mb, mg]) / norm
+        target_point = batch.sensors.target_point[mb].to(pred.plan.dtype)
+        plan = self.plan_loss(pred.plan[mb, mp], gt.plan[mb, mg], gt_points, target_point) / norm
+        exist_target = torch.zeros_like(pred.exist)
+        exist_target[mb, mp] = 1.0
+        exist = self._focal(pred.exist, exist_target) / norm
+
+        learned = output.aux.get("lane_prior_learned")
+        learned_pairs = torch.ones(k, dtype=torch.bool, device=pred.points.device) if learned is None else learned[mb]
+        prior = output.lane_prior.view(b, n_d, 2, p, 3)[mb, mp]
+        roi_per_lane = self._point_l1(prior, gt_points)
+        roi = (roi_per_lane * learned_pairs).sum() / norm
+        with torch.no_grad():
+            accuracy = torch.exp(-(prior - gt_points).abs().flatten(1).mean(1) / self.lane_weight_tau)
+        weight_pred = output.lane_weight[mb, mp]
+        if bool(learned_pairs.any()):
+            w = weight_pred.float().clamp(1e-6, 1 - 1e-6)  # written out: F.binary_cross_entropy refuses autocast
+            bce = -(accuracy * w.log() + (1 - accuracy) * (1 - w).log())
+            lane_weight = (bce * learned_pairs).sum() / max(int(learned_pairs.sum()), 1)
+        else:
+            lane_weight = zero + output.lane_weight.sum() * 0.0
+        if k == 0:
+            roi = roi + output.lane_prior.sum() * 0.0
+
+        speed = F.smooth_l1_loss(output.speed, labels.target_speed.to(output.speed.dtype))
+        signal = F.cross_entropy(output.signal, labels.signal)
+        terms = {
+            "roi": roi,
+            "intersection": intersection,
+            "direction": direction,
+            "occupancy": occupancy,
+            "plan": plan,
+            "edge": edge,
+            "speed": speed,
+            "signal": signal,
+            "exist": exist,
+            "lane_weight": lane_weight,
+        }
+        total = sum(self.weights[name] * value for name, value in terms.items())
+        return LFPLossTerms(total=total + zero, num_matched=k, **terms)  # type: ignore[arg-type]
+
+
+def _labels(batch: LFPBatch) -> DrivingLabels:
+    if batch.labels is None:
+        raise ValueError("LFPLoss: batch.labels is None; the loss needs a labelled LFPBatch")
+    return batch.labels

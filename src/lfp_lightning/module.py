@@ -1,0 +1,150 @@
+"""``LFPModule``: the Lightning wrapper of ``LFPNet`` (loss, metrics, optimiser).
+
+The network itself (``lfp_lightning.model.LFPNet``) knows nothing of
+Lightning. This module adds the LFP loss, per-split metric collections
+(cloned with the prefixes ``train_``, ``val_``, ``test_``; each metric's
+``update(output: LFPOutput, batch: LFPBatch)``), AdamW with a linear warm-up
+then cosine decay, and logs every loss term as ``{split}_loss`` (total) and
+``{split}_loss_{term}``.
+
+Hyper-parameters are stored as plain data (``class_path``/``init_args``
+dictionaries of the injected components), so ``LFPModule.load_from_checkpoint``
+rebuilds the exact model, and a checkpoint opens with
+``torch.load(..., weights_only=True)``, whether the module was built by
+LightningCLI or in a user's script.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import math
+import warnings
+from typing import Any
+
+import torch
+from lightning.pytorch import LightningModule
+from torch import Tensor
+from torchmetrics import MetricCollection
+
+from lfp_lightning.loss import LFPLoss, LFPLossTerms
+from lfp_lightning.model.net import LFPNet
+from lfp_lightning.model.recording import component_config
+from lfp_lightning.structures import LFPBatch, LFPOutput, SensorBatch
+
+__all__ = ["LFPModule", "warmup_cosine"]
+
+_INSTANTIATOR = "lightning.pytorch.cli.instantiate_module"
+
+
+def warmup_cosine(step: int, warmup_steps: int, total_steps: int | None, min_lr_ratio: float) -> float:
+    """Learning-rate factor: linear warm-up to 1 over ``warmup_steps``, then cosine to ``min_lr_ratio``."""
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    if total_steps is None or total_steps <= warmup_steps:
+        return 1.0
+    progress = min(1.0, (step - warmup_steps) / (total_steps - warmup_steps))
+    return min_lr_ratio + (1 - min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+class LFPModule(LightningModule):
+    """Train, evaluate and run an ``LFPNet``.
+
+    Args:
+        net: the network (e.g. ``lfp_lightning.variants.build("D", "tiny")``).
+        loss: the training loss; ``LFPLoss()`` (paper weights) when None.
+        lr: peak AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        betas: AdamW betas.
+        warmup_steps: optimiser steps of linear warm-up.
+        max_steps: steps of the cosine schedule; None uses the trainer's
+            ``estimated_stepping_batches``.
+        min_lr_ratio: final learning rate as a share of ``lr``.
+        metrics: metrics updated with ``(output, batch)``, cloned per split.
+    """
+
+    def __init__(
+        self,
+        net: LFPNet,
+        loss: LFPLoss | None = None,
+        lr: float = 2e-4,
+        weight_decay: float = 0.01,
+        betas: tuple[float, float] = (0.9, 0.999),
+        warmup_steps: int = 100,
+        max_steps: int | None = None,
+        min_lr_ratio: float = 0.01,
+        metrics: MetricCollection | None = None,
+    ) -> None:
+        super().__init__()
+        if lr <= 0 or warmup_steps < 0 or not 0 <= min_lr_ratio <= 1:
+            raise ValueError(
+                f"LFPModule: need lr > 0, warmup_steps >= 0 and min_lr_ratio in [0, 1], "
+                f"got lr={lr}, warmup_steps={warmup_steps}, min_lr_ratio={min_lr_ratio}"
+            )
+        self.net = net
+        self.loss = loss if loss is not None else LFPLoss()
+        self.lr, self.weight_decay, self.betas = lr, weight_decay, (float(betas[0]), float(betas[1]))
+        self.warmup_steps, self.max_steps, self.min_lr_ratio = warmup_steps, max_steps, min_lr_ratio
+        self.train_metrics = metrics.clone(prefix="train_") if metrics is not None else None
+        self.val_metrics = metrics.clone(prefix="val_") if metrics is not None else None
+        self.test_metrics = metrics.clone(prefix="test_") if metrics is not None else None
+        self._save_plain_hyperparameters()
+
+    def _save_plain_hyperparameters(self) -> None:
+        """Store hparams as data; LightningCLI already gives its parsed config, a script gives objects."""
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*is an instance of `nn.Module`.*")
+            frame = inspect.currentframe()
+            self.save_hyperparameters(frame=frame.f_back if frame is not None else None)
+        if "_instantiator" in self.hparams:
+            return
+        self.hparams["net"] = component_config(self.net)
+        self.hparams["loss"] = component_config(self.loss)
+        self.hparams["metrics"] = None  # metric objects are not rebuilt from a checkpoint
+        self.hparams["betas"] = list(self.betas)
+        self.hparams["_instantiator"] = _INSTANTIATOR
+        self._hparams_initial = copy.deepcopy(self._hparams)
+
+    def forward(self, sensors: SensorBatch) -> LFPOutput:
+        return self.net(sensors)
+
+    def _step(self, batch: LFPBatch, split: str, metrics: MetricCollection | None) -> tuple[LFPOutput, LFPLossTerms]:
+        output = self.net(batch.sensors)
+        terms = self.loss(output, batch)
+        logs = {f"{split}_loss_{k}": v for k, v in terms.as_dict().items() if k != "total"}
+        options: dict[str, Any] = {"batch_size": batch.batch_size, "on_epoch": True, "sync_dist": split != "train"}
+        self.log(f"{split}_loss", terms.total, on_step=split == "train", prog_bar=True, **options)
+        self.log_dict(logs, on_step=split == "train", **options)
+        if metrics is not None:
+            metrics.update(output, batch)
+            self.log_dict(metrics, on_step=False, on_epoch=True, batch_size=batch.batch_size)
+        return output, terms
+
+    def training_step(self, batch: LFPBatch, batch_idx: int) -> Tensor:
+        return self._step(batch, "train", self.train_metrics)[1].total
+
+    def validation_step(self, batch: LFPBatch, batch_idx: int) -> None:
+        self._step(batch, "val", self.val_metrics)
+
+    def test_step(self, batch: LFPBatch, batch_idx: int) -> None:
+        self._step(batch, "test", self.test_metrics)
+
+    def predict_step(self, batch: LFPBatch, batch_idx: int, dataloader_idx: int = 0) -> LFPOutput:
+        return self.net(batch.sensors)
+
+    def _total_steps(self) -> int | None:
+        if self.max_steps is not None:
+            return self.max_steps
+        trainer = self._trainer
+        if trainer is None:
+            return None
+        total = trainer.estimated_stepping_batches
+        return int(total) if math.isfinite(total) else None
+
+    def configure_optimizers(self) -> Any:
+        optimizer = torch.optim.AdamW(self.parameters(), lr=self.lr, weight_decay=self.weight_decay, betas=self.betas)
+        total = self._total_steps()
+        warmup, floor = self.warmup_steps, self.min_lr_ratio
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: warmup_cosine(step, warmup, total, floor))
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+

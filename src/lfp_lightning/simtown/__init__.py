@@ -1,0 +1,13 @@
+"""SimTown: the embedded driving world that writes LFP datasets (issue #4, DESIGN.md "SimTown").
+
+World half: ``towns`` (SUMO ``netgenerate`` presets or any ``.net.xml``),
+``terrain`` (rolling hills), ``world_mesh`` (static triangle mesh),
+``traffic`` (SUMO vehicles, pedestrians and the expert ego), ``labels``
+(double-edge and driving labels), ``generate`` (the ``lfp generate``
+pipeline). Sensors: ``camera`` (Panda3D), ``lidar`` (embree), ``weather``.
+Submodules are imported on use; this package imports nothing heavy.
+"""
+
+from lfp_lightning.simtown.scene import ActorBox, LightHead, SceneSnapshot, StaticMesh, SurfaceClass
+
+__all__ = ["ActorBox", "LightHead", "SceneSnapshot", "StaticMesh", "SurfaceClass"]

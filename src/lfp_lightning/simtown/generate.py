@@ -1,0 +1,336 @@
+"""``lfp generate``: drive the SUMO expert through SimTown towns and write a format-v1 dataset.
+
+One *route* is one SUMO simulation of one town under one weather: traffic
+warms up, the ego enters on a random route, and a frame (4 camera images,
+a LiDAR scan, double-edge and driving labels) is taken every
+``frame_interval_s`` (2 Hz, as the paper's CARLA collection). The expert's
+target speed of a frame is the speed SUMO's driver has reached one frame
+later.
+
+Determinism: route ``i`` of a run gets the seed
+``SeedSequence([master_seed, i])``; its town is ``towns[i % len(towns)]``
+and its weather is drawn from that seed, so a route's bytes do not depend on
+the number of workers or on resuming. Routes run in parallel in ``workers``
+spawned processes (one SUMO simulation per process). Finished routes are
+kept on a rerun; a half-written route is redone (``DatasetWriter``).
+Routes of the held-out evaluation town form the ``test`` split; every tenth
+other route is ``val``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lfp_lightning.data.format import DatasetInfo, DatasetWriter, FrameRecord
+from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.simtown.labels import LabelConfig, LabelMaker
+from lfp_lightning.simtown.towns import EVAL_TOWN, TOWN_PRESETS, Town, load_network_town, load_town
+from lfp_lightning.simtown.traffic import TrafficConfig, TrafficSimulation
+from lfp_lightning.simtown.world_mesh import LightMount, build_static_mesh, traffic_light_mounts
+
+__all__ = [
+    "GenerateConfig",
+    "RouteJob",
+    "RouteRunner",
+    "WorldCache",
+    "dataset_splits",
+    "generate_dataset",
+    "plan_routes",
+    "resolve_town",
+]
+
+
+def resolve_town(name: str, cache_dir: Path | None = None) -> Town:
+    """A preset town by name, or any SUMO network given as a path ending in ``.net.xml``."""
+    if name.endswith(".net.xml"):
+        return load_network_town(name, guess_traffic_lights=True, work_dir=cache_dir)
+    return load_town(name, cache_dir)
+
+
+def check_town_name(name: str) -> None:
+    """``ValueError`` unless ``name`` is a preset or an existing ``.net.xml`` file."""
+    if name.endswith(".net.xml"):
+        if not Path(name).is_file():
+            raise ValueError(f"--towns: SUMO network file {name!r} does not exist")
+    elif name not in TOWN_PRESETS:
+        raise ValueError(f"--towns: unknown town {name!r}; known towns: {', '.join(TOWN_PRESETS)} (or a .net.xml path)")
+
+
+def town_label(name: str) -> str:
+    """Name stored in the dataset for a town argument (a network path becomes its file stem)."""
+    return Path(name).name.removesuffix(".net.xml") if name.endswith(".net.xml") else name
+
+
+@dataclass(frozen=True)
+class RouteJob:
+    """One route to generate."""
+
+    name: str  # route folder, e.g. "route_0003"
+    town: str  # preset name or .net.xml path
+    weather: str
+    seed: int
+    frames: int
+
+
+def plan_routes(towns: Sequence[str], weathers: Sequence[str], routes: int, frames: int, seed: int) -> list[RouteJob]:
+    """The run's routes: town ``i % len(towns)``, weather and seed drawn from ``SeedSequence([seed, i])``."""
+    jobs = []
+    for i in range(routes):
+        state = np.random.SeedSequence([seed, i]).generate_state(2)
+        route_seed = int(state[0]) % (2**31 - 1)
+        weather = weathers[int(state[1]) % len(weathers)]
+        jobs.append(RouteJob(f"route_{i:04d}", towns[i % len(towns)], weather, route_seed, frames))
+    return jobs
+
+
+def dataset_splits(jobs: Sequence[RouteJob], eval_town: str = EVAL_TOWN) -> dict[str, list[str]]:
+    """Route names per split: the eval town's routes are ``test``; every tenth other route is ``val``."""
+    test = [j.name for j in jobs if town_label(j.town) == eval_town]
+    rest = [j.name for j in jobs if town_label(j.town) != eval_town]
+    val = rest[9::10]
+    train = [name for name in rest if name not in set(val)]
+    return {"train": train, "val": val, "test": test}
+
+
+@dataclass
+class WorldCache:
+    """Per-process cache of each town's world: network, static mesh, sensors and label maker."""
+
+    rig: SensorRig
+    labels: LabelConfig
+    cache_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="simtown-")))
+    _worlds: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def world(self, town_name: str) -> dict[str, Any]:
+        if town_name not in self._worlds:
+            from lfp_lightning.simtown.camera import CameraRenderer
+            from lfp_lightning.simtown.lidar import LidarSimulator
+
+            for old in list(self._worlds):  # keep one town's renderer alive at a time
+                self._worlds.pop(old)["camera"].close()
+            town = resolve_town(town_name, self.cache_dir)
+            static = build_static_mesh(town)
+            self._worlds[town_name] = {
+                "town": town,
+                "static": static,
+                "mounts": traffic_light_mounts(town),
+                "camera": CameraRenderer(static, self.rig),
+                "lidar": LidarSimulator(static, self.rig.lidar),
+                "labels": LabelMaker(town, self.labels),
+            }
+        return self._worlds[town_name]
+
+    def close(self) -> None:
+        for world in self._worlds.values():
+            world["camera"].close()
+        self._worlds.clear()
+        shutil.rmtree(self.cache_dir, ignore_errors=True)
+
+
+@dataclass
+class RouteRunner:
+    """Runs ``RouteJob``s in this process and writes them with a ``DatasetWriter``."""
+
+    writer: DatasetWriter
+    cache: WorldCache
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    frame_interval_s: float = 0.5
+    max_attempts: int = 3
+
+    def run(self, job: RouteJob) -> int:
+        """Generate one route (retrying with a derived seed if the ego leaves SUMO); returns frames written."""
+        from lfp_lightning.simtown.weather import weather_by_name
+
+        weather = weather_by_name(job.weather)
+        world = self.cache.world(job.town)
+        last_error: Exception | None = None
+        for attempt in range(self.max_attempts):
+            seed = job.seed if attempt == 0 else int(np.random.SeedSequence([job.seed, attempt]).generate_state(1)[0])
+            try:
+                return self._run_once(job, seed, attempt, world, weather)
+            except RuntimeError as err:  # ego vanished (teleport) or could not be inserted
+                last_error = err
+        raise RuntimeError(f"{job.name} ({job.town}): failed after {self.max_attempts} attempts: {last_error}")
+
+    def _run_once(self, job: RouteJob, seed: int, attempt: int, world: dict[str, Any], weather: Any) -> int:
+        town: Town = world["town"]
+        mounts: list[LightMount] = world["mounts"]
+        labeler: LabelMaker = world["labels"]
+        duration = self.traffic.warmup_s + (job.frames + 4) * self.frame_interval_s + 30.0
+        work = Path(tempfile.mkdtemp(prefix=f"{job.name}-", dir=self.cache.cache_dir))
+        meta = {
+            "town": town_label(job.town),
+            "weather": job.weather,
+            "seed": job.seed,
+            "sumo_seed": seed,
+            "attempt": attempt,
+            "frame_interval_s": self.frame_interval_s,
+            "traffic": asdict(self.traffic),
+            "ego_frame": "origin on the terrain under the ego footprint centre; x forward, y left, z up; yaw only",
+        }
+        targets_world: list[list[float]] = []
+        try:
+            with TrafficSimulation(town, seed, work, self.traffic, duration) as sim:
+                sim.advance(self.traffic.warmup_s)
+                sim.add_ego()
+                sim.advance(self.frame_interval_s)
+                with self.writer.route(job.name, meta) as route:
+                    pending = None
+                    for index in range(job.frames + 1):
+                        ego = sim.ego_state()
+                        snapshot = sim.snapshot(ego, mounts)
+                        signal = sim.signal_ahead()[0]
+                        if pending is not None:
+                            p_ego, p_snap, p_signal, p_index = pending
+                            labels = labeler.make(p_ego, p_snap.ego_to_world, p_snap.actors, ego.speed, p_signal)
+                            route.add_frame(self._frame(world, weather, p_snap, labels, seed, p_index))
+                            target = p_snap.ego_to_world @ np.array([*labels.target_point.tolist(), 0.0, 1.0])
+                            targets_world.append([round(float(v), 3) for v in target[:2]])
+                        if index == job.frames:
+                            break
+                        pending = (ego, snapshot, signal, index)
+                        sim.advance(self.frame_interval_s)
+                    route.meta["target_points_world"] = targets_world
+                    return route.num_frames
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        raise AssertionError("unreachable")
+
+    @staticmethod
+    def _frame(world: dict[str, Any], weather: Any, snapshot: Any, labels: Any, seed: int, index: int) -> FrameRecord:
+        images = world["camera"].render(snapshot, weather, np.random.default_rng([seed, index, 1]))
+        lidar = world["lidar"].scan(snapshot, np.random.default_rng([seed, index, 2]))
+        return FrameRecord(images=images, lidar=np.asarray(lidar, dtype=np.float32), **labels.as_dict())
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Arguments of ``lfp generate`` (see ``simtown.cli``)."""
+
+    out: Path
+    towns: tuple[str, ...] = tuple(TOWN_PRESETS)
+    weathers: tuple[str, ...] = ()  # empty: all presets
+    routes: int = 10
+    frames_per_route: int = 20
+    seed: int = 0
+    workers: int = 1
+    width: int = 256
+    height: int = 128
+    n_lanes: int = 12
+    n_points: int = 20
+    progress: bool = True
+
+    def validate(self) -> GenerateConfig:
+        from lfp_lightning.simtown.weather import WEATHERS
+
+        if not self.towns:
+            raise ValueError("--towns: give at least one town")
+        for name in self.towns:
+            check_town_name(name)
+        for name in self.weathers:
+            if name not in WEATHERS:
+                raise ValueError(f"--weathers: unknown weather {name!r}; known: {', '.join(WEATHERS)}")
+        for label, value in (("--routes", self.routes), ("--frames-per-route", self.frames_per_route)):
+            if value <= 0:
+                raise ValueError(f"{label}: must be a positive number, got {value}")
+        if self.workers <= 0:
+            raise ValueError(f"--workers: must be >= 1, got {self.workers}")
+        if self.width < 16 or self.height < 16:
+            raise ValueError(f"--width/--height: images must be at least 16x16 pixels, got {self.width}x{self.height}")
+        return self
+
+
+_WORKER: RouteRunner | None = None
+
+
+def _init_worker(root: str, rig_json: dict[str, Any], n_lanes: int, n_points: int) -> None:
+    global _WORKER
+    rig = SensorRig.from_json(rig_json)
+    writer = DatasetWriter(root, rig=rig, n_lanes=n_lanes, n_points=n_points)
+    labels = LabelConfig(n_lanes=n_lanes, n_points=n_points, bev=writer.info.bev_range)
+    _WORKER = RouteRunner(writer, WorldCache(rig, labels))
+
+
+def _run_job(job: RouteJob) -> tuple[str, int]:
+    assert _WORKER is not None
+    return job.name, _WORKER.run(job)
+
+
+def _check_resumed(writer: DatasetWriter, jobs: Sequence[RouteJob]) -> set[str]:
+    """Finished routes of an earlier run; ``ValueError`` if one was made with other arguments."""
+    from lfp_lightning.data.format import read_route_meta
+
+    done = writer.completed_routes()
+    for job in jobs:
+        if job.name in done:
+            meta = read_route_meta(writer.info, job.name)
+            expected = {"town": town_label(job.town), "weather": job.weather, "seed": job.seed}
+            found = {k: meta.get(k) for k in expected}
+            if found != expected or meta.get("num_frames") != job.frames:
+                raise ValueError(
+                    f"{writer.root / job.name}: existing route was generated with {found} and "
+                    f"{meta.get('num_frames')} frames, this run asks for {expected} and {job.frames}; use another --out"
+                )
+    return done
+
+
+def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None] | None = None) -> DatasetInfo:
+    """Generate (or resume) a dataset; returns the finalised ``DatasetInfo``."""
+    from lfp_lightning.simtown.weather import WEATHERS
+
+    config.validate()
+    weathers = config.weathers or tuple(WEATHERS)
+    rig = SensorRig.default(width=config.width, height=config.height)
+    writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
+    jobs = plan_routes(config.towns, weathers, config.routes, config.frames_per_route, config.seed)
+    done = _check_resumed(writer, jobs)
+    todo = [job for job in jobs if job.name not in done]
+    progress = _progress(config, len(jobs) * config.frames_per_route, len(done) * config.frames_per_route)
+    try:
+        if config.workers == 1 or len(todo) <= 1:
+            labels = LabelConfig(n_lanes=config.n_lanes, n_points=config.n_points, bev=writer.info.bev_range)
+            runner = RouteRunner(writer, WorldCache(rig, labels))
+            try:
+                for job in todo:
+                    frames = runner.run(job)
+                    progress(job.name, frames, on_route)
+            finally:
+                runner.cache.close()
+        else:
+            context = multiprocessing.get_context("spawn")
+            init_args = (str(config.out), rig.to_json(), config.n_lanes, config.n_points)
+            with context.Pool(min(config.workers, len(todo)), _init_worker, init_args) as pool:
+                for name, frames in pool.imap_unordered(_run_job, todo):
+                    progress(name, frames, on_route)
+    finally:
+        progress.close()  # type: ignore[attr-defined]
+    return writer.finalize(splits=dataset_splits(jobs))
+
+
+def _progress(config: GenerateConfig, total: int, initial: int) -> Any:
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, initial=initial, unit="frame", desc="lfp generate", disable=not config.progress)
+
+    def update(name: str, frames: int, callback: Callable[[str, int], None] | None) -> None:
+        bar.update(frames)
+        bar.set_postfix_str(name)
+        if callback is not None:
+            callback(name, frames)
+
+    update.close = bar.close  # type: ignore[attr-defined]
+    return update
+
+
+def default_workers() -> int:
+    return max(1, min(8, (os.cpu_count() or 1)))
+

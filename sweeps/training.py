@@ -1,0 +1,173 @@
+"""One training run of an LFP variant, evaluated on the validation (and test) split.
+
+``train_and_evaluate(spec, callbacks, loggers)`` builds the network with
+``lfp_lightning.variants.build``, the loss with ``LFPLoss(**weights)``, wraps
+them in ``LFPModule`` with ``default_metrics()``, fits on the dataset's
+train split, and returns the epoch-level validation values (``val_*``) of
+the last epoch, plus ``test_*`` when asked. Runs are seeded
+(``seed_everything``); the data split does not depend on the seed, so every
+seed of an ablation is scored on the same frames. The test is run with the
+weights at the end of training (no best-checkpoint selection).
+
+The network's lane sizes follow the dataset: ``num_lanes``/``points_per_lane``
+are set from ``dataset.json``'s ``n_lanes``/``n_points`` and ``num_views``
+from its rig, whatever the profile says.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lightning.pytorch import Callback, Trainer, seed_everything
+from lightning.pytorch.loggers import Logger
+
+from lfp_lightning.data import LFPDataModule, read_dataset_info, resolve_splits
+from lfp_lightning.data.format import DatasetInfo
+from lfp_lightning.loss import LFPLoss
+from lfp_lightning.metrics import default_metrics
+from lfp_lightning.module import LFPModule
+from lfp_lightning.variants import ModelConfig, build, resolve_config
+from sweeps.profiles import Profile
+
+__all__ = ["PAPER_LOSS_WEIGHTS", "RunResult", "RunSpec", "dataset_splits", "model_config_for", "train_and_evaluate"]
+
+# Paper Sec. III-F, gamma:delta:epsilon:varepsilon:zeta:eta:theta:iota = 3:2:1:3:4:5:1:0.1
+PAPER_LOSS_WEIGHTS: dict[str, float] = {
+    "gamma": 3.0,
+    "delta": 2.0,
+    "epsilon": 1.0,
+    "varepsilon": 3.0,
+    "zeta": 4.0,
+    "eta": 5.0,
+    "theta": 1.0,
+    "iota": 0.1,
+}
+
+
+@dataclass
+class RunSpec:
+    """What to train: a variant, its loss weights, a seed, a profile, the data and where to write."""
+
+    variant: str
+    profile: Profile
+    data_dir: Path
+    run_dir: Path
+    seed: int = 0
+    loss_weights: Mapping[str, float] = field(default_factory=lambda: dict(PAPER_LOSS_WEIGHTS))
+
+    def config(self) -> dict[str, Any]:
+        """Plain-data description (for loggers and trial attributes)."""
+        model = self.profile.model if isinstance(self.profile.model, str) else dict(self.profile.model)
+        return {
+            "variant": self.variant,
+            "seed": self.seed,
+            "profile": self.profile.name,
+            "model": model,
+            "loss_weights": dict(self.loss_weights),
+            "data_dir": str(self.data_dir),
+            "max_epochs": self.profile.max_epochs,
+            "batch_size": self.profile.batch_size,
+            "lr": self.profile.lr,
+        }
+
+
+@dataclass
+class RunResult:
+    """Scalars of the finished run: last-epoch ``val_*`` values, ``test_*`` values (or empty), wall seconds."""
+
+    val: dict[str, float]
+    test: dict[str, float]
+    seconds: float
+    run_dir: Path
+
+
+def model_config_for(profile: Profile, info: DatasetInfo) -> ModelConfig:
+    """The profile's ``ModelConfig`` with lane sizes, views and image size taken from the dataset."""
+    config = resolve_config(profile.model)
+    return dataclasses.replace(
+        config,
+        num_lanes=info.n_lanes,
+        points_per_lane=info.n_points,
+        num_views=len(info.rig.camera_names),
+        image_size=tuple(info.rig.image_size),  # type: ignore[arg-type]
+    )
+
+
+def dataset_splits(info: DatasetInfo) -> dict[str, list[str]]:
+    """Route splits of the dataset; if its validation split is empty, its last train route becomes validation."""
+    splits = resolve_splits(info)
+    if not splits["val"] and len(splits["train"]) > 1:
+        splits = dict(splits, train=splits["train"][:-1], val=splits["train"][-1:])
+    for name in ("train", "val"):
+        if not splits[name]:
+            raise ValueError(f"dataset {info.root}: the {name!r} split is empty (splits: {splits})")
+    return splits
+
+
+def _scalars(metrics: Mapping[str, Any], prefix: str) -> dict[str, float]:
+    values = {}
+    for key, value in metrics.items():
+        if key.startswith(prefix):
+            number = float(value)
+            values[key] = number
+    return values
+
+
+def train_and_evaluate(
+    spec: RunSpec,
+    callbacks: Sequence[Callback] = (),
+    loggers: Sequence[Logger] | None = None,
+    test: bool = False,
+    enable_progress_bar: bool = False,
+) -> RunResult:
+    """Fit ``spec.variant`` on the train split; return validation (and test) scalars."""
+    start = time.perf_counter()
+    info = read_dataset_info(spec.data_dir)
+    seed_everything(spec.seed, workers=True, verbose=False)
+    net = build(spec.variant, model_config_for(spec.profile, info), prior_seed=spec.seed)
+    module = LFPModule(
+        net,
+        loss=LFPLoss(**dict(spec.loss_weights)),
+        lr=spec.profile.lr,
+        warmup_steps=spec.profile.warmup_steps,
+        metrics=default_metrics(),
+    )
+    splits = dataset_splits(info)
+    if test and not splits["test"]:
+        raise ValueError(f"dataset {info.root}: the 'test' split is empty (splits: {splits})")
+    datamodule = LFPDataModule(
+        spec.data_dir,
+        batch_size=spec.profile.batch_size,
+        num_workers=spec.profile.num_workers,
+        pin_memory=spec.profile.accelerator != "cpu",
+        seed=0,
+        splits=splits,
+    )
+    spec.run_dir.mkdir(parents=True, exist_ok=True)
+    trainer = Trainer(
+        default_root_dir=spec.run_dir,
+        logger=list(loggers) if loggers else False,
+        callbacks=list(callbacks),
+        enable_checkpointing=False,
+        enable_progress_bar=enable_progress_bar,
+        enable_model_summary=False,
+        **spec.profile.trainer_kwargs(),
+    )
+    trainer.fit(module, datamodule=datamodule)
+    val = _scalars(trainer.callback_metrics, "val_")
+    test_values: dict[str, float] = {}
+    if test:
+        trainer.test(module, datamodule=datamodule, verbose=False)
+        test_values = _scalars(trainer.callback_metrics, "test_")
+    return RunResult(val=val, test=test_values, seconds=time.perf_counter() - start, run_dir=spec.run_dir)
+
+
+def finite(values: Mapping[str, float]) -> dict[str, float]:
+    """The entries whose value is a finite number (NaN/inf dropped), for JSON attributes."""
+    return {k: v for k, v in values.items() if math.isfinite(v)}

@@ -1,0 +1,105 @@
+"""LFPNet output shapes for the tiny and paper configurations, and the LFE pillar budget."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import torch
+from model_helpers import MICRO, sensor_batch
+
+from lfp_lightning.model import LidarBranch
+from lfp_lightning.structures import LFPOutput
+from lfp_lightning.variants import PRESETS, build
+
+
+def _check_shapes(out: LFPOutput, batch: int, n_d: int, n_p: int) -> None:
+    p = n_p // 2
+    lanes = out.lanes.validate()
+    assert lanes.points.shape == (batch, n_d, 2, p, 3)
+    assert lanes.occ.shape == lanes.plan.shape == (batch, n_d, 2, p)
+    assert lanes.intersection.shape == lanes.direction.shape == lanes.exist.shape == (batch, n_d)
+    assert out.lane_prior.shape == (batch, n_d, n_p, 3)
+    assert out.lane_weight.shape == (batch, n_d)
+    assert ((out.lane_weight > 0) & (out.lane_weight < 1)).all()
+    assert out.speed.shape == (batch,) and out.signal.shape == (batch, 4)
+    low, high = torch.tensor([-20.0, -30.0, -4.0]), torch.tensor([60.0, 30.0, 4.0])
+    assert ((out.lane_prior >= low) & (out.lane_prior <= high)).all()
+    # the prior's N_p axis is left then right edge, and the points are offsets from it
+    assert out.lane_prior.view(batch, n_d, 2, p, 3).shape == lanes.points.shape
+
+
+@pytest.mark.parametrize("variant", ["A", "B", "C", "D"])
+def test_tiny_output_shapes(variant: str) -> None:
+    config = PRESETS["tiny"]
+    torch.manual_seed(0)
+    net = build(variant, config).eval()
+    with torch.no_grad():
+        out = net(sensor_batch(config, batch=2))
+    _check_shapes(out, 2, config.num_lanes, config.points_per_lane)
+    if variant != "C":
+        assert out.aux["lidar_kept_pillars"].tolist() == [config.num_lanes * config.points_per_lane] * 2
+        assert not out.aux["lidar_empty"].any()
+
+
+def test_paper_lfe_keeps_exactly_600_pillars() -> None:
+    config = PRESETS["paper"]
+    torch.manual_seed(0)
+    branch = LidarBranch(embed_dim=config.embed_dim, num_layers=config.num_layers, num_heads=config.num_heads).eval()
+    sensors = sensor_batch(config, batch=2, points=20000)
+    prior = torch.rand(2, config.num_lanes, config.points_per_lane, 3) * torch.tensor([80.0, 60.0, 8.0])
+    prior = prior + torch.tensor([-20.0, -30.0, -4.0])
+    with torch.no_grad():
+        features = branch.encode(sensors, prior)
+    assert features.lane_features.shape == (2, 30, 20, 64)
+    assert features.aux["lidar_kept_pillars"].tolist() == [600, 600]
+    assert (features.aux["lidar_pillars"] > 600).all()  # many more non-empty pillars than kept ones
+    assert (features.aux["lidar_unique_pillars"] <= 600).all()
+    assert features.query.shape == features.memory.shape == (2, 600, config.embed_dim)
+
+
+def test_paper_config_forward_batch_one() -> None:
+    config = PRESETS["paper"]
+    torch.manual_seed(0)
+    net = build("D", config).eval()
+    assert sum(p.numel() for p in net.parameters()) > 30_000_000  # resnet50 + 6+6+6 transformer layers
+    start = time.perf_counter()
+    with torch.no_grad():
+        out = net(sensor_batch(config, batch=1, points=20000))
+    elapsed = time.perf_counter() - start
+    _check_shapes(out, 1, 30, 20)
+    assert out.aux["lidar_kept_pillars"].tolist() == [600]
+    assert elapsed < 60
+
+
+@pytest.mark.parametrize("counts", ["empty", "out_of_range"])
+def test_empty_lidar_is_valid_input(counts: str) -> None:
+    torch.manual_seed(0)
+    net = build("D", MICRO).eval()
+    sensors = sensor_batch(MICRO, batch=2)
+    if counts == "empty":
+        sensors.lidar_counts = torch.tensor([0, sensors.lidar_counts[1]])
+    else:
+        sensors.lidar[0, :, 0] = 500.0  # every point of sample 0 far ahead of the BEV range
+    with torch.no_grad():
+        out = net(sensors)
+    assert out.aux["lidar_empty"].tolist() == [True, False]
+    assert int(out.aux["lidar_kept_pillars"][0]) == 0
+    assert all(torch.isfinite(t).all() for t in (out.lanes.points, out.lanes.exist, out.speed, out.signal))
+
+
+def test_image_shape_error_names_field() -> None:
+    net = build("C", MICRO)
+    sensors = sensor_batch(MICRO, batch=1)
+    sensors.images = sensors.images[:, :1]
+    with pytest.raises(ValueError, match="SensorBatch.images"):
+        net(sensors)
+
+
+def test_forward_is_deterministic() -> None:
+    torch.manual_seed(0)
+    net = build("D", MICRO).eval()
+    sensors = sensor_batch(MICRO)
+    with torch.no_grad():
+        a, b = net(sensors), net(sensors)
+    assert torch.equal(a.lanes.points, b.lanes.points) and torch.equal(a.signal, b.signal)

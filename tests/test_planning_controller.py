@@ -1,0 +1,136 @@
+"""PIDController driving a kinematic bicycle: path tracking, red light, occupied path, sign convention."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lfp_lightning.planning import BicycleState, KinematicBicycle, PIDController, PlannedPath, VehicleControl
+from lfp_lightning.planning.polyline import project_to_polyline, sample_by_spacing
+from lfp_lightning.structures import Signal
+from planning_helpers import arc, segment, straight
+
+DT = 0.05
+
+
+def _s_curve() -> np.ndarray:
+    """World path: 20 m straight, left arc R = 25 m over 90°, right arc R = 30 m over 90°, 100 m straight."""
+    first = straight(0, 20, 0.0)
+    left = arc((20.0, 25.0), 25.0, -np.pi / 2, 0.0)
+    right = arc((75.0, 25.0), 30.0, np.pi, np.pi / 2)
+    last = segment((75.0, 55.0), (175.0, 55.0))
+    return sample_by_spacing(np.concatenate([first, left[1:], right[1:], last[1:]]), 2.0)
+
+
+def _drive(world_path, steps, speed_target=8.0, signal_at=None, occupied_world=None, start_speed=0.0, origin_x=1.45):
+    """Closed loop; the ego frame's origin is ``origin_x`` m ahead of the rear axle (default: footprint centre)."""
+    car = KinematicBicycle(dt=DT)
+    controller = PIDController(dt=DT, rear_axle_x=-origin_x)
+    state = BicycleState(0.0, 0.0, 0.0, start_speed)
+    states, controls = [], []
+    for _ in range(steps):
+        ego = car.to_ego_frame(state, world_path, origin_x)
+        visible = (ego[:, 0] > -5) & (ego[:, 0] < 60)
+        occupied = np.zeros(len(world_path), bool)
+        if occupied_world is not None:
+            occupied = np.linalg.norm(world_path[:, :2] - occupied_world, axis=1) < 1.0
+        signal = signal_at(state) if signal_at else Signal.GREEN
+        plan = PlannedPath(
+            torch.as_tensor(ego[visible], dtype=torch.float32),
+            torch.as_tensor(occupied[visible]),
+            speed_target,
+            signal,
+        )
+        control = controller.step(plan, state.speed)
+        assert -1 <= control.steer <= 1 and 0 <= control.throttle <= 1 and control.brake in (0.0, 1.0)
+        state = car.step(state, control)
+        states.append(state)
+        controls.append(control)
+    return states, controls
+
+
+@pytest.mark.parametrize("origin_x", [1.45, 0.0])
+def test_tracks_a_curved_path_within_half_a_metre(origin_x):
+    path = _s_curve()
+    states, _ = _drive(path, steps=int(22 / DT), origin_x=origin_x)
+    xy = np.array([[s.x, s.y] for s in states])
+    lateral, progress = project_to_polyline(xy, path)
+    assert progress[-1] > 140.0, "the car must drive through both curves"
+    assert lateral.max() < 0.5, f"max lateral error {lateral.max():.3f} m"
+    speeds = np.array([s.speed for s in states])
+    assert abs(speeds[len(speeds) // 2 :].mean() - 8.0) < 0.5
+
+
+def test_stops_before_a_red_light():
+    path = sample_by_spacing(straight(0, 120, 0.0), 2.0)
+    stop_line = 60.0
+
+    def light(state: BicycleState) -> Signal:  # the light governs the lane within 25 m of its stop line
+        return Signal.RED if stop_line - 25.0 < state.x < stop_line else Signal.GREEN
+
+    states, controls = _drive(path, steps=int(25 / DT), signal_at=light)
+    x = np.array([s.x for s in states])
+    v = np.array([s.speed for s in states])
+    assert v[np.searchsorted(x, stop_line - 25.0)] > 6.0, "it approached at speed"
+    assert x.max() + 3.9 < stop_line  # the front bumper (3.9 m ahead of the rear axle) stays behind the line
+    assert v[-1] < 0.05 and controls[-1].brake == 1.0 and controls[-1].throttle == 0.0
+
+
+def test_stops_before_an_occupied_path_point():
+    path = sample_by_spacing(straight(0, 120, 0.0), 2.0)
+    obstacle = np.array([70.0, 0.0])
+    states, _ = _drive(path, steps=int(25 / DT), occupied_world=obstacle)
+    centre = np.array([s.x for s in states]) + 1.45  # the ego-frame origin (footprint centre)
+    assert centre.max() < obstacle[0] - 3.0 and states[-1].speed < 0.05
+    assert centre.max() > obstacle[0] - 15.0  # it drove up to the obstacle
+
+
+def _one_step(points, speed=5.0, signal=Signal.GREEN, target=8.0) -> VehicleControl:
+    plan = PlannedPath(
+        torch.as_tensor(points, dtype=torch.float32), torch.zeros(len(points), dtype=torch.bool), target, signal
+    )
+    return PIDController(dt=DT).step(plan, speed)
+
+
+def test_carla_sign_convention_left_is_negative():
+    left = arc((0.0, 20.0), 20.0, -np.pi / 2, 0.0, n=30)  # bends towards +y (left in the ego frame)
+    right = left * np.array([1.0, -1.0, 1.0])
+    assert _one_step(left).steer < -0.05
+    assert _one_step(right).steer > 0.05
+    assert _one_step(straight(0, 30, 0.0)).steer == pytest.approx(0.0)
+
+
+def test_longitudinal_rules():
+    road = straight(0, 30, 0.0)
+    go = _one_step(road, speed=2.0)
+    assert go.throttle > 0 and go.brake == 0.0
+    assert _one_step(road, speed=10.0, target=8.0).brake == 1.0  # too fast
+    assert _one_step(road, speed=0.0, target=0.1).brake == 1.0  # told to stop
+    assert _one_step(road, signal=Signal.RED).brake == 1.0
+    assert _one_step(road, signal=Signal.YELLOW).brake == 0.0
+    empty = PlannedPath(torch.zeros(0, 3), torch.zeros(0, dtype=torch.bool), 8.0, Signal.GREEN)
+    assert PIDController().step(empty, 3.0) == VehicleControl(0.0, 0.0, 1.0)
+
+
+def test_bicycle_model_turns_left_for_negative_steer():
+    car = KinematicBicycle(dt=DT)
+    state = BicycleState(0.0, 0.0, 0.0, 5.0)
+    for _ in range(20):
+        state = car.step(state, VehicleControl(steer=-0.5, throttle=0.0, brake=0.0))
+    assert state.yaw > 0 and state.y > 0
+    ego = car.to_ego_frame(BicycleState(1.0, 1.0, math.pi / 2, 0.0), np.array([[1.0, 3.0]]))
+    assert np.allclose(ego, [[2.0, 0.0, 0.0]])
+    ego = car.to_ego_frame(BicycleState(1.0, 1.0, math.pi / 2, 0.0), np.array([[1.0, 3.0]]), origin_x=1.5)
+    assert np.allclose(ego, [[0.5, 0.0, 0.0]])
+
+
+def test_planned_path_rejects_bad_fields():
+    with pytest.raises(ValueError, match=r"PlannedPath\.path"):
+        PlannedPath(torch.zeros(4, 2), torch.zeros(4, dtype=torch.bool), 1.0, Signal.NONE)
+    with pytest.raises(ValueError, match=r"PlannedPath\.occupied"):
+        PlannedPath(torch.zeros(4, 3), torch.zeros(3, dtype=torch.bool), 1.0, Signal.NONE)
+    with pytest.raises(ValueError, match=r"PlannedPath\.speed"):
+        PlannedPath(torch.zeros(4, 3), torch.zeros(4, dtype=torch.bool), float("nan"), Signal.NONE)
