@@ -44,7 +44,7 @@ from lfp_lightning.variants import VARIANTS
 from sweeps.data import ensure_dataset
 from sweeps.loggers import finish_wandb, run_loggers
 from sweeps.profiles import PROFILES, Profile, get_profile
-from sweeps.training import RunSpec, finite, train_and_evaluate
+from sweeps.training import RunSpec, train_and_evaluate
 
 __all__ = [
     "COMPONENTS",
@@ -97,15 +97,24 @@ TABLE_METRICS: tuple[Column, ...] = (
 )
 
 
-def table_values(test_metrics: Mapping[str, float]) -> dict[str, float]:
-    """The table's metrics from one run's ``test_*`` values (attribute F1 = mean of the four F1s)."""
-    get = {k.removeprefix("test_"): v for k, v in test_metrics.items()}
+def table_values(test_metrics: Mapping[str, float | None]) -> dict[str, float]:
+    """The table's metrics from one run's ``test_*`` values (attribute F1 = mean of the four F1s).
+
+    A metric with nothing to score (e.g. lane L1 when no predicted lane exists) is NaN (``None`` in JSON);
+    the attribute F1 is then the mean of the F1s that are defined.
+    """
+    get = {k.removeprefix("test_"): math.nan if v is None else float(v) for k, v in test_metrics.items()}
     missing = [k for k in ("DS_proxy", "RC_proxy", "IS_proxy", "lane_l1", *ATTRIBUTES) if k not in get]
     if missing:
         raise ValueError(f"test metrics lack {missing}; got {sorted(test_metrics)}")
-    values = {c.key: float(get[c.key]) for c in TABLE_METRICS if c.key != "attribute_f1"}
-    values["attribute_f1"] = statistics.fmean(float(get[a]) for a in ATTRIBUTES)
+    values = {c.key: get[c.key] for c in TABLE_METRICS if c.key != "attribute_f1"}
+    f1s = [get[a] for a in ATTRIBUTES if math.isfinite(get[a])]
+    values["attribute_f1"] = statistics.fmean(f1s) if f1s else math.nan
     return values
+
+
+def _json_numbers(values: Mapping[str, float]) -> dict[str, float | None]:
+    return {k: (v if math.isfinite(v) else None) for k, v in values.items()}
 
 
 def aggregate(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, tuple[float, float, int]]]:
@@ -236,8 +245,8 @@ def run_one(
         "seed": seed,
         "profile": profile.name,
         "seconds": round(result.seconds, 2),
-        "val": finite(result.val),
-        "test": finite(result.test),
+        "val": _json_numbers(result.val),
+        "test": _json_numbers(result.test),
     }
     table_values(record["test"])  # fail here, not at the end, if a metric is missing
     _write_text(result_file, json.dumps(record, indent=2) + "\n")
@@ -287,7 +296,8 @@ def run_ablation(
     header = (
         f"# Ablation (paper Table V), profile `{profile.name}`, {seeds} seed(s), data `{data_dir}`\n\n"
         "Offline test-split proxies (mean ± sample std over seeds), not closed-loop scores. "
-        "CLM ✗: random lane priors; CQF ✗: equal-weight fusion; LFE ✗: camera only."
+        "CLM ✗: random lane priors; CQF ✗: equal-weight fusion; LFE ✗: camera only. "
+        "n/a: nothing to score (e.g. no predicted lane exists, so no lane pair for L1/F1)."
     )
     _write_text(files["markdown"], render_markdown(summary, header))
     plot_ablation(summary, files["plot"])

@@ -45,6 +45,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,15 +56,10 @@ from optuna.samplers import BaseSampler, BruteForceSampler, TPESampler
 from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
-from lfp_lightning.callbacks import LatencyCallback
-from lfp_lightning.callbacks.pruning import pruning_callback
-from lfp_lightning.variants import VARIANTS
-from sweeps.data import ensure_dataset
-from sweeps.loggers import finish_wandb, run_loggers
-from sweeps.plots import save_study_plots
-from sweeps.profiles import PROFILES, Profile, get_profile
+from sweeps.profiles import PAPER_LOSS_WEIGHTS, PROFILES, VARIANTS, Profile, get_profile
 from sweeps.storage import claim_trial, fail_dead_trials, is_journal_url, open_storage
-from sweeps.training import PAPER_LOSS_WEIGHTS, RunSpec, finite, train_and_evaluate
+
+# torch, Lightning and the model are imported where a trial trains, so that workers and tools start fast
 
 __all__ = [
     "FINISHED",
@@ -165,7 +161,9 @@ def open_study(config: SweepConfig, worker_index: int = 0) -> optuna.Study:
     search = study.user_attrs.get("search")
     if search is None:
         study.set_user_attr("search", config.search)
-        study.set_metric_names(config.metric_names)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            study.set_metric_names(config.metric_names)
     elif search != config.search:
         raise ValueError(f"study {config.study!r} searches {search!r}, not {config.search!r}; use another --study")
     return study
@@ -184,8 +182,12 @@ class TrialObjective:
         self.config = config
 
     def __call__(self, trial: optuna.trial.Trial) -> float | tuple[float, float]:
+        from lfp_lightning.callbacks import LatencyCallback
+        from lfp_lightning.callbacks.pruning import pruning_callback
+        from sweeps.loggers import finish_wandb, run_loggers
+        from sweeps.training import RunSpec, finite, train_and_evaluate
+
         c = self.config
-        claim_trial(trial)
         if c.search == "variant":
             variant = str(trial.suggest_categorical("variant", list(VARIANTS)))
             seed = int(trial.suggest_categorical("seed", list(range(c.seeds))))
@@ -241,18 +243,25 @@ def run_worker(
     target = target_trials if target_trials is not None else config.grid_size()
     if target is None:
         raise ValueError("--trials is required for the loss search")
-    before = len(study.get_trials(deepcopy=False))
     missing = target - finished_count(study)
     if missing <= 0:
         return 0
+    chosen = objective if objective is not None else TrialObjective(config)
+    started: list[int] = []
+
+    def claimed(trial: optuna.trial.Trial) -> float | tuple[float, float]:
+        claim_trial(trial)  # so that a later worker can tell if this process died mid-trial
+        started.append(trial.number)
+        return chosen(trial)
+
     study.optimize(
-        objective if objective is not None else TrialObjective(config),
+        claimed,
         n_trials=missing,
         callbacks=[MaxTrialsCallback(target, states=FINISHED)],
         catch=config.catch,
         gc_after_trial=True,
     )
-    return len(study.get_trials(deepcopy=False)) - before
+    return len(started)
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -305,6 +314,8 @@ def write_summary(study: optuna.Study, out_dir: Path) -> dict[str, Any]:
         front = [{"number": t.number, **dict(zip(names, t.values, strict=True)), "params": t.params} for t in study.best_trials]
         summary["pareto_front"] = front
         _atomic_text(out_dir / "pareto_front.json", json.dumps(front, indent=2) + "\n")
+    from sweeps.plots import save_study_plots
+
     written, skipped = save_study_plots(study, out_dir / "plots")
     summary["plots"] = {k: str(v) for k, v in written.items()}
     summary["plots_skipped"] = skipped
@@ -376,6 +387,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         storage = str(Path(storage.removeprefix("journal:")).expanduser().resolve())
     if args.workers > 1 and not is_journal_url(storage) and storage.startswith("sqlite"):
         print("sweeps: warning: SQLite locks under parallel writers; prefer the journal file or a server DB")
+    from sweeps.data import ensure_dataset
+
     profile = get_profile(args.profile)
     data_dir = ensure_dataset(args.data, profile).resolve()
     config = _config(args, data_dir, storage, study_name)

@@ -13,7 +13,22 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["PROFILES", "Profile", "get_profile"]
+__all__ = ["PAPER_LOSS_WEIGHTS", "PROFILES", "VARIANTS", "Profile", "get_profile"]
+
+# the ablation ids of lfp_lightning.variants (kept here so that sweep tools start without torch)
+VARIANTS = ("A", "B", "C", "D")
+
+# Paper Sec. III-F, gamma:delta:epsilon:varepsilon:zeta:eta:theta:iota = 3:2:1:3:4:5:1:0.1 (LFPLoss arguments)
+PAPER_LOSS_WEIGHTS: dict[str, float] = {
+    "gamma": 3.0,
+    "delta": 2.0,
+    "epsilon": 1.0,
+    "varepsilon": 3.0,
+    "zeta": 4.0,
+    "eta": 5.0,
+    "theta": 1.0,
+    "iota": 0.1,
+}
 
 
 @dataclass(frozen=True)

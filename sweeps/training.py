@@ -2,9 +2,10 @@
 
 ``train_and_evaluate(spec, callbacks, loggers)`` builds the network with
 ``lfp_lightning.variants.build``, the loss with ``LFPLoss(**weights)``, wraps
-them in ``LFPModule`` with ``default_metrics()``, fits on the dataset's
-train split, and returns the epoch-level validation values (``val_*``) of
-the last epoch, plus ``test_*`` when asked. Runs are seeded
+them in ``LFPModule``, fits on the dataset's train split, and returns the
+epoch-level validation values (``val_*``: losses and ``default_metrics()``
+through ``EvaluationMetricsCallback``, evaluation splits only) of the last
+epoch, plus ``test_*`` when asked. Runs are seeded
 (``seed_everything``); the data split does not depend on the seed, so every
 seed of an ablation is scored on the same frames. The test is run with the
 weights at the end of training (no best-checkpoint selection).
@@ -30,24 +31,13 @@ from lightning.pytorch.loggers import Logger
 from lfp_lightning.data import LFPDataModule, read_dataset_info, resolve_splits
 from lfp_lightning.data.format import DatasetInfo
 from lfp_lightning.loss import LFPLoss
-from lfp_lightning.metrics import default_metrics
+from lfp_lightning.callbacks import EvaluationMetricsCallback
 from lfp_lightning.module import LFPModule
 from lfp_lightning.variants import ModelConfig, build, resolve_config
-from sweeps.profiles import Profile
+from sweeps.profiles import PAPER_LOSS_WEIGHTS, Profile
 
 __all__ = ["PAPER_LOSS_WEIGHTS", "RunResult", "RunSpec", "dataset_splits", "model_config_for", "train_and_evaluate"]
 
-# Paper Sec. III-F, gamma:delta:epsilon:varepsilon:zeta:eta:theta:iota = 3:2:1:3:4:5:1:0.1
-PAPER_LOSS_WEIGHTS: dict[str, float] = {
-    "gamma": 3.0,
-    "delta": 2.0,
-    "epsilon": 1.0,
-    "varepsilon": 3.0,
-    "zeta": 4.0,
-    "eta": 5.0,
-    "theta": 1.0,
-    "iota": 0.1,
-}
 
 
 @dataclass
@@ -136,7 +126,6 @@ def train_and_evaluate(
         loss=LFPLoss(**dict(spec.loss_weights)),
         lr=spec.profile.lr,
         warmup_steps=spec.profile.warmup_steps,
-        metrics=default_metrics(),
     )
     splits = dataset_splits(info)
     if test and not splits["test"]:
@@ -153,7 +142,7 @@ def train_and_evaluate(
     trainer = Trainer(
         default_root_dir=spec.run_dir,
         logger=list(loggers) if loggers else False,
-        callbacks=list(callbacks),
+        callbacks=[EvaluationMetricsCallback(), *callbacks],
         enable_checkpointing=False,
         enable_progress_bar=enable_progress_bar,
         enable_model_summary=False,

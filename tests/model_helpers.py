@@ -11,7 +11,8 @@ from lfp_lightning.variants import ModelConfig
 MICRO = ModelConfig(
     backbone="resnet18",
     num_views=2,
-    image_size=(64, 128),
+    image_size=(32, 64),
+    prior_pool_size=(1, 2),
     embed_dim=32,
     num_lanes=4,
     points_per_lane=8,

@@ -9,6 +9,7 @@ are known in closed form.
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 from numpy.typing import NDArray
 
 from lfp_lightning.simtown.scene import ActorBox, LightHead, SceneSnapshot, StaticMesh, SurfaceClass, pose_matrix
@@ -35,8 +36,8 @@ def surface_height(x: NDArray[np.float64], y: NDArray[np.float64], hilly: bool) 
 
 
 def _grid(x_range: tuple[float, float], y_range: tuple[float, float], step: float, lift: float, hilly: bool):
-    xs = np.linspace(*x_range, int(round((x_range[1] - x_range[0]) / step)) + 1)
-    ys = np.linspace(*y_range, int(round((y_range[1] - y_range[0]) / step)) + 1)
+    xs = np.linspace(*x_range, round((x_range[1] - x_range[0]) / step) + 1)
+    ys = np.linspace(*y_range, round((y_range[1] - y_range[0]) / step) + 1)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     vertices = np.stack([gx, gy, surface_height(gx, gy, hilly) + lift], axis=-1).reshape(-1, 3)
     index = np.arange(gx.size).reshape(gx.shape)
@@ -48,9 +49,15 @@ def road_world(hilly: bool, extent: float = 120.0) -> StaticMesh:
     """Terrain (green) plus a road along x (|y| < 3.5) and one along y (|x - 20| < 3.5), both magenta."""
     parts = [
         (*_grid((-extent, extent), (-extent, extent), 2.0, 0.0, hilly), TERRAIN_COLOR, SurfaceClass.TERRAIN),
-        (*_grid((-extent, extent), (-ROAD_HALF_WIDTH, ROAD_HALF_WIDTH), 1.0, ROAD_LIFT, hilly), ROAD_COLOR, SurfaceClass.ROAD),
         (
-            *_grid((CROSS_X - ROAD_HALF_WIDTH, CROSS_X + ROAD_HALF_WIDTH), (-extent, extent), 1.0, 2 * ROAD_LIFT, hilly),
+            *_grid((-extent, extent), (-ROAD_HALF_WIDTH, ROAD_HALF_WIDTH), 1.0, ROAD_LIFT, hilly),
+            ROAD_COLOR,
+            SurfaceClass.ROAD,
+        ),
+        (
+            *_grid(
+                (CROSS_X - ROAD_HALF_WIDTH, CROSS_X + ROAD_HALF_WIDTH), (-extent, extent), 1.0, 2 * ROAD_LIFT, hilly
+            ),
             ROAD_COLOR,
             SurfaceClass.ROAD,
         ),
@@ -70,28 +77,55 @@ def road_world(hilly: bool, extent: float = 120.0) -> StaticMesh:
     )
 
 
-def lane_centres_world(hilly: bool, spacing: float = 1.0, extent: float = 70.0) -> NDArray[np.float64]:
-    """GT lane centre points ``[M, 3]`` (world): y = ±1.75 on the x road, x = 20 ± 1.75 on the y road."""
+def lane_centres_world(
+    hilly: bool, spacing: float = 1.0, extent: float = 70.0, shift: float = 0.0
+) -> NDArray[np.float64]:
+    """GT lane centre points ``[M, 3]`` (world): y = ±1.75 on the x road, x = 20 ± 1.75 on the y road.
+
+    ``shift`` moves every point sideways, away from its road's centre line (``shift > 1.75`` puts the
+    points off the road, on the terrain: a negative control).
+    """
     s = np.arange(-extent, extent + 1e-9, spacing)
-    lanes = [np.stack([s, np.full_like(s, y)], 1) for y in (-1.75, 1.75)]
-    lanes += [np.stack([np.full_like(s, CROSS_X + dx), s], 1) for dx in (-1.75, 1.75)]
+    offset = 1.75 + shift
+    lanes = [np.stack([s, np.full_like(s, y)], 1) for y in (-offset, offset)]
+    lanes += [np.stack([np.full_like(s, CROSS_X + dx), s], 1) for dx in (-offset, offset)]
     xy = np.concatenate(lanes)
-    # skip the junction square, where the two road layers overlap
-    inside = (np.abs(xy[:, 1]) < ROAD_HALF_WIDTH + 0.5) & (np.abs(xy[:, 0] - CROSS_X) < ROAD_HALF_WIDTH + 0.5)
-    xy = xy[~inside]
+    near_x_road = np.abs(xy[:, 1]) < ROAD_HALF_WIDTH + 0.5
+    near_cross = np.abs(xy[:, 0] - CROSS_X) < ROAD_HALF_WIDTH + 0.5
+    xy = xy[~(near_x_road & near_cross)]  # the junction square, where the two road layers overlap
+    if shift > 0:  # a shifted point must not land on the other road
+        xy = xy[(np.abs(xy[:, 1]) > ROAD_HALF_WIDTH + 0.5) & (np.abs(xy[:, 0] - CROSS_X) > ROAD_HALF_WIDTH + 0.5)]
+    on_road = (np.abs(xy[:, 1]) < ROAD_HALF_WIDTH) | (np.abs(xy[:, 0] - CROSS_X) < ROAD_HALF_WIDTH)
     on_cross = np.abs(xy[:, 0] - CROSS_X) < ROAD_HALF_WIDTH
-    lift = np.where(on_cross, 2 * ROAD_LIFT, ROAD_LIFT)
+    lift = np.where(on_cross, 2 * ROAD_LIFT, np.where(on_road, ROAD_LIFT, 0.0))
     return np.concatenate([xy, (surface_height(xy[:, 0], xy[:, 1], hilly) + lift)[:, None]], axis=1)
 
 
-def off_road_points_world(hilly: bool, spacing: float = 2.0, extent: float = 50.0) -> NDArray[np.float64]:
-    """Terrain points ``[M, 3]`` at least 1.5 m from both roads (negative control for the lane tests)."""
-    s = np.arange(-extent, extent + 1e-9, spacing) + 0.5
-    gx, gy = np.meshgrid(s, s, indexing="ij")
-    x, y = gx.ravel(), gy.ravel()
-    keep = (np.abs(y) > ROAD_HALF_WIDTH + 1.5) & (np.abs(x - CROSS_X) > ROAD_HALF_WIDTH + 1.5)
-    x, y = x[keep], y[keep]
-    return np.stack([x, y, surface_height(x, y, hilly)], axis=1)
+def visible_from(static: StaticMesh, eye: NDArray[np.float64], points: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Independent occlusion test (trimesh ray cast, world frame): nothing within the sight line up to 0.2 m
+    before each point."""
+    mesh = trimesh.Trimesh(static.vertices, static.faces, process=False)
+    directions = points - eye
+    distance = np.linalg.norm(directions, axis=1)
+    locations, ray_index, _ = mesh.ray.intersects_location(
+        np.repeat(eye[None], len(points), 0), directions / distance[:, None], multiple_hits=False
+    )
+    first_hit = np.full(len(points), np.inf)
+    first_hit[ray_index] = np.linalg.norm(locations - eye, axis=1)
+    return first_hit > distance - 0.2
+
+
+def road_near_pixel(image: NDArray[np.uint8], uv: NDArray[np.float64], radius: int = 1) -> NDArray[np.bool_]:
+    """For each ``uv [M, 2]``: is a road pixel within ``radius`` px of the nearest pixel (the rasteriser snaps
+    vertices to whole pixels, so silhouettes are exact to about one pixel)."""
+    height, width = image.shape[:2]
+    road = is_road_pixel(image)
+    u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+    found = np.zeros(len(uv), dtype=bool)
+    for dv in range(-radius, radius + 1):
+        for du in range(-radius, radius + 1):
+            found |= road[np.clip(v + dv, 0, height - 1), np.clip(u + du, 0, width - 1)]
+    return found
 
 
 def ego_pose(x: float, y: float, yaw: float, hilly: bool) -> NDArray[np.float64]:
@@ -105,7 +139,9 @@ def snapshot(
     lights: list[LightHead] | None = None,
     time_s: float = 0.0,
 ) -> SceneSnapshot:
-    ego_box = ActorBox(Agent.VEHICLE, ego_to_world[:3, 3] + [0.0, 0.0, 0.8], 0.0, np.array([4.5, 1.9, 1.6]), (255, 255, 255))
+    ego_box = ActorBox(
+        Agent.VEHICLE, ego_to_world[:3, 3] + [0.0, 0.0, 0.8], 0.0, np.array([4.5, 1.9, 1.6]), (255, 255, 255)
+    )
     return SceneSnapshot(time_s, ego_to_world, actors or [], lights or [], ego_box)
 
 

@@ -195,7 +195,9 @@ def test_loss_is_invariant_to_slot_permutations() -> None:
     gt_order = torch.tensor([2, 3, 0, 1])
     fields = ("points", "occ", "plan", "intersection", "direction", "valid")
     permuted_gt = DoubleEdge(*(getattr(gt, f)[:, gt_order] for f in fields))
-    labels = DrivingLabels(permuted_gt, batch.labels.target_speed, batch.labels.signal, batch.labels.occ_agent[:, gt_order])
+    labels = DrivingLabels(
+        permuted_gt, batch.labels.target_speed, batch.labels.signal, batch.labels.occ_agent[:, gt_order]
+    )
     gt_shuffled = loss(output, LFPBatch(batch.sensors, labels)).as_dict()
     for name, value in reference.items():
         assert float(shuffled[name]) == pytest.approx(float(value), rel=1e-5), name

@@ -6,11 +6,11 @@ import time
 
 import pytest
 import torch
-from model_helpers import MICRO, sensor_batch
 
 from lfp_lightning.model import LidarBranch
 from lfp_lightning.structures import LFPOutput
 from lfp_lightning.variants import PRESETS, build
+from model_helpers import MICRO, sensor_batch
 
 
 def _check_shapes(out: LFPOutput, batch: int, n_d: int, n_p: int) -> None:

@@ -6,10 +6,10 @@ import math
 
 import pytest
 import torch
-from model_helpers import random_lidar
 
 from lfp_lightning.model import PillarGrid, pillarize, sample_lane_pillars
 from lfp_lightning.model.pillar_encoder import PillarVFE, pillar_point_features
+from model_helpers import random_lidar
 
 SMALL_GRID = PillarGrid(bev_min=(-4.0, -3.0, -2.0), bev_max=(4.0, 3.0, 2.0), pillar_size=(1.0, 1.5, 4.0))
 

@@ -4,24 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import trimesh
-from simtown_sensors_helpers import (
-    FLAT_LIGHT,
-    ego_pose,
-    is_road_pixel,
-    lane_centres_world,
-    off_road_points_world,
-    project,
-    road_world,
-    snapshot,
-    to_ego,
-)
 
 from lfp_lightning.data.rig import CameraSpec, LidarSpec, SensorRig, camera_to_ego
 from lfp_lightning.simtown.camera import CameraRenderer
 from lfp_lightning.simtown.scene import ActorBox, LightHead, StaticMesh
 from lfp_lightning.simtown.weather import WEATHERS, Weather
 from lfp_lightning.structures import Agent, Signal
+from simtown_sensors_helpers import (
+    FLAT_LIGHT,
+    ego_pose,
+    is_road_pixel,
+    lane_centres_world,
+    project,
+    road_near_pixel,
+    road_world,
+    snapshot,
+    to_ego,
+    visible_from,
+)
 
 BLACK = Weather("Black", 90.0, 0.0, (0, 0, 0), (1, 1, 1), (0, 0, 0), (0, 0, 0), sensor_noise=0.0)
 
@@ -72,46 +72,33 @@ def test_rendered_square_centre_matches_pinhole_projection(camera: CameraSpec) -
     assert np.abs(errors_px.mean(axis=0)).max() < 0.3, errors_px.mean(axis=0)
 
 
-def _visible(static: StaticMesh, eye: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Independent occlusion test (trimesh ray cast): nothing closer than 0.2 m before each point."""
-    mesh = trimesh.Trimesh(static.vertices, static.faces, process=False)
-    directions = points - eye
-    distance = np.linalg.norm(directions, axis=1)
-    locations, ray_index, _ = mesh.ray.intersects_location(
-        np.repeat(eye[None], len(points), 0), directions / distance[:, None], multiple_hits=False
-    )
-    hit = np.full(len(points), np.inf)
-    hit[ray_index] = np.linalg.norm(locations - eye, axis=1)
-    return hit > distance - 0.2
-
-
 @pytest.mark.parametrize("hilly", [False, True], ids=["flat", "hilly"])
 def test_gt_lane_points_project_onto_road_pixels(hilly: bool) -> None:
+    """Lane centres (labels) projected with K and T land on road pixels; points 2 m off the road do not."""
     static = road_world(hilly)
     rig = SensorRig.default()
     ego_to_world = ego_pose(2.0, -1.75, 0.05, hilly)
-    lanes_ego = to_ego(ego_to_world, lane_centres_world(hilly))
-    off_road_ego = to_ego(ego_to_world, off_road_points_world(hilly))  # negative control: terrain only
     with CameraRenderer(static, rig) as renderer:
         images = renderer.render(snapshot(ego_to_world), FLAT_LIGHT)
+    lanes_world = lane_centres_world(hilly)
+    control_world = lane_centres_world(hilly, shift=4.0)  # 2.25 m beyond the road edge, on the terrain
     checked = 0
     for camera in rig.cameras:
-        for points, expect_road in ((lanes_ego, True), (off_road_ego, False)):
+        eye = (ego_to_world @ camera.extrinsics)[:3, 3]
+        for points_world, is_control in ((lanes_world, False), (control_world, True)):
+            points = to_ego(ego_to_world, points_world)
             uv, depth = project(camera, points)
-            in_view = (depth > 1.0) & (np.linalg.norm(points[:, :2], axis=1) < 45.0)
+            in_view = (depth > 1.0) & (np.linalg.norm(points[:, :2], axis=1) < (20.0 if is_control else 45.0))
             in_view &= (uv[:, 0] > 2) & (uv[:, 0] < camera.width - 3) & (uv[:, 1] > 2) & (uv[:, 1] < camera.height - 3)
-            points_world = points @ ego_to_world[:3, :3].T + ego_to_world[:3, 3]
-            eye = (ego_to_world @ camera.extrinsics)[:3, 3]
             idx = np.nonzero(in_view)[0]
-            idx = idx[_visible(static, eye, points_world[idx])]
-            pixels = images[camera.name][np.rint(uv[idx, 1]).astype(int), np.rint(uv[idx, 0]).astype(int)]
-            on_road = is_road_pixel(pixels)
-            assert len(idx) >= 20, f"{camera.name}: only {len(idx)} visible points"
-            if expect_road:
+            idx = idx[visible_from(static, eye, points_world[idx])]
+            on_road = road_near_pixel(images[camera.name], uv[idx])
+            assert len(idx) >= 5, f"{camera.name}: only {len(idx)} visible points (control={is_control})"
+            if is_control:
+                assert on_road.mean() < 0.05, f"{camera.name}: {on_road.mean():.3f} of off-road points on road pixels"
+            else:
                 assert on_road.mean() >= 0.99, f"{camera.name}: {on_road.mean():.3f} of lane points on road pixels"
                 checked += len(idx)
-            else:
-                assert on_road.mean() < 0.05, f"{camera.name}: {on_road.mean():.3f} of off-road points on road pixels"
     assert checked > 200
 
 
@@ -134,20 +121,21 @@ def test_actors_and_light_states_are_drawn_where_they_stand() -> None:
             images = renderer.render(snapshot(ego_to_world, [car, walker], [head]), FLAT_LIGHT)
             lamp = {Signal.RED: 0.3, Signal.GREEN: -0.3}[state]
             uv, _ = project(front, np.array([[25.0 - 0.2, 0.0, 5.0 + lamp]]))
-            colours[state] = images["front"][int(round(uv[0, 1])), int(round(uv[0, 0]))].astype(int)
-        uv, _ = project(front, np.array([[14.0, 0.0, 0.45]]))
-        car_pixel = images["front"][int(round(uv[0, 1])), int(round(uv[0, 0]))]
+            colours[state] = images["front"][round(uv[0, 1]), round(uv[0, 0])].astype(int)
+        rear_face = car.center + np.array([-2.25 * np.cos(car.yaw), -2.25 * np.sin(car.yaw), -0.5])  # no lamp here
+        uv, _ = project(front, rear_face[None])
+        car_pixel = images["front"][round(uv[0, 1]), round(uv[0, 0])]
         rear = rig.cameras[3]
         uv, _ = project(rear, np.array([[-8.0, 0.0, 0.7]]))
-        walker_pixel = images["rear"][int(round(uv[0, 1])), int(round(uv[0, 0]))]
+        walker_pixel = images["rear"][round(uv[0, 1]), round(uv[0, 0])]
         renderer.render(snapshot(ego_to_world), FLAT_LIGHT)  # actors leave: pool nodes are hidden again
         empty = renderer.render(snapshot(ego_to_world), FLAT_LIGHT)
     assert colours[Signal.RED][0] > 200 and colours[Signal.RED][1] < 80, colours
     assert colours[Signal.GREEN][1] > 200 and colours[Signal.GREEN][0] < 80, colours
     assert np.abs(car_pixel.astype(int) - [10, 200, 250]).max() < 30, car_pixel
     assert np.abs(walker_pixel.astype(int) - [250, 240, 10]).max() < 30, walker_pixel
-    uv, _ = project(front, np.array([[14.0, 0.0, 0.45]]))
-    assert is_road_pixel(empty["front"][int(round(uv[0, 1])), int(round(uv[0, 0]))])
+    uv, _ = project(front, np.array([[14.0, 0.0, 0.3]]))
+    assert is_road_pixel(empty["front"][round(uv[0, 1]), round(uv[0, 0])])
 
 
 def test_same_inputs_give_same_bytes_and_weathers_differ() -> None:

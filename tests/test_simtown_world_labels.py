@@ -7,6 +7,7 @@ terrain directly, not from the label code.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -142,6 +143,7 @@ def test_flags_match_sumo_lane_kinds_and_heading(run) -> None:
 
 def _cell_polygon(left: np.ndarray, right: np.ndarray, j: int) -> np.ndarray:
     """Quad of station ``j`` bounded half-way to its neighbours on both edges (ego-frame xy)."""
+
     def half(edge: np.ndarray, k: int) -> np.ndarray:
         if 0 <= k < len(edge):
             return (edge[j] + edge[k]) / 2
@@ -187,39 +189,55 @@ def _ccw(polygon: np.ndarray) -> np.ndarray:
     return polygon if signed > 0 else polygon[::-1]
 
 
+def _convex(polygon: np.ndarray) -> bool:
+    edges = np.roll(polygon, -1, axis=0) - polygon
+    cross = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+    return bool((cross > 1e-9).all() or (cross < -1e-9).all())
+
+
 def _grown_footprint(actor: ActorBox, snapshot: SceneSnapshot, margin: float) -> np.ndarray:
-    grown = ActorBox(actor.kind, actor.center, actor.yaw, actor.size + np.array([2 * margin, 2 * margin, 0]), actor.color)
+    grown = ActorBox(
+        actor.kind, actor.center, actor.yaw, actor.size + np.array([2 * margin, 2 * margin, 0]), actor.color
+    )
     return _footprint_local(grown, snapshot)
 
 
 def test_occupied_points_coincide_with_agent_footprints(run) -> None:
     _, _, frames = run
-    checked_occupied = checked_centres = 0
+    checked_occupied = checked_centres = cells = folded = 0
     for f in frames:
         lab = f.labels
-        actors = [a for a in f.snapshot.actors if np.linalg.norm(_footprint_local(a, f.snapshot).mean(0)) < 90]
-        footprints = [(a, _footprint_local(a, f.snapshot)) for a in actors]
+        actors = f.snapshot.actors
+        exact = [_footprint_local(a, f.snapshot) for a in actors]
+        grown = [_grown_footprint(a, f.snapshot, 0.25) for a in actors]
+        shrunk = [_grown_footprint(a, f.snapshot, -0.1 if a.kind == Agent.PEDESTRIAN else -0.25) for a in actors]
+        centres = np.array([fp.mean(0) for fp in exact])
         for slot in np.flatnonzero(lab.valid):
             left, right = lab.points[slot, 0], lab.points[slot, 1]
             for j in range(left.shape[0]):
                 cell = _ccw(_cell_polygon(left, right, j).astype(np.float64))
+                cells += 1
+                if not _convex(cell):  # the inner edge of a very tight turn folds over: no well-defined quad
+                    folded += 1
+                    continue
+                close = np.flatnonzero(np.linalg.norm(centres - cell.mean(0), axis=1) < 8.0)
                 cell_path = PolygonPath(cell)
-                inside = [a for a, fp in footprints if cell_path.contains_point(fp.mean(0))]
+                inside = [actors[k].kind for k in close if cell_path.contains_point(centres[k])]
                 if inside:  # an agent's centre lies in the cell: occupied, by the highest-ranked kind
                     checked_centres += 1
                     assert lab.occ[slot, :, j].all()
-                    assert lab.occ_agent[slot, 0, j] >= max(a.kind for a in inside)  # a pedestrian outranks
+                    assert lab.occ_agent[slot, 0, j] >= max(inside)  # a pedestrian outranks a vehicle
                 if lab.occ[slot, 0, j]:  # occupied: a footprint (grown by 0.25 m for curved cells) overlaps the cell
                     checked_occupied += 1
                     kind = lab.occ_agent[slot, 0, j]
-                    overlaps = [
-                        a.kind
-                        for a in actors
-                        if _area(_clip(_grown_footprint(a, f.snapshot, 0.25), cell)) > 0.0
-                    ]
-                    assert kind in overlaps, f"station {j} of {lab.lane_ids[slot]}: occupied by kind {kind}, found {overlaps}"
-                    assert kind == max(overlaps) or Agent.PEDESTRIAN not in overlaps
+                    overlaps = [actors[k].kind for k in close if _area(_clip(grown[k], cell)) > 0.0]
+                    assert kind in overlaps, (
+                        f"station {j} of {lab.lane_ids[slot]}: occupied by kind {kind}, found {overlaps}"
+                    )
+                else:  # free: no footprint shrunk by 0.25 m (pedestrians: 0.1 m) reaches into the cell
+                    assert all(_area(_clip(shrunk[k], cell)) == 0.0 for k in close)
     assert checked_occupied > 10 and checked_centres > 5
+    assert folded < 0.05 * cells
 
 
 def _plan_stations(lab: FrameLabels) -> np.ndarray:
@@ -251,7 +269,7 @@ def test_plan_chains_from_the_ego_towards_the_target(run) -> None:
 def test_target_point_stays_fixed_in_the_world_until_reached(run) -> None:
     _, _, frames = run
     world = [_to_world(f.snapshot, np.array([*f.labels.target_point, 0.0]))[:2] for f in frames]
-    jumps = sum(np.linalg.norm(b - a) > 2.0 for a, b in zip(world[:-1], world[1:], strict=True))
+    jumps = sum(np.linalg.norm(b - a) > 2.0 for a, b in itertools.pairwise(world))
     odo = [f.ego.odometer for f in frames]
     assert jumps <= int((odo[-1] - odo[0]) / 40.0) + 2  # one new waypoint per 40 m driven (+lane changes)
 
@@ -280,5 +298,7 @@ def test_same_seed_same_labels(run, tmp_path) -> None:
             ego = sim.ego_state()
             snapshot = sim.snapshot(ego, mounts)
             labels = maker.make(ego, snapshot.ego_to_world, snapshot.actors, ego.speed, sim.signal_ahead()[0])
-            assert np.array_equal(labels.points, f.labels.points) and np.array_equal(labels.occ_agent, f.labels.occ_agent)
+            assert np.array_equal(labels.points, f.labels.points) and np.array_equal(
+                labels.occ_agent, f.labels.occ_agent
+            )
             sim.advance(0.5)

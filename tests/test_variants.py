@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from model_helpers import MICRO, labelled_batch, sensor_batch
 
 from lfp_lightning.loss import LFPLoss
 from lfp_lightning.model import (
@@ -24,6 +23,7 @@ from lfp_lightning.model import (
 )
 from lfp_lightning.structures import SensorBatch
 from lfp_lightning.variants import build, resolve_config
+from model_helpers import MICRO, labelled_batch, sensor_batch
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -150,10 +150,10 @@ def test_build_rejects_unknown_variant_and_fields() -> None:
 def test_variant_yaml_composes_with_tiny(
     variant: str, prior: type, lidar: type, fusion: type, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    from lightning.pytorch import LightningDataModule
+
     from lfp_lightning.lightning_cli import LFPLightningCLI
     from lfp_lightning.module import LFPModule
-
-    from lightning.pytorch import LightningDataModule
 
     monkeypatch.setattr(sys, "argv", ["lfp"])
     args = ["--config", str(CONFIGS / "tiny.yaml"), "--config", str(CONFIGS / "variants" / f"{variant}.yaml")]

@@ -147,4 +147,3 @@ class LFPModule(LightningModule):
         warmup, floor = self.warmup_steps, self.min_lr_ratio
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: warmup_cosine(step, warmup, total, floor))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
-

@@ -22,6 +22,7 @@ from typing import Any
 
 from lfp_lightning.model import (
     CameraOnlyFusion,
+    CLMLanePrior,
     EqualFusion,
     ImageBranch,
     LFPFusion,
@@ -50,6 +51,7 @@ class ModelConfig:
     num_layers: int = 1  # K
     num_heads: int = 4
     dropout: float = 0.0
+    prior_pool_size: tuple[int, int] = (2, 4)  # CLM token-map pooling; the map (H/32, W/32) must divide by it
     pillar_channels: int = 64
     max_points_per_pillar: int = 32
     pillar_size: tuple[float, float, float] = (0.5, 0.5, 8.0)
@@ -85,6 +87,12 @@ def resolve_config(config: ModelConfig | str | Mapping[str, Any]) -> ModelConfig
     return ModelConfig(**dict(config))
 
 
+def _lane_prior(variant: str, c: ModelConfig, seed: int) -> RandomLanePrior | CLMLanePrior:
+    if variant == "A":
+        return RandomLanePrior(seed=seed)
+    return CLMLanePrior(c.embed_dim, c.num_views, c.num_lanes, c.points_per_lane, pool_size=c.prior_pool_size)
+
+
 def build(variant: str, config: ModelConfig | str | Mapping[str, Any] = "tiny", prior_seed: int = 0) -> LFPNet:
     """``LFPNet`` of ablation ``variant`` ("A", "B", "C" or "D") with the sizes of ``config``."""
     if variant not in VARIANTS:
@@ -100,7 +108,7 @@ def build(variant: str, config: ModelConfig | str | Mapping[str, Any] = "tiny", 
         num_layers=c.num_layers,
         num_heads=c.num_heads,
         dropout=c.dropout,
-        lane_prior=RandomLanePrior(seed=prior_seed) if variant == "A" else None,
+        lane_prior=_lane_prior(variant, c, prior_seed),
     )
     lidar = None
     if variant != "C":

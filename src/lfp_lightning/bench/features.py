@@ -41,7 +41,7 @@ def count_cells(points: NDArray[np.floating], cell_size: Sequence[float]) -> int
     """Number of distinct non-empty cells of size ``cell_size`` (m, x y z) among BEV-range ``points [N, >=3]``."""
     xyz = points[in_bev(points), :3].astype(np.float64)
     index = np.floor((xyz - np.asarray(BEV_MIN)) / np.asarray(cell_size, dtype=np.float64)).astype(np.int64)
-    return int(len(np.unique(index, axis=0)))
+    return len(np.unique(index, axis=0))
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:
@@ -74,7 +74,7 @@ def count_features(scans: Sequence[Scan], num_lanes: int = 30, points_per_lane: 
         if scan.roi is not None and scan.roi.shape[1] == points_per_lane:
             roi = torch.from_numpy(fill_lane_slots(scan.roi, num_lanes))[None]
             kept = sample_lane_pillars(roi, pillars)
-            row["lanes_in_roi"] = int(len(scan.roi))
+            row["lanes_in_roi"] = len(scan.roi)
             row["lane_level"] = int(kept.found.sum())
             row["lane_level_distinct"] = int(kept.unique_count()[0])
             row["roi_mean_distance_m"] = float(kept.distance[kept.found].mean()) if bool(kept.found.any()) else None

@@ -7,14 +7,24 @@ batch; labels are straight double-edge lanes so the loss's matching has work.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from typing import Any
+
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
 from lfp_lightning.structures import DoubleEdge, DrivingLabels, LFPBatch, SensorBatch
-from lfp_lightning.variants import ModelConfig
+from lfp_lightning.variants import ModelConfig, resolve_config
 
-__all__ = ["make_batch", "make_labels", "make_sensors"]
+__all__ = ["make_batch", "make_labels", "make_sensors", "named_configs"]
+
+
+def named_configs(configs: Sequence[str] | Mapping[str, Any]) -> list[tuple[str, ModelConfig]]:
+    """``(name, ModelConfig)`` pairs from preset names or from a ``{name: config}`` mapping (any ``build`` spec)."""
+    if isinstance(configs, Mapping):
+        return [(str(name), resolve_config(spec)) for name, spec in configs.items()]
+    return [(name, resolve_config(name)) for name in configs]
 
 
 def make_sensors(

@@ -15,19 +15,19 @@ from __future__ import annotations
 
 import contextlib
 import statistics
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from lfp_lightning.bench.inputs import make_sensors
+from lfp_lightning.bench.inputs import make_sensors, named_configs
 from lfp_lightning.bench.sections import SECTIONS, SectionTimer
 from lfp_lightning.bench.timing import interleaved_samples, summarize, synchronize
 from lfp_lightning.model.net import LFPNet
 from lfp_lightning.structures import SensorBatch
-from lfp_lightning.variants import VARIANTS, build, resolve_config
+from lfp_lightning.variants import VARIANTS, ModelConfig, build
 
 __all__ = ["autocast_for", "build_eval_nets", "run_latency"]
 
@@ -39,7 +39,9 @@ def autocast_for(device: torch.device, bf16: bool) -> contextlib.AbstractContext
     return contextlib.nullcontext()
 
 
-def build_eval_nets(config: str, variants: Sequence[str], device: torch.device, seed: int = 0) -> dict[str, LFPNet]:
+def build_eval_nets(
+    config: ModelConfig | str, variants: Sequence[str], device: torch.device, seed: int = 0
+) -> dict[str, LFPNet]:
     """``{variant: LFPNet}`` in eval mode on ``device``, each built after ``torch.manual_seed(seed)``."""
     nets = {}
     for variant in variants:
@@ -48,9 +50,7 @@ def build_eval_nets(config: str, variants: Sequence[str], device: torch.device, 
     return nets
 
 
-def _forward_fn(
-    net: torch.nn.Module, sensors: SensorBatch, device: torch.device, bf16: bool
-) -> Callable[[], Any]:
+def _forward_fn(net: torch.nn.Module, sensors: SensorBatch, device: torch.device, bf16: bool) -> Callable[[], Any]:
     def run() -> Any:
         with torch.inference_mode(), autocast_for(device, bf16):
             return net(sensors)
@@ -112,7 +112,7 @@ def _breakdown(
 
 
 def run_latency(
-    configs: Sequence[str],
+    configs: Sequence[str] | Mapping[str, Any],
     scan: NDArray[np.float32],
     scan_source: str,
     device: str | torch.device = "cpu",
@@ -127,7 +127,8 @@ def run_latency(
     """Latency per config and variant (ms, FPS), the D/C ratio and the per-module breakdown.
 
     ``scan [N, 4]`` is the LiDAR sweep every frame uses (``scan_source`` says
-    where it came from). Returns a JSON-ready dict keyed by config name.
+    where it came from); ``configs`` are preset names or ``{name: config}``.
+    Returns a JSON-ready dict keyed by config name.
     """
     device = torch.device(device)
     unknown = sorted(set(variants) - set(VARIANTS))
@@ -149,10 +150,9 @@ def run_latency(
         "configs": {},
     }
     with _threads(num_threads):
-        for config in configs:
-            c = resolve_config(config)
+        for config, c in named_configs(configs):
             sensors = make_sensors(c, 1, scan, seed=0, device=str(device))
-            nets = build_eval_nets(config, variants, device)
+            nets = build_eval_nets(c, variants, device)
             runners: dict[str, torch.nn.Module] = dict(nets)
             if compile:
                 runners = {v: torch.compile(n) for v, n in nets.items()}  # type: ignore[misc]

@@ -7,9 +7,11 @@ optimiser's state exists; the peak covers both).
 
 * CPU: every measurement runs in a fresh Python process
   (``python -m lfp_lightning.bench.memory --worker ...``), so the peak
-  resident set (``resource.getrusage(...).ru_maxrss``; Linux reports KiB) is
-  that workload's alone. The RSS after imports, model and inputs
-  (``baseline_rss_mib``) is reported too.
+  resident set is that workload's alone: ``VmHWM`` of ``/proc/self/status``
+  (the high-water mark of the process's own memory map, reset by ``exec``;
+  ``getrusage``'s ``ru_maxrss`` is not, it keeps the forking parent's peak),
+  falling back to ``ru_maxrss`` where there is no procfs. The RSS after
+  imports, model and inputs (``baseline_rss_mib``) is reported too.
 * CUDA: in this process, ``torch.cuda.reset_peak_memory_stats`` then
   ``max_memory_allocated`` / ``max_memory_reserved`` around each workload.
 """
@@ -53,25 +55,40 @@ def training_batch_sizes(configs: Sequence[str], config_dir: Path = _CONFIG_DIR)
     return sizes
 
 
-def _rss_mib() -> float:
-    """Current resident set (MiB) from ``/proc/self/status``; NaN where there is no procfs."""
+def _proc_status_mib(field: str) -> float | None:
+    """``field`` (e.g. ``VmRSS``, ``VmHWM``) of ``/proc/self/status`` in MiB; None where there is no procfs."""
     try:
         with open("/proc/self/status", encoding="utf-8") as handle:
             for line in handle:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
+                if line.startswith(f"{field}:"):
+                    return int(line.split()[1]) / 1024.0  # kB
     except OSError:
         pass
-    return float("nan")
+    return None
+
+
+def _rss_mib() -> float:
+    """Current resident set (MiB); NaN where there is no procfs."""
+    value = _proc_status_mib("VmRSS")
+    return float("nan") if value is None else value
 
 
 def _peak_rss_mib() -> float:
+    """Peak resident set (MiB) of this process image (see module docstring)."""
+    value = _proc_status_mib("VmHWM")
+    if value is not None:
+        return value
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / 1024.0 if sys.platform != "darwin" else peak / 2**20  # Linux: KiB, macOS: bytes
 
 
 def measure_workload(
-    config: str, variant: str, mode: str, batch_size: int, scan: NDArray[np.float32], device: str = "cpu",
+    config: str,
+    variant: str,
+    mode: str,
+    batch_size: int,
+    scan: NDArray[np.float32],
+    device: str = "cpu",
     bf16: bool = False,
 ) -> dict[str, Any]:
     """Run one workload (``mode`` ``"inference"`` or ``"train"``) and return its memory figures (MiB) and time (s)."""
@@ -161,6 +178,7 @@ def run_memory(
     threads: int = 1,
     bf16: bool = False,
     timeout_s: float = 900.0,
+    note: str | None = None,
 ) -> dict[str, Any]:
     """Memory figures for every (config, variant, mode); JSON-ready."""
     batches = dict(training_batch_sizes(configs))
@@ -186,12 +204,13 @@ def run_memory(
     return {
         "settings": {
             "device": str(dev),
-            "method": "cuda max_memory_allocated" if dev.type == "cuda" else "fresh process per row, ru_maxrss",
+            "method": "cuda max_memory_allocated" if dev.type == "cuda" else "fresh process per row, VmHWM",
             "train_batch": {c: batches[c] for c in configs},
             "train_step": "forward + LFPLoss + backward + AdamW step, twice",
-            "scan_points": int(len(scan)),
+            "scan_points": len(scan),
             "scan_source": scan_source,
             "threads": threads if dev.type == "cpu" else None,
+            "note": note,
         },
         "rows": rows,
     }

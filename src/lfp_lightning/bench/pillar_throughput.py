@@ -49,8 +49,13 @@ def subsample(points: NDArray[np.float32], num_points: int, seed: int = 0) -> ND
 
 
 def _ops(
-    points: torch.Tensor, counts: torch.Tensor, roi: torch.Tensor, grid: PillarGrid, encoder: PillarVFE,
-    reference: ReferencePillarNet, max_points: int,
+    points: torch.Tensor,
+    counts: torch.Tensor,
+    roi: torch.Tensor,
+    grid: PillarGrid,
+    encoder: PillarVFE,
+    reference: ReferencePillarNet,
+    max_points: int,
 ) -> dict[str, Callable[[], Any]]:
     def ours_pillarize() -> Any:
         return pillarize(points, counts, grid, max_points)
@@ -83,9 +88,7 @@ def profile_ops(fn: Callable[[], Any], top: int = 8) -> list[dict[str, Any]]:
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         fn()
     rows = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)[:top]
-    return [
-        {"op": e.key, "self_cpu_ms": e.self_cpu_time_total / 1000.0, "calls": int(e.count)} for e in rows
-    ]
+    return [{"op": e.key, "self_cpu_ms": e.self_cpu_time_total / 1000.0, "calls": int(e.count)} for e in rows]
 
 
 @torch.inference_mode()
@@ -140,8 +143,11 @@ def run_pillar_throughput(
             "reference_pillars": ref_pillars.num_pillars,
             "kept_pillars": q,
             "unique_kept_pillars": int(kept.unique_count()[0]),
+            "kept_points": int(kept.point_mask.sum()),  # points the encoder sees, <= kept_pillars * max_points
             "ms": stats,
-            "points_per_s": {name: size / (m / 1000.0) for name, m in median.items() if not name.endswith(("_kept", "_all"))},
+            "points_per_s": {
+                name: size / (m / 1000.0) for name, m in median.items() if not name.endswith(("_kept", "_all"))
+            },
             "speedup_pillarize_vs_ref_generation": median["ref_pillar_generation"] / median["ours_pillarize"],
             "speedup_pillarize_sample_vs_ref_generation": median["ref_pillar_generation"]
             / median["ours_pillarize_sample"],
@@ -160,15 +166,20 @@ def run_pillar_throughput(
     kept_fns: dict[str, Callable[[], Any]] = {}
     for k in kept_sweep:
         lanes = max(1, k // points_per_lane)
-        kept = sample_lane_pillars(torch.from_numpy(straight_lane_roi(lanes, points_per_lane))[None].to(device), pillars)
-        kept_fns[str(lanes * points_per_lane)] = lambda kept=kept: encoder(kept.points, kept.point_mask, kept.center)
+        roi_k = torch.from_numpy(straight_lane_roi(lanes, points_per_lane))[None].to(device)
+        kept_k = sample_lane_pillars(roi_k, pillars)
+
+        def encode_kept(kept: Any = kept_k) -> Any:
+            return encoder(kept.points, kept.point_mask, kept.center)
+
+        kept_fns[str(lanes * points_per_lane)] = encode_kept
     kept_samples = interleaved_samples(kept_fns, device, warmup=warmup, repeats=repeats)
     by_kept = {k: summarize(s) for k, s in kept_samples.items()}
     result: dict[str, Any] = {
         "settings": {
             "device": str(device),
             "scan_source": scan_source,
-            "source_scan_points": int(len(scan)),
+            "source_scan_points": len(scan),
             "sizes": list(sizes),
             "kept_pillars": q,
             "roi": f"{num_lanes} straight lanes x {points_per_lane} points",
@@ -182,6 +193,8 @@ def run_pillar_throughput(
         "scaling": {
             "scan_growth": int(max(sizes)) / int(min(sizes)),
             "encoder_on_kept_growth": growth("encoder_on_kept"),
+            "kept_points_growth": per_size[biggest]["kept_points"] / max(per_size[smallest]["kept_points"], 1),
+            "kept_points_bound": q * max_points,
             "reference_pointnet_growth": growth("reference_pointnet_on_all"),
             "ours_pillarize_growth": growth("ours_pillarize"),
             "ours_pillarize_sample_growth": growth("ours_pillarize_sample"),

@@ -44,7 +44,7 @@ class DynamicPillars:
 
 def reference_pillar_generation(points: Tensor, counts: Tensor, grid: PillarGrid) -> DynamicPillars:
     """``points [B, N, 4]`` (valid up to ``counts [B]``) -> decorated points and their dynamic pillars."""
-    b, n = points.shape[:2]
+    n = points.shape[1]
     low = points.new_tensor(grid.bev_min)
     high = points.new_tensor(grid.bev_max)
     size = points.new_tensor(grid.pillar_size)

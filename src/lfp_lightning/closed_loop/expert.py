@@ -2,14 +2,14 @@
 
 ``RouteExpertAgent`` uses only GNSS, IMU and speedometer for its own pose (as
 LFPAgent does) plus privileged world access (``attach_world``): the dense route
-(the leaderboard's ``global_plan_world_coord``, here in the right-handed world),
-the light state of the next stop line and the positions of other actors. It
-builds a ``PlannedPath`` — the route ahead in the ego frame (``horizon_m``),
-points flagged occupied where a vehicle or pedestrian footprint (grown by
-``occupancy_margin_m``) covers them, the signal RED only when a red (or a
-yellow it can still stop for) stop line is within braking distance, and a
-target speed limited by ``cruise_speed`` and the path curvature — and hands
-it to the same ``PIDController`` LFPAgent uses.
+(the leaderboard's ``global_plan_world_coord``), the light state of the next
+stop line and the footprints of other actors. It builds a ``PlannedPath`` —
+the route ahead in the ego frame (``horizon_m``); points flagged occupied
+where an actor's footprint, grown by ``occupancy_margin_m`` along the actor
+and by the ego's half width across it, covers them; the signal RED only when a
+red stop line (or a yellow one it can still stop for) is within braking
+distance; a target speed limited by ``cruise_speed`` and the path curvature —
+and hands it to the same ``PIDController`` LFPAgent uses.
 """
 
 from __future__ import annotations
@@ -30,9 +30,10 @@ from lfp_lightning.structures import Signal
 
 __all__ = ["AlwaysBrakeAgent", "RouteExpertAgent"]
 
+_POSE0 = {"x": 0.0, "y": 0.0, "z": 0.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0}
 _GNSS_IMU_SPEED = [
-    {"type": "sensor.other.gnss", "x": 0.0, "y": 0.0, "z": 0.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0, "id": "gps"},
-    {"type": "sensor.other.imu", "x": 0.0, "y": 0.0, "z": 0.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0, "id": "imu"},
+    {"type": "sensor.other.gnss", **_POSE0, "id": "gps"},
+    {"type": "sensor.other.imu", **_POSE0, "id": "imu"},
     {"type": "sensor.speedometer", "reading_frequency": 20, "id": "speed"},
 ]
 
@@ -60,17 +61,18 @@ class RouteExpertAgent:
         max_lateral_accel: float = 2.0,
         horizon_m: float = 40.0,
         occupancy_margin_m: float = 1.0,
+        ego_half_width_m: float = 1.25,
         comfortable_decel: float = 3.0,
         geo: GeoReference | None = None,
         rear_axle_x: float = -1.45,
     ) -> None:
         self.controller = controller or PIDController(rear_axle_x=rear_axle_x)
         self.cruise_speed, self.max_lateral_accel = cruise_speed, max_lateral_accel
-        self.horizon_m, self.margin, self.decel = horizon_m, occupancy_margin_m, comfortable_decel
+        self.horizon_m, self.margin, self.half_width = horizon_m, occupancy_margin_m, ego_half_width_m
+        self.decel = comfortable_decel
         self.geo = geo or GeoReference()
         self.world: WorldView | None = None
         self.route = np.zeros((0, 2))
-        self._arc = 0.0
 
     def sensors(self) -> list[dict[str, Any]]:
         return [dict(s) for s in _GNSS_IMU_SPEED]
@@ -82,7 +84,6 @@ class RouteExpertAgent:
         """Keeps the dense world route (CARLA world points → right-handed)."""
         points = np.array([np.asarray(p, dtype=np.float64)[:2] for p, _ in global_plan_world_coord])
         self.route = flip_y(points)
-        self._arc = 0.0
         self.controller.reset()
 
     def run_step(self, input_data: Mapping[str, Any], timestamp: float) -> Any:
@@ -90,24 +91,25 @@ class RouteExpertAgent:
             raise RuntimeError("RouteExpertAgent: needs attach_world() and set_global_plan() first")
         position, yaw = ego_pose_from_carla(input_data, self.geo)
         speed = float(input_data["speed"][1]["speed"])
-        plan = self._plan(position, yaw, speed)
+        plan = self.plan(position, yaw, speed)
         control = self.controller.step(plan, speed)
         return make_control(control.steer, control.throttle, control.brake)
 
-    def _plan(self, position: np.ndarray, yaw: float, speed: float) -> PlannedPath:
+    def plan(self, position: np.ndarray, yaw: float, speed: float) -> PlannedPath:
+        """The expert's ``PlannedPath`` for an ego at ``position`` (agent world) with heading ``yaw``."""
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.route, axis=0), axis=1))])
         _, s = project_to_polyline(position[None], self.route)
-        self._arc = float(s[0])
-        keep = (arc >= self._arc - 3.0) & (arc <= self._arc + self.horizon_m)
+        ego_arc = float(s[0])
+        keep = (arc >= ego_arc - 3.0) & (arc <= ego_arc + self.horizon_m)
         path_world = self.route[keep]
         c, sn = math.cos(yaw), math.sin(yaw)
         d = path_world - position
         path_ego = np.stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1], np.zeros(len(d))], axis=1)
-        occupied = self._occupied(path_world)
-        signal = self._signal(speed)
-        target = self._target_speed(path_world)
         return PlannedPath(
-            torch.as_tensor(path_ego, dtype=torch.float32), torch.as_tensor(occupied), float(target), signal
+            torch.as_tensor(path_ego, dtype=torch.float32),
+            torch.as_tensor(self._occupied(path_world)),
+            float(self._target_speed(path_world)),
+            self._signal(speed),
         )
 
     def _occupied(self, path_world: np.ndarray) -> np.ndarray:
@@ -115,9 +117,12 @@ class RouteExpertAgent:
         assert self.world is not None
         offset = np.asarray(self.world.offset)
         for actor in self.world.actors:
-            centre = actor.center[:2] - offset
-            near = np.linalg.norm(path_world - centre, axis=1) < 0.5 * float(np.hypot(*actor.size[:2])) + self.margin
-            occupied |= near
+            rel = path_world - (actor.center[:2] - offset)
+            c, sn = math.cos(actor.yaw), math.sin(actor.yaw)
+            along, across = rel[:, 0] * c + rel[:, 1] * sn, -rel[:, 0] * sn + rel[:, 1] * c
+            occupied |= (np.abs(along) <= actor.size[0] / 2 + self.margin) & (
+                np.abs(across) <= actor.size[1] / 2 + self.half_width
+            )
         return occupied
 
     def _signal(self, speed: float) -> Signal:
@@ -131,14 +136,12 @@ class RouteExpertAgent:
         return Signal.NONE
 
     def _target_speed(self, path_world: np.ndarray) -> float:
-        if len(path_world) < 3:
-            return self.cruise_speed
         diffs = np.diff(path_world, axis=0)
+        span = 5  # points (≈ 5 m): smooths the heading steps where lanes join
+        if len(diffs) <= span:
+            return self.cruise_speed
         heading = np.unwrap(np.arctan2(diffs[:, 1], diffs[:, 0]))
         arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(diffs, axis=1))])[:-1]
-        span = 5  # points (≈ 5 m): smooths the heading steps where lanes join
-        if len(heading) <= span:
-            return self.cruise_speed
         curvature = np.abs(heading[span:] - heading[:-span]) / np.maximum(arc[span:] - arc[:-span], 1e-3)
         kappa = float(curvature.max())
         if kappa < 1e-4:

@@ -26,7 +26,10 @@ fires); no stop signs (SUMO towns have none); SUMO background vehicles can
 still run into the ego from behind when it brakes harder than SUMO's driver
 model expects (that counts as a collision, as in CARLA); pedestrians are SUMO
 walkers on sidewalks and crossings only; the ego's physics is kinematic
-(no tyre slip, no suspension, no pitch on slopes).
+(no tyre slip, no suspension, no pitch on slopes). SUMO's random trips
+sometimes deadlock (a vehicle waiting forever for a lane change); background
+vehicles that have stood still for ``stuck_removal_s`` without a red light
+ahead are removed, as SUMO's own teleporting would do after 120 s.
 
 Agents: anything with ``sensors()``, ``set_global_plan(gps, world)``,
 ``run_step(input_data, timestamp)`` returning an object with ``steer``,
@@ -89,6 +92,7 @@ class RunnerConfig:
     clear_radius_m: float = 12.0  # background vehicles this close to the ego's start are removed
     max_steps: int | None = None  # stop early (tests, benchmarks); the route is then scored as it stands
     lane_tolerance_m: float = 0.3  # extra half-width when testing "on a route lane"
+    stuck_removal_s: float | None = 30.0  # remove background vehicles standing this long, not queued at a red light
 
 
 @dataclass
@@ -222,14 +226,17 @@ class ClosedLoopRunner:
     def _contacts(self, state: VehicleState, actors: list[ActorBox]) -> tuple[ContactEvent, ...]:
         ego = self._ego_box(state)
         corners = ego.footprint()
-        found = []
-        for k, actor in enumerate(actors):
-            reach = 0.5 * (np.hypot(*actor.size[:2]) + np.hypot(*ego.size[:2]))
-            if np.linalg.norm(actor.center[:2] - ego.center[:2]) > reach:
-                continue
+        found: list[ContactEvent] = []
+        if not actors:
+            return ()
+        centres = np.array([a.center[:2] for a in actors])
+        radii = np.array([0.5 * math.hypot(a.size[0], a.size[1]) for a in actors])
+        near = np.linalg.norm(centres - ego.center[:2], axis=1) <= radii + 0.5 * math.hypot(*ego.size[:2])
+        for k in np.flatnonzero(near):
+            actor = actors[int(k)]
             if boxes_overlap(corners, actor.footprint()):
                 kind = CollisionKind.PEDESTRIAN if actor.kind == int(Agent.PEDESTRIAN) else CollisionKind.VEHICLE
-                found.append(ContactEvent(self._actor_ids[k], kind))
+                found.append(ContactEvent(self._actor_ids[int(k)], kind))
         return tuple(found)
 
     def _actors(self, sim: TrafficSimulation) -> list[ActorBox]:
@@ -299,8 +306,8 @@ class ClosedLoopRunner:
             t0 = sim.time_s
             arc = 0.0
             prev_yaw, prev_speed = state.yaw, state.speed
+            actors = self._actors(sim)
             while True:
-                actors = self._actors(sim)
                 centre = self.vehicle.centre(state)
                 arc = self._arc(route, centre, arc)
                 view.actors, view.ego_arc_m = actors, arc
@@ -327,6 +334,8 @@ class ClosedLoopRunner:
                 self._place(api, state)
                 api.simulationStep()
                 steps += 1
+                if cfg.stuck_removal_s is not None and steps % 20 == 0:
+                    self._remove_stuck(api, cfg.stuck_removal_s)
                 actors = self._actors(sim)
                 centre = self.vehicle.centre(state)
                 new_arc = self._arc(route, centre, arc)
@@ -354,6 +363,17 @@ class ClosedLoopRunner:
             {"duration_system": wall, "steps": steps, "steps_per_second": steps / max(wall, 1e-9), "town": route.town}
         )
         return score
+
+    @staticmethod
+    def _remove_stuck(api: Any, limit_s: float) -> None:
+        """Remove background vehicles caught in SUMO lane-change or junction deadlocks (never the ego)."""
+        for vid in api.vehicle.getIDList():
+            if vid == EGO_ID or api.vehicle.getWaitingTime(vid) < limit_s:
+                continue
+            lights = api.vehicle.getNextTLS(vid)
+            if lights and lights[0][3] in "rRyY":
+                continue
+            api.vehicle.remove(vid)
 
     def _snapshot(self, sim: TrafficSimulation, state: VehicleState, route: Route) -> SceneSnapshot:
         cx, cy = self.vehicle.centre(state)

@@ -34,8 +34,8 @@ __all__ = [
     "RecordsInitArgs",
     "ResNetBackbone",
     "component_config",
-    "pillarize",
     "pillar_point_features",
+    "pillarize",
     "sample_lane_pillars",
     "sinusoidal_encoding_2d",
 ]

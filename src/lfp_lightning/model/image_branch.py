@@ -110,7 +110,9 @@ class ImageBranch(RecordsInitArgs, nn.Module):
         self.project = nn.Conv2d(self.backbone.out_channels, embed_dim, kernel_size=1)
         self.view_embedding = nn.Parameter(torch.randn(num_views, embed_dim) * 0.02)
         if lane_prior is None:
-            lane_prior = CLMLanePrior(embed_dim, num_views, num_lanes, points_per_lane, bev_min=bev_min, bev_max=bev_max)
+            lane_prior = CLMLanePrior(
+                embed_dim, num_views, num_lanes, points_per_lane, bev_min=bev_min, bev_max=bev_max
+            )
         self.lane_prior = lane_prior
         num_queries = num_lanes * points_per_lane
         self.query_embedding = nn.Parameter(torch.randn(num_queries + 2, embed_dim) * 0.02)

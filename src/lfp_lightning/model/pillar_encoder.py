@@ -41,7 +41,13 @@ class PFNLayer(nn.Module):
     def _normalise(self, x: Tensor) -> Tensor:
         if self.training and x.shape[0] < 2:  # batch statistics need two points; use the running ones
             return nn.functional.batch_norm(
-                x, self.norm.running_mean, self.norm.running_var, self.norm.weight, self.norm.bias, False, 0.0,
+                x,
+                self.norm.running_mean,
+                self.norm.running_var,
+                self.norm.weight,
+                self.norm.bias,
+                False,
+                0.0,
                 self.norm.eps,
             )
         return self.norm(x)

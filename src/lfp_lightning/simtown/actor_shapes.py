@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.simtown.scene import ActorBox, LightHead
+from lfp_lightning.simtown.scene import ActorBox
 from lfp_lightning.structures import Agent
 
 __all__ = ["LIGHT_HEAD_SIZE", "Part", "actor_parts", "light_head_parts", "part_corners", "pose_of"]
@@ -31,7 +31,10 @@ def actor_parts(actor: ActorBox) -> dict[str, Part]:
     if actor.kind == Agent.VEHICLE:
         return {
             "body": ((0.0, 0.0, -0.5 * height + 0.275 * height), (length, width, 0.55 * height)),
-            "cabin": ((-0.05 * length, 0.0, 0.5 * height - 0.225 * height), (0.55 * length, 0.92 * width, 0.45 * height)),
+            "cabin": (
+                (-0.05 * length, 0.0, 0.5 * height - 0.225 * height),
+                (0.55 * length, 0.92 * width, 0.45 * height),
+            ),
         }
     if actor.kind == Agent.PEDESTRIAN:
         return {

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import zlib
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +47,7 @@ from panda3d.core import (
     InternalName,
     LMatrix4f,
     LVector3f,
+    Material,
     NodePath,
     PerspectiveLens,
     Texture,
@@ -87,8 +87,9 @@ _WET_CLASSES = (SurfaceClass.ROAD, SurfaceClass.MARKING, SurfaceClass.SIDEWALK)
 # i.e. a constant 0.5 * near / (fy * h) in window depth. A depth offset of one pixel's worth per decal layer
 # (Panda3D DepthOffsetAttrib; tinydisplay counts 1/65536 of the depth range) keeps each layer above the one
 # below; what it costs is about one pixel of overdraw where a decal meets a solid (a tyre on the road).
-_DECAL_LAYER = {SurfaceClass.ROAD: 1, SurfaceClass.SIDEWALK: 1, SurfaceClass.MARKING: 2}
+_DECAL_LAYER: dict[int, int] = {SurfaceClass.ROAD: 1, SurfaceClass.SIDEWALK: 1, SurfaceClass.MARKING: 2}
 _DEPTH_UNITS = 65536
+_ACTOR_DRAW_ORDER = 1 << 24  # actor pools draw after every static tile, each pool in its own range
 _LAMP_ON = {Signal.RED: (255, 30, 20), Signal.YELLOW: (255, 200, 0), Signal.GREEN: (40, 255, 90)}
 _LAMP_OFF = {Signal.RED: (70, 15, 15), Signal.YELLOW: (70, 55, 10), Signal.GREEN: (15, 60, 25)}
 
@@ -178,8 +179,11 @@ def _sky_dome(radius: float, zenith: tuple[float, ...], horizon: tuple[float, ..
     color = (1 - t)[..., None] * np.array(horizon) + t[..., None] * np.array(zenith)
     color[el < 0] *= 0.8
     rows, cols = el.shape
-    quads = [(r * cols + c, r * cols + c + 1, (r + 1) * cols + c + 1, (r + 1) * cols + c) for r in range(rows - 1)
-             for c in range(cols - 1)]
+    quads = [
+        (r * cols + c, r * cols + c + 1, (r + 1) * cols + c + 1, (r + 1) * cols + c)
+        for r in range(rows - 1)
+        for c in range(cols - 1)
+    ]
     tris = np.array([[a, b, c] for a, b, c, d in quads] + [[a, c, d] for a, b, c, d in quads])
     flat_pts, flat_col = points.reshape(-1, 3), (np.clip(color, 0, 1) * 255).astype(np.uint8).reshape(-1, 3)
     return _triangle_node("sky", flat_pts[tris].astype(np.float32), flat_col[tris])
@@ -188,9 +192,10 @@ def _sky_dome(radius: float, zenith: tuple[float, ...], horizon: tuple[float, ..
 class _ActorPool:
     """Reusable vehicle / pedestrian / traffic-light node groups under one parent; only transforms change."""
 
-    def __init__(self, parent: NodePath, box: GeomNode, kind: str) -> None:
-        self._parent, self._box, self._kind = parent, box, kind
+    def __init__(self, parent: NodePath, box: GeomNode, kind: str, draw_order: int) -> None:
+        self._parent, self._box, self._kind, self._draw_order = parent, box, kind, draw_order
         self._items: list[dict[str, NodePath]] = []
+        self._count = 0
 
     def _make(self) -> dict[str, NodePath]:
         root = self._parent.attach_new_node(f"{self._kind}_{len(self._items)}")
@@ -202,6 +207,8 @@ class _ActorPool:
         }[self._kind]
         for name in names:
             parts[name] = root.attach_new_node(self._box.make_copy())
+            parts[name].set_bin("fixed", self._draw_order + self._count)
+            self._count += 1
         for name in ("head_l", "head_r", "tail_l", "tail_r", "red", "yellow", "green"):
             if name in parts:
                 parts[name].set_light_off(1)
@@ -253,14 +260,22 @@ class CameraRenderer:
         self._box = _unit_box()
         self._wet_nodes: list[NodePath] = []
         self._build_static(static, tile_m)
-        self._vehicles = _ActorPool(self._root.attach_new_node("vehicles"), self._box, "vehicle")
-        self._pedestrians = _ActorPool(self._root.attach_new_node("pedestrians"), self._box, "pedestrian")
-        self._heads = _ActorPool(self._root.attach_new_node("lights"), self._box, "light")
+        self._vehicles = _ActorPool(self._root.attach_new_node("vehicles"), self._box, "vehicle", 1 * _ACTOR_DRAW_ORDER)
+        self._pedestrians = _ActorPool(
+            self._root.attach_new_node("pedestrians"), self._box, "pedestrian", 2 * _ACTOR_DRAW_ORDER
+        )
+        self._heads = _ActorPool(self._root.attach_new_node("lights"), self._box, "light", 3 * _ACTOR_DRAW_ORDER)
         self._sky: NodePath | None = None
         self._ambient = self._root.attach_new_node(AmbientLight("ambient"))
         self._sun = self._root.attach_new_node(DirectionalLight("sun"))
         self._root.set_light(self._ambient)
         self._root.set_light(self._sun)
+        # A white material makes the lit colour light x albedo: without one, tinydisplay takes the vertex
+        # colour as the material and then modulates by it again (albedo squared).
+        albedo = Material("albedo")
+        albedo.set_ambient((1.0, 1.0, 1.0, 1.0))
+        albedo.set_diffuse((1.0, 1.0, 1.0, 1.0))
+        self._root.set_material(albedo)
         self._fog = Fog("fog")
         self._weather: Weather | None = None
 
@@ -288,6 +303,7 @@ class CameraRenderer:
             faces = order[bounds[index] : bounds[index + 1]]
             surface = int(face_class[faces[0]])
             node = static_np.attach_new_node(_triangle_node(f"tile{index}", corners[faces], static.face_colors[faces]))
+            node.set_bin("fixed", index)  # a fixed draw order: ties in the depth test resolve the same every run
             if surface in _DECAL_LAYER:
                 node.set_depth_offset(_DECAL_LAYER[surface] * self._decal_offset)
             if surface in _WET_CLASSES:
@@ -327,8 +343,13 @@ class CameraRenderer:
         toward_sun = weather.sun_direction()
         self._sun.node().set_direction(LVector3f(*(-toward_sun).tolist()))  # type: ignore[attr-defined]
         fog_mix = min(1.0, weather.fog_density * 80.0)
-        horizon = tuple((1 - fog_mix) * h + fog_mix * f for h, f in zip(weather.sky_horizon, weather.fog_color, strict=True))
-        zenith = tuple((1 - fog_mix * 0.6) * z + fog_mix * 0.6 * f for z, f in zip(weather.sky_zenith, weather.fog_color, strict=True))
+        horizon = tuple(
+            (1 - fog_mix) * h + fog_mix * f for h, f in zip(weather.sky_horizon, weather.fog_color, strict=True)
+        )
+        zenith = tuple(
+            (1 - fog_mix * 0.6) * z + fog_mix * 0.6 * f
+            for z, f in zip(weather.sky_zenith, weather.fog_color, strict=True)
+        )
         if self._sky is not None:
             self._sky.remove_node()
         self._sky = self._root.attach_new_node(_sky_dome(self._far * 0.9, zenith, horizon))
@@ -346,7 +367,7 @@ class CameraRenderer:
             self._root.clear_fog()
         darken = 1.0 - 0.35 * weather.wetness
         for node in self._wet_nodes:
-            node.set_color_scale(darken, darken, darken * 1.02, 1.0)
+            node.set_color_scale(darken, darken, darken, 1.0)
         for output in self._outputs.values():
             output[0].set_clear_color((*horizon, 1.0))
 
@@ -377,7 +398,7 @@ class CameraRenderer:
         if ego_to_world.shape != (4, 4) or not np.isfinite(ego_to_world).all():
             raise ValueError(f"SceneSnapshot.ego_to_world: expected a finite 4x4 matrix, got {ego_to_world.shape}")
         if rng is None:
-            seed = (int(round(snapshot.time_s * 1000.0)), zlib.crc32(weather.name.encode()))
+            seed = (round(snapshot.time_s * 1000.0), zlib.crc32(weather.name.encode()))
             rng = np.random.default_rng(seed)
         self._apply_weather(weather)
         self._place_actors(snapshot, weather)

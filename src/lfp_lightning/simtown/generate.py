@@ -333,4 +333,3 @@ def _progress(config: GenerateConfig, total: int, initial: int) -> Any:
 
 def default_workers() -> int:
     return max(1, min(8, (os.cpu_count() or 1)))
-

@@ -30,7 +30,7 @@ metres, origin on the ground under the ego's footprint centre).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -50,7 +50,7 @@ __all__ = ["FrameLabels", "LabelConfig", "LabelMaker", "PlanSpan", "plan_path", 
 class LabelConfig:
     n_lanes: int = 12  # N_d
     n_points: int = 20  # N_p (two edges of N_p / 2)
-    bev: BevRange = BevRange()
+    bev: BevRange = field(default_factory=BevRange)
     min_piece_m: float = 2.0
     plan_horizon_m: float = 120.0
     lane_change_m: float = 15.0
@@ -60,7 +60,9 @@ class LabelConfig:
 
     def __post_init__(self) -> None:
         if self.n_lanes <= 0 or self.n_points < 4 or self.n_points % 2:
-            raise ValueError(f"LabelConfig: need n_lanes > 0 and an even n_points >= 4, got {self.n_lanes}, {self.n_points}")
+            raise ValueError(
+                f"LabelConfig: need n_lanes > 0 and an even n_points >= 4, got {self.n_lanes}, {self.n_points}"
+            )
 
 
 @dataclass
@@ -100,7 +102,7 @@ def _lane_arc_of(lane: LaneShape, lane_pos: float) -> float:
 
 def _via_chain(town: Town, connection: Any) -> list[str]:
     """Internal lanes of a connection, in driving order."""
-    chain = []
+    chain: list[str] = []
     via = connection.getViaLaneID()
     target = connection.getToLane().getID()
     while via and via != target and via not in chain and len(chain) < 8:

@@ -60,7 +60,9 @@ def beam_directions(spec: LidarSpec) -> NDArray[np.float64]:
 
 def _embree_scene(vertices: NDArray[np.float32], faces: NDArray[np.int32]) -> rtcore_scene.EmbreeScene:
     scene = rtcore_scene.EmbreeScene()
-    TriangleMesh(scene=scene, vertices=np.ascontiguousarray(vertices, np.float32), indices=np.ascontiguousarray(faces, np.int32))
+    TriangleMesh(
+        scene=scene, vertices=np.ascontiguousarray(vertices, np.float32), indices=np.ascontiguousarray(faces, np.int32)
+    )
     return scene
 
 
@@ -85,7 +87,9 @@ class LidarSimulator:
         )
         self._directions = beam_directions(spec)
 
-    def _dynamic_mesh(self, snapshot: SceneSnapshot) -> tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.uint8]]:
+    def _dynamic_mesh(
+        self, snapshot: SceneSnapshot
+    ) -> tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.uint8]]:
         corners, classes = [], []
         for actor in snapshot.actors:
             pose = pose_of(actor.center, actor.yaw)

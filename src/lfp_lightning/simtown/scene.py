@@ -67,7 +67,9 @@ class StaticMesh:
                 f" must be [{f}, 3] / [{f}]"
             )
         if f and (self.faces.min() < 0 or self.faces.max() >= v):
-            raise ValueError(f"StaticMesh.faces: indices must lie in [0, {v}), got [{self.faces.min()}, {self.faces.max()}]")
+            raise ValueError(
+                f"StaticMesh.faces: indices must lie in [0, {v}), got [{self.faces.min()}, {self.faces.max()}]"
+            )
 
     @property
     def num_faces(self) -> int:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import atexit
 import hashlib
+import itertools
 import os
 import shutil
 import subprocess
@@ -157,7 +158,16 @@ TOWN_PRESETS: dict[str, TownPreset] = {
         # held out: never in the training split (like CARLA's Town05)
         TownPreset(
             EVAL_TOWN,
-            ("--rand", "--rand.grid", "--rand.iterations", "45", "--rand.min-distance", "110", "--rand.connectivity", "0.9"),
+            (
+                "--rand",
+                "--rand.grid",
+                "--rand.iterations",
+                "45",
+                "--rand.min-distance",
+                "110",
+                "--rand.connectivity",
+                "0.9",
+            ),
             lanes=2,
             lane_width_m=3.5,
             random_lane_number=True,
@@ -186,7 +196,9 @@ def sumo_binary(name: str) -> Path:
     for path in candidates:
         if path.is_file() and os.access(path, os.X_OK):
             return path
-    raise FileNotFoundError(f"SUMO executable {name!r} not found (install the 'eclipse-sumo' package); tried {candidates}")
+    raise FileNotFoundError(
+        f"SUMO executable {name!r} not found (install the 'eclipse-sumo' package); tried {candidates}"
+    )
 
 
 _CACHE_DIR: Path | None = None
@@ -241,7 +253,7 @@ class LaneShape:
 
 def _densify(shape: NDArray[np.float64], step: float) -> NDArray[np.float64]:
     parts = [shape[:1]]
-    for a, b in zip(shape[:-1], shape[1:], strict=True):
+    for a, b in itertools.pairwise(shape):
         n = max(1, int(np.ceil(np.linalg.norm(b[:2] - a[:2]) / step)))
         t = np.arange(1, n + 1)[:, None] / n
         parts.append(a + t * (b - a))
@@ -349,7 +361,8 @@ def load_network_town(
         out = out_dir / f"{path.stem}-tls.net.xml"
         if not out.is_file():
             tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.net.xml")
-            cmd = [str(sumo_binary("netconvert")), "-s", str(path), "--tls.guess", "-o", str(tmp), "--no-warnings"]
+            cmd = [str(sumo_binary("netconvert")), "-s", str(path), "--tls.guess", "--tls.guess.threshold", "0"]
+            cmd += ["-o", str(tmp), "--no-warnings"]
             result = subprocess.run(cmd, capture_output=True, text=True, check=False)
             if result.returncode != 0:
                 raise RuntimeError(f"netconvert --tls.guess failed for {path}:\n{result.stderr[-2000:]}")

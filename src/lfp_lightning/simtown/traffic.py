@@ -126,8 +126,8 @@ class TrafficSimulation:
         walk_km = sum(lane.arc[-1] for lane in self.town.lanes.values() if lane.kind == "sidewalk") / 1000.0
         cfg = self.config
         items: list[tuple[float, str]] = []
-        n_veh = int(round(cfg.vehicles_per_lane_km * lane_km * (1 + self.duration_s / cfg.vehicle_trip_s)))
-        initial = int(round(cfg.vehicles_per_lane_km * lane_km))
+        n_veh = round(cfg.vehicles_per_lane_km * lane_km * (1 + self.duration_s / cfg.vehicle_trip_s))
+        initial = round(cfg.vehicles_per_lane_km * lane_km)
         edges = self._vehicle_edges
         for k in range(n_veh):
             depart = rng.uniform(0, 5.0) if k < initial else rng.uniform(0, self.duration_s)
@@ -141,8 +141,8 @@ class TrafficSimulation:
             )
         if self._walk_edges:
             walks = self._walk_edges
-            n_ped = int(round(cfg.pedestrians_per_km * walk_km * (1 + self.duration_s / cfg.pedestrian_trip_s)))
-            initial_ped = int(round(cfg.pedestrians_per_km * walk_km))
+            n_ped = round(cfg.pedestrians_per_km * walk_km * (1 + self.duration_s / cfg.pedestrian_trip_s))
+            initial_ped = round(cfg.pedestrians_per_km * walk_km)
             for k in range(n_ped):
                 depart = rng.uniform(0, 5.0) if k < initial_ped else rng.uniform(0, self.duration_s)
                 a, b = rng.choice(len(walks), 2, replace=len(walks) < 2)
@@ -222,7 +222,7 @@ class TrafficSimulation:
 
     def advance(self, seconds: float) -> None:
         """Run SUMO for ``seconds`` (whole steps), extending the ego's route as needed."""
-        steps = int(round(seconds / self.config.step_s))
+        steps = round(seconds / self.config.step_s)
         for _ in range(steps):
             sumo_api.simulationStep()
         if self.ego_present():
@@ -253,7 +253,12 @@ class TrafficSimulation:
             length = self.town.net.getEdge(start).getLength()
             pos = float(self._rng.uniform(0.2, 0.6) * length)
             sumo_api.vehicle.add(
-                EGO_ID, route_id, typeID="ego_type", depart="now", departLane="best", departPos=f"{pos:.2f}",
+                EGO_ID,
+                route_id,
+                typeID="ego_type",
+                depart="now",
+                departLane="best",
+                departPos=f"{pos:.2f}",
                 departSpeed="0",
             )
             sumo_api.vehicle.setColor(EGO_ID, (255, 255, 255, 255))
@@ -325,7 +330,11 @@ class TrafficSimulation:
     def _size(self, domain: Any, actor_id: str) -> tuple[float, float, float]:
         size = self._sizes.get(actor_id)
         if size is None:
-            size = (float(domain.getLength(actor_id)), float(domain.getWidth(actor_id)), float(domain.getHeight(actor_id)))
+            size = (
+                float(domain.getLength(actor_id)),
+                float(domain.getWidth(actor_id)),
+                float(domain.getHeight(actor_id)),
+            )
             self._sizes[actor_id] = size
         return size
 

@@ -95,7 +95,7 @@ _RAIN_SKY = ((0.38, 0.40, 0.44), (0.58, 0.60, 0.63))
 _SUNSET_SKY = ((0.25, 0.30, 0.55), (0.95, 0.60, 0.35))
 _CLOUDY_SUNSET_SKY = ((0.40, 0.38, 0.45), (0.80, 0.60, 0.48))
 _RAIN_SUNSET_SKY = ((0.30, 0.28, 0.34), (0.58, 0.46, 0.40))
-_NOON_SUN, _SUNSET_SUN = (1.0, 0.97, 0.90), (1.0, 0.62, 0.35)
+_NOON_SUN, _SUNSET_SUN = (0.68, 0.66, 0.61), (1.0, 0.62, 0.35)
 
 
 def _noon(name: str, sky: tuple[RGB, RGB], **kwargs: float) -> Weather:
@@ -103,7 +103,7 @@ def _noon(name: str, sky: tuple[RGB, RGB], **kwargs: float) -> Weather:
 
 
 def _sunset(name: str, sky: tuple[RGB, RGB], **kwargs: float) -> Weather:
-    return Weather(name, 8.0, 200.0, _SUNSET_SUN, (0.36, 0.32, 0.34), sky[0], sky[1], **kwargs)  # type: ignore[arg-type]
+    return Weather(name, 8.0, 200.0, _SUNSET_SUN, (0.46, 0.41, 0.42), sky[0], sky[1], **kwargs)  # type: ignore[arg-type]
 
 
 _PRESETS = (

@@ -142,7 +142,7 @@ def _normals(line: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def _coarse(lane: LaneShape, step: float = MESH_STEP_M) -> NDArray[np.float64]:
     """Lane centre resampled at <= ``step`` metres (keeps both ends)."""
-    n = max(2, int(math.ceil(lane.arc[-1] / step)) + 1)
+    n = max(2, math.ceil(lane.arc[-1] / step) + 1)
     s = np.linspace(0.0, lane.arc[-1], n)
     return np.stack([np.interp(s, lane.arc, lane.centre[:, k]) for k in range(3)], axis=1)
 
@@ -300,8 +300,12 @@ def _add_tree(builder: MeshBuilder, town: Town, x: float, y: float, rng: np.rand
     top = np.array([[x, y, z + trunk_h + crown_h]])
     vertices = np.concatenate([ring, bottom, top])
     i = np.arange(sides)
-    faces = np.concatenate([np.stack([i, (i + 1) % sides, np.full(sides, sides + 1)], 1),
-                            np.stack([(i + 1) % sides, i, np.full(sides, sides)], 1)])
+    faces = np.concatenate(
+        [
+            np.stack([i, (i + 1) % sides, np.full(sides, sides + 1)], 1),
+            np.stack([(i + 1) % sides, i, np.full(sides, sides)], 1),
+        ]
+    )
     color = CROWN_COLORS[int(rng.integers(len(CROWN_COLORS)))]
     builder.add(vertices, faces, color, SurfaceClass.TREE)
 
@@ -358,7 +362,9 @@ def traffic_light_mounts(town: Town) -> list[LightMount]:
             end, before = shape.centre[-1], shape.centre[-2]
             heading = math.atan2(end[1] - before[1], end[0] - before[0])
             position = np.array([end[0], end[1], end[2] + LIGHT_HEIGHT_M])
-            mounts.append(LightMount(link.getTLSID(), int(link.getTLLinkIndex()), lane.getID(), position, heading + math.pi))
+            mounts.append(
+                LightMount(link.getTLSID(), int(link.getTLLinkIndex()), lane.getID(), position, heading + math.pi)
+            )
     return mounts
 
 

@@ -1,0 +1,292 @@
+"""``results/bench.json`` and ``results/bench.md``: the benchmark results, written atomically.
+
+``bench.json`` holds ``{"format": "lfp-bench", "version": 1, "runs": {device: run}}``;
+writing a run for one device keeps the runs of the other devices already in
+the file (a CPU run here and a GPU run elsewhere end up side by side).
+Every run carries its ``machine`` (``machine.machine_info``).
+``bench.md`` is rendered from the whole file, with the issue's goals checked
+against the measured figures.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["goals", "merge_run", "render_markdown", "write_results"]
+
+FORMAT, VERSION = "lfp-bench", 1
+PAPER = {"latency_ms_D": 51.9, "latency_ms_camera_only": 44.3, "d_over_c": 51.9 / 44.3}
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def merge_run(existing: dict[str, Any] | None, device: str, run: dict[str, Any]) -> dict[str, Any]:
+    """``existing`` bench.json content (or None) with ``run`` stored under ``device``."""
+    runs: dict[str, Any] = {}
+    if existing and existing.get("format") == FORMAT and isinstance(existing.get("runs"), dict):
+        runs = dict(existing["runs"])
+    runs[device] = run
+    return {"format": FORMAT, "version": VERSION, "runs": runs}
+
+
+def write_results(out_dir: str | Path, device: str, run: dict[str, Any]) -> tuple[Path, Path]:
+    """Merge ``run`` into ``out_dir/bench.json`` and re-render ``out_dir/bench.md``; return both paths."""
+    out = Path(out_dir)
+    json_path, md_path = out / "bench.json", out / "bench.md"
+    existing = None
+    if json_path.is_file():
+        try:
+            existing = json.loads(json_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            existing = None  # an unreadable old file is replaced, not merged
+    data = merge_run(existing, device, run)
+    _atomic_write_text(json_path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+    _atomic_write_text(md_path, render_markdown(data))
+    return json_path, md_path
+
+
+def _f(value: Any, digits: int = 1) -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return [*lines, ""]
+
+
+def goals(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The issue's goals with the measured figure and whether it is met (None: not measured)."""
+    out: list[dict[str, Any]] = []
+    for device, run in data.get("runs", {}).items():
+        lat = run.get("latency", {}).get("configs", {}).get("paper", {}).get("d_over_c")
+        if lat:
+            value = lat["median_paired_ratio"]
+            out.append({"goal": f"D/C latency ratio <= 1.10, paper config ({device})", "measured": f"{value:.3f}",
+                        "met": value <= 1.10})  # fmt: skip
+        feat = run.get("features", {}).get("summary", {})
+        if "ratio_pillars_over_lane_level" in feat:
+            value = feat["ratio_pillars_over_lane_level"]
+            out.append({"goal": "lane-level pillars >= 5x fewer than pillars", "measured": f"{value:.2f}x",
+                        "met": value >= 5.0})  # fmt: skip
+        scaling = run.get("pillar_throughput", {}).get("scaling")
+        if scaling:
+            value, kept = scaling["encoder_on_kept_growth"], scaling["kept_points_growth"]
+            text = (f"encoder x{value:.2f} for x{scaling['scan_growth']:.0f} scan points (points in kept pillars "
+                    f"x{kept:.2f}, capped at {scaling['kept_points_bound']}); reference x"
+                    f"{scaling['reference_pointnet_growth']:.2f}")  # fmt: skip
+            # met: the encoder's cost follows what it keeps (within 25 % + noise), not the scan
+            out.append({"goal": "LFE cost grows with kept pillars, not scan size", "measured": text,
+                        "met": value <= 1.25 * kept + 0.25 and value < 0.5 * scaling["scan_growth"]})  # fmt: skip
+        per_size = run.get("pillar_throughput", {}).get("per_scan_size", {})
+        if per_size and device == "cpu":
+            worst = min(v["speedup_pillarize_vs_ref_generation"] for v in per_size.values())
+            out.append({"goal": "pillarisation >= 3x faster than reference (CPU, worst scan size)",
+                        "measured": f"{worst:.2f}x", "met": worst >= 3.0})  # fmt: skip
+            worst_s = min(v["speedup_pillarize_sample_vs_ref_generation"] for v in per_size.values())
+            out.append({"goal": "pillarisation + lane sampling >= 3x faster than reference (CPU, worst size)",
+                        "measured": f"{worst_s:.2f}x", "met": worst_s >= 3.0})  # fmt: skip
+        for row in run.get("memory", {}).get("rows", []):
+            if row.get("mode") != "train":
+                continue
+            if device == "cpu" and row["config"] == "tiny" and "peak_rss_mib" in row:
+                out.append({"goal": f"tiny training < 4 GB RSS (CPU, variant {row['variant']})",
+                            "measured": f"{row['peak_rss_mib'] / 1024:.2f} GiB",
+                            "met": row["peak_rss_mib"] < 4 * 1024})  # fmt: skip
+            if device != "cpu" and row["config"] == "paper":
+                met = None if "error" in row else row["peak_allocated_mib"] < 24 * 1024
+                measured = row.get("error") or f"{row['peak_allocated_mib'] / 1024:.2f} GiB"
+                out.append({"goal": f"paper training batch {row['batch_size']} < 24 GB GPU (variant {row['variant']})",
+                            "measured": measured, "met": met})  # fmt: skip
+    return out
+
+
+def _machine(run: dict[str, Any]) -> list[str]:
+    m = run.get("machine", {})
+    keys = ("device", "cpu_model", "cpu_usable_cores", "torch_threads", "load_average_1m", "torch_version",
+            "gpu_name", "cuda_version", "time_utc")  # fmt: skip
+    return _table(["field", "value"], [[k, _f(m.get(k), 2)] for k in keys if k in m])
+
+
+def _latency(section: dict[str, Any]) -> list[str]:
+    lines = []
+    s = section.get("settings", {})
+    lines.append(
+        f"batch 1, {s.get('precision')}, compile={s.get('compile')}, {s.get('repeats')} interleaved repeats after "
+        f"{s.get('warmup_rounds')} warm-up rounds, scan of {s.get('scan_points')} points ({s.get('scan_source')}), "
+        f"{s.get('torch_threads')} torch threads."
+    )
+    lines.append("")
+    for config, entry in section.get("configs", {}).items():
+        rows = []
+        for v, r in entry.get("variants", {}).items():
+            ms = r["ms"]
+            rows.append([v, _f(ms["median"]), f"{_f(ms['q1'])}–{_f(ms['q3'])}", _f(r["fps"], 2)])
+        lines.append(f"**{config}**")
+        lines.append("")
+        lines += _table(["variant", "median ms", "IQR ms", "FPS"], rows)
+        dc = entry.get("d_over_c")
+        if dc:
+            lines.append(
+                f"D/C = {dc['median_paired_ratio']:.3f} (paired per-round median, IQR "
+                f"{dc['paired_ratio_q1']:.3f}–{dc['paired_ratio_q3']:.3f}; ratio of medians "
+                f"{dc['ratio_of_medians']:.3f}); LiDAR adds {dc['extra_ms']:.1f} ms. "
+                f"Paper: {PAPER['d_over_c']:.2f} (51.9 vs 44.3 ms, different camera-only model)."
+            )
+            lines.append("")
+        bd = entry.get("breakdown", {})
+        if bd:
+            names = list(next(iter(bd.values()))["ms"])
+            rows = [[n] + [f"{_f(bd[v]['ms'][n], 2)} ({100 * bd[v]['share'][n]:.0f}%)" for v in bd] for n in names]
+            rows.append(["total"] + [_f(bd[v]["total_ms"], 1) for v in bd])
+            lines.append("Per-module breakdown, median exclusive ms (share of the instrumented total):")
+            lines.append("")
+            lines += _table(["section", *bd.keys()], rows)
+    return lines
+
+
+def _features(section: dict[str, Any]) -> list[str]:
+    s, summary = section.get("settings", {}), section.get("summary", {})
+    lines = [f"{summary.get('scans')} scans from {', '.join(s.get('sources', []))}; ROI: {s.get('roi')}.", ""]
+
+    def mean_std(key: str) -> str:
+        v = summary.get(key)
+        return f"{v['mean']:.0f} ± {v['std']:.0f}" if v else "—"
+
+    paper = section.get("paper_table_iv", {})
+    rows = [
+        ["LiDAR voxel", "[0.5, 0.5, 0.5]", mean_std("voxels"), str(paper.get("voxels"))],
+        ["LiDAR pillar", "[0.5, 0.5, 8]", mean_std("pillars"), str(paper.get("pillars"))],
+        ["lane-level pillar (kept)", "[0.5, 0.5, 8]", mean_std("lane_level"), str(paper.get("lane_level"))],
+        ["lane-level pillar (distinct)", "[0.5, 0.5, 8]", mean_std("lane_level_distinct"), "—"],
+    ]
+    lines += _table(["method", "resolution (m)", "features (mean ± std)", "paper"], rows)
+    if "ratio_pillars_over_lane_level" in summary:
+        lines.append(
+            f"Reduction: voxels / lane-level {summary['ratio_voxels_over_lane_level']:.2f}x (paper 7.27x), "
+            f"pillars / lane-level {summary['ratio_pillars_over_lane_level']:.2f}x (paper 5.74x); pillars / "
+            f"distinct kept {summary['ratio_pillars_over_lane_level_distinct']:.1f}x. Model pillariser agrees "
+            f"with numpy counts: {summary.get('pillar_counts_agree')}."
+        )
+        lines.append("")
+    return lines
+
+
+def _throughput(section: dict[str, Any]) -> list[str]:
+    s = section.get("settings", {})
+    lines = [f"Scans: random subsets of {s.get('scan_source')} ({s.get('source_scan_points')} points); "
+             f"ROI {s.get('roi')} ({s.get('kept_pillars')} kept pillars).", ""]  # fmt: skip
+    names = ["ours_pillarize", "ours_pillarize_sample", "ours_lfe_front", "ref_pillar_generation", "ref_pillar_net",
+             "encoder_on_kept", "reference_pointnet_on_all"]  # fmt: skip
+    per = section.get("per_scan_size", {})
+    rows = [[n] + [_f(per[k]["ms"][n]["median"], 2) for k in per] for n in names]
+    rows.append(["non-empty pillars"] + [str(per[k]["pillars"]) for k in per])
+    rows.append(["points in kept pillars"] + [str(per[k].get("kept_points")) for k in per])
+    rows.append(["pillarize speed-up vs ref"] + [_f(per[k]["speedup_pillarize_vs_ref_generation"], 2) for k in per])
+    rows.append(
+        ["pillarize+sample speed-up vs ref"]
+        + [_f(per[k]["speedup_pillarize_sample_vs_ref_generation"], 2) for k in per]
+    )
+    rows.append(["LFE front speed-up vs ref net"] + [_f(per[k]["speedup_lfe_front_vs_ref_pillar_net"], 2) for k in per])
+    rows.append(["pillarize Mpoints/s"] + [_f(per[k]["points_per_s"]["ours_pillarize"] / 1e6, 2) for k in per])
+    lines.append("Median ms per scan size (points):")
+    lines.append("")
+    lines += _table(["", *per.keys()], rows)
+    sc = section.get("scaling", {})
+    if sc:
+        lines.append(
+            f"Scan x{sc['scan_growth']:.0f}: pillar encoder on kept pillars x{sc['encoder_on_kept_growth']:.2f}, "
+            f"reference PointNet on all points x{sc['reference_pointnet_growth']:.2f}, pillarize "
+            f"x{sc['ours_pillarize_growth']:.2f}, pillarize+sample x{sc['ours_pillarize_sample_growth']:.2f}. "
+            f"Encoder ms by kept pillars ({sc['encoder_scan_points_for_kept_sweep']} points): "
+            + ", ".join(f"{k}: {v:.2f}" for k, v in sc["encoder_ms_by_kept_pillars"].items())
+        )
+        lines.append("")
+    prof = section.get("profile_largest_scan")
+    if prof:
+        for name, ops in prof.items():
+            lines.append(f"Top ops, {name} (largest scan): " + ", ".join(
+                f"{o['op']} {o['self_cpu_ms']:.1f} ms" for o in ops[:5]))  # fmt: skip
+        lines.append("")
+    return lines
+
+
+def _memory(section: dict[str, Any]) -> list[str]:
+    s = section.get("settings", {})
+    lines = [f"Method: {s.get('method')}; train step: {s.get('train_step')}; training batch per config: "
+             f"{s.get('train_batch')}.", ""]  # fmt: skip
+    if s.get("note"):
+        lines += [str(s["note"]), ""]
+    rows = []
+    for r in section.get("rows", []):
+        if "error" in r:
+            rows.append([r["config"], r["variant"], r["mode"], str(r["batch_size"]), "error: " + r["error"], ""])
+            continue
+        peak = r.get("peak_rss_mib", r.get("peak_allocated_mib"))
+        extra = r.get("baseline_rss_mib", r.get("peak_reserved_mib"))
+        rows.append([r["config"], r["variant"], r["mode"], str(r["batch_size"]), _f(peak, 0), _f(extra, 0)])
+    second = "baseline RSS MiB" if s.get("device") == "cpu" else "peak reserved MiB"
+    lines += _table(["config", "variant", "mode", "batch", "peak MiB", second], rows)
+    return lines
+
+
+def _flops(section: dict[str, Any]) -> list[str]:
+    lines = [f"{section.get('settings', {}).get('not_counted')}.", ""]
+    for config, entry in section.get("configs", {}).items():
+        variants = entry["variants"]
+        names = list(next(iter(variants.values()))["gflops"])
+        rows = [[n] + [_f(variants[v]["gflops"][n], 3) for v in variants] for n in names]
+        rows.append(["forward ms"] + [_f(variants[v]["forward_ms"], 1) for v in variants])
+        rows.append(["achieved GFLOP/s"] + [_f(variants[v]["achieved_gflop_per_s"], 1) for v in variants])
+        rows.append(["share of matmul rate"] + [f"{100 * variants[v]['share_of_matmul_rate']:.0f}%" for v in variants])
+        mm = entry["matmul"]
+        lines.append(f"**{config}** (GFLOPs; dense matmul n={mm['n']}: {mm['gflop_per_s']:.1f} GFLOP/s)")
+        lines.append("")
+        lines += _table(["section", *variants.keys()], rows)
+    return lines
+
+
+SECTIONS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
+    "latency": ("Latency and FPS (Table III)", _latency),
+    "features": ("LiDAR feature counts (Table IV)", _features),
+    "pillar_throughput": ("Pillarisation + lane-level sampling throughput", _throughput),
+    "memory": ("Memory", _memory),
+    "flops": ("FLOPs", _flops),
+}
+
+
+def render_markdown(data: dict[str, Any]) -> str:
+    """The whole ``bench.json`` content as a Markdown report."""
+    lines = ["# lfp-lightning efficiency benchmarks", "", "Written by `lfp bench` (see `lfp_lightning.bench`).", ""]
+    checked = goals(data)
+    if checked:
+        lines += ["## Goals (issue 8)", ""]
+        marks = {True: "met", False: "NOT met", None: "not measured"}
+        lines += _table(["goal", "measured", "status"], [[g["goal"], g["measured"], marks[g["met"]]] for g in checked])
+    for device, run in data.get("runs", {}).items():
+        lines += [f"## Run on {device}", "", "### Machine", "", *_machine(run)]
+        for key, (title, render) in SECTIONS.items():
+            if key in run:
+                lines += [f"### {title}", "", *render(run[key])]
+            elif key in run.get("skipped", {}):
+                lines += [f"### {title}", "", f"Not run: {run['skipped'][key]}", ""]
+    return "\n".join(lines).rstrip() + "\n"

@@ -1,0 +1,121 @@
+"""Latency, per-module breakdown, FLOPs, memory and the CLI in quick mode (tiny config, tiny scans)."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+import torch
+
+from lfp_lightning.bench import cli
+from lfp_lightning.bench.flops import count_module_flops, run_flops
+from lfp_lightning.bench.inputs import make_batch, make_sensors
+from lfp_lightning.bench.latency import run_latency
+from lfp_lightning.bench.memory import run_memory, training_batch_sizes
+from lfp_lightning.bench.scans import ring_scan
+from lfp_lightning.bench.sections import SECTIONS, SectionTimer
+from lfp_lightning.model import lidar_branch as lidar_branch_module
+from lfp_lightning.model.pillars import pillarize
+from lfp_lightning.variants import build, resolve_config
+
+SMALL = {**resolve_config("tiny").__dict__, "image_size": (64, 128)}
+
+
+@pytest.fixture(scope="module")
+def sensors():
+    return make_sensors(resolve_config(SMALL), 1, ring_scan(2000))
+
+
+def test_section_timer_adds_up_and_restores_the_model(sensors):
+    torch.manual_seed(0)
+    net = build("D", SMALL).eval()
+    with torch.inference_mode():
+        before = net(sensors).lanes.points
+        with SectionTimer(net, torch.device("cpu")) as timer:
+            start = time.perf_counter()
+            during = net(sensors).lanes.points
+            wall = time.perf_counter() - start
+        after = net(sensors).lanes.points
+    assert torch.equal(before, during) and torch.equal(before, after)
+    assert set(timer.seconds) == set(SECTIONS)
+    assert all(timer.seconds[s] > 0 for s in ("backbone", "clm", "pillarisation", "sampling", "lfe_lidar_block"))
+    assert sum(timer.seconds.values()) == pytest.approx(wall, rel=0.05, abs=2e-3)
+    assert "forward" not in vars(net) and "encode" not in vars(net.lidar_branch)
+    assert lidar_branch_module.pillarize is pillarize
+
+
+def test_latency_quick_structure():
+    result = run_latency(
+        {"small": SMALL}, ring_scan(2000), "ring", variants=["C", "D"], warmup=0, repeats=2, breakdown_repeats=1
+    )
+    entry = result["configs"]["small"]
+    assert set(entry["variants"]) == {"C", "D"}
+    for v in entry["variants"].values():
+        assert v["ms"]["n"] == 2 and v["fps"] == pytest.approx(1000 / v["ms"]["median"])
+    assert set(entry["d_over_c"]) >= {"ratio_of_medians", "median_paired_ratio", "extra_ms"}
+    assert entry["breakdown"]["C"]["ms"]["pillarisation"] == 0.0  # the camera-only model never pillarises
+    assert entry["breakdown"]["D"]["ms"]["pillarisation"] > 0.0
+    assert result["settings"]["batch_size"] == 1 and result["settings"]["interleaved"] is True
+    with pytest.raises(ValueError, match="variants"):
+        run_latency(["tiny"], ring_scan(100), "ring", variants=["E"])
+
+
+def test_flop_counter_counts_linear_and_attention():
+    layer = torch.nn.TransformerEncoderLayer(16, 2, 32, dropout=0.0, batch_first=True).eval()
+    x = torch.randn(1, 10, 16)
+    flops = count_module_flops(layer, x)["Global"]
+    linear = 2 * 10 * (3 * 16 * 16 + 16 * 16 + 2 * 16 * 32)  # in/out projections and the feed-forward
+    attention = 2 * 2 * 10 * 10 * 16  # scores and weighted sum
+    assert flops == linear + attention
+
+
+def test_flops_quick_structure():
+    result = run_flops({"small": SMALL}, ring_scan(2000), variants=["C"], warmup=0, repeats=1)
+    entry = result["configs"]["small"]
+    gflops = entry["variants"]["C"]["gflops"]
+    assert gflops["total"] >= gflops["backbone"] > 0 and gflops["lfe_encoder"] == 0
+    assert entry["matmul"]["gflop_per_s"] > 0 and entry["variants"]["C"]["achieved_gflop_per_s"] > 0
+
+
+def test_memory_quick_structure_fresh_process():
+    result = run_memory(["tiny"], ["C"], ring_scan(2000), "ring", modes=("inference",))
+    (row,) = result["rows"]
+    assert "error" not in row, row
+    assert row["peak_rss_mib"] >= row["baseline_rss_mib"] > 50
+    assert training_batch_sizes(["tiny", "paper"]) == {"tiny": 2, "paper": 8}
+
+
+def test_training_batch_runs_a_loss(sensors):
+    batch = make_batch(resolve_config(SMALL), 2, ring_scan(500))
+    assert batch.labels is not None and batch.labels.lanes.valid.sum() == 2 * 6
+
+
+def test_cli_rejects_bad_arguments(capsys):
+    assert cli.main(["--configs", "huge"]) == 2
+    assert "--configs" in capsys.readouterr().out
+    assert cli.main(["--only", "nothing"]) == 2
+
+
+def test_cli_quick_latency_writes_results(tmp_path):
+    code = cli.main(
+        [
+            "--quick",
+            "--configs",
+            "tiny",
+            "--variants",
+            "C,D",
+            "--only",
+            "latency",
+            "--repeats",
+            "1",
+            "--warmup",
+            "0",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert code == 0
+    run = json.loads((tmp_path / "bench.json").read_text())["runs"]["cpu"]
+    assert run["errors"] == {} and "latency" in run and run["machine"]["torch_threads"] == 1
+    assert "Latency and FPS" in (tmp_path / "bench.md").read_text()

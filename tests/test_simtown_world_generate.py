@@ -1,0 +1,105 @@
+"""``lfp generate``: determinism, resuming, splits and argument errors (issue #4, "Commands" and "Tests")."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lfp_lightning.data.format import read_dataset_info, read_frame
+from lfp_lightning.simtown.cli import generate_main
+from lfp_lightning.simtown.generate import RouteJob, dataset_splits, plan_routes
+
+TINY = ["--towns", "town_grid", "--weathers", "ClearNoon", "WetCloudySunset", "--frames-per-route", "2"]
+TINY += ["--width", "64", "--height", "32", "--seed", "7", "--no-progress"]
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("gen") / "a"
+    assert generate_main(["--out", str(out), "--routes", "2", *TINY]) == 0
+    return out
+
+
+def test_generated_dataset_reads_back_in_format_v1(tiny_dataset: Path) -> None:
+    info = read_dataset_info(tiny_dataset)
+    assert [r["name"] for r in info.routes] == ["route_0000", "route_0001"]
+    assert info.splits == {"train": ["route_0000", "route_0001"], "val": [], "test": []}
+    z = []
+    for route in info.routes:
+        assert route["town"] == "town_grid" and route["num_frames"] == 2
+        for index in range(2):
+            frame = read_frame(info, route["name"], index)
+            assert frame.images["front"].shape == (32, 64, 3) and frame.images["front"].std() > 5
+            assert frame.lidar.shape[0] > 1000 and frame.valid.any()
+            z.append(frame.points[frame.valid][..., 2].ravel())
+    assert np.ptp(np.concatenate(z)) > 1.0  # terrain really varies: lane z spans over 1 m
+
+
+def test_same_seed_same_bytes_and_resume_redoes_half_written_routes(tiny_dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "b"
+    assert generate_main(["--out", str(out), "--routes", "2", *TINY]) == 0
+    assert _files(out) == _files(tiny_dataset)
+    # interrupt: route_0001 half-written, route_0000 finished (must be kept, not regenerated)
+    shutil.move(out / "route_0001", out / "route_0001.partial")
+    (out / "route_0001.partial" / "meta.json").unlink()
+    kept = (out / "route_0000" / "meta.json").stat().st_mtime_ns
+    assert generate_main(["--out", str(out), "--routes", "2", *TINY]) == 0
+    assert (out / "route_0000" / "meta.json").stat().st_mtime_ns == kept
+    assert not (out / "route_0001.partial").exists()
+    assert _files(out) == _files(tiny_dataset)
+
+
+def test_resume_with_other_arguments_is_refused(tiny_dataset: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "c"
+    shutil.copytree(tiny_dataset, out)
+    assert generate_main(["--out", str(out), "--routes", "2", *TINY[:-3], "--seed", "8", "--no-progress"]) == 2
+    assert "existing route was generated with" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--towns", "atlantis"], "unknown town 'atlantis'"),
+        (["--towns", "town_grid", "--frames-per-route", "0"], "--frames-per-route: must be a positive number, got 0"),
+        (["--towns", "town_grid", "--routes", "0"], "--routes: must be a positive number"),
+        (["--towns", "town_grid", "--weathers", "Monsoon"], "unknown weather 'Monsoon'"),
+        (["--towns", "missing/Town99.net.xml"], "does not exist"),
+    ],
+)
+def test_bad_arguments_give_a_clear_error(tmp_path: Path, capsys, args: list[str], message: str) -> None:
+    assert generate_main(["--out", str(tmp_path / "d"), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
+def test_unwritable_output_folder_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("not a folder")
+    assert generate_main(["--out", str(blocker / "dataset"), "--towns", "town_grid"]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_missing_out_is_an_argparse_error(capsys) -> None:
+    assert generate_main(["--towns", "town_grid"]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_route_plan_is_stable_and_split_keeps_the_eval_town_for_test() -> None:
+    towns = ["town_grid", "town_spider", "town_eval"]
+    jobs = plan_routes(towns, ["ClearNoon", "HardRainNoon"], routes=30, frames=5, seed=3)
+    assert plan_routes(towns, ["ClearNoon", "HardRainNoon"], routes=12, frames=5, seed=3) == jobs[:12]
+    assert plan_routes(towns, ["ClearNoon", "HardRainNoon"], routes=30, frames=5, seed=4) != jobs
+    assert len({j.seed for j in jobs}) == 30 and {j.weather for j in jobs} == {"ClearNoon", "HardRainNoon"}
+    splits = dataset_splits(jobs)
+    assert set(splits["test"]) == {j.name for j in jobs if j.town == "town_eval"}
+    assert not set(splits["train"]) & set(splits["test"]) and not set(splits["val"]) & set(splits["train"])
+    assert len(splits["val"]) == 2 and len(splits["train"]) + len(splits["val"]) + len(splits["test"]) == 30
+    net = RouteJob("route_0000", "/data/nets/Town05.net.xml", "ClearNoon", 1, 5)
+    assert dataset_splits([net], eval_town="Town05")["test"] == ["route_0000"]
