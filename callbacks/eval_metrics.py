@@ -20,10 +20,10 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
+from lfp_lightning.callbacks.capture import ForwardWatcher
 from lightning.pytorch import Callback, LightningModule, Trainer
 from torchmetrics import MetricCollection
 
-from lfp_lightning.callbacks.capture import ForwardWatcher
 from lfp_lightning.structures import LFPBatch, LFPOutput
 
 __all__ = ["EvaluationMetricsCallback"]
@@ -97,7 +97,13 @@ class EvaluationMetricsCallback(Callback):
         self._start("val", pl_module)
 
     def on_validation_batch_end(
-        self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any, batch_idx: int, dataloader_idx: int = 0
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
     ) -> None:
         self._update("val", batch)
 
@@ -108,7 +114,13 @@ class EvaluationMetricsCallback(Callback):
         self._start("test", pl_module)
 
     def on_test_batch_end(
-        self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any, batch_idx: int, dataloader_idx: int = 0
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
     ) -> None:
         self._update("test", batch)
 

@@ -27,13 +27,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from lfp_lightning.callbacks.capture import ForwardWatcher
 from lightning.pytorch import Callback, LightningModule, Trainer
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-from lfp_lightning.callbacks.capture import ForwardWatcher
 from lfp_lightning.structures import LFPBatch, LFPOutput
 
 __all__ = ["LanePlotCallback", "figure_to_array", "lane_figure", "project_to_camera"]
@@ -46,7 +46,10 @@ _COLOURS = {"intersection": "tab:blue", "with": "tab:green", "against": "tab:red
 
 
 def project_to_camera(
-    points: NDArray[np.float64], intrinsics: NDArray[np.float64], extrinsics: NDArray[np.float64], min_depth: float = 0.5
+    points: NDArray[np.float64],
+    intrinsics: NDArray[np.float64],
+    extrinsics: NDArray[np.float64],
+    min_depth: float = 0.5,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Ego-frame points ``[N, 3]`` (m) -> pixels ``[N, 2]`` and a ``[N]`` mask of points in front of the camera.
 
@@ -172,8 +175,8 @@ def log_image_to_loggers(trainer: Trainer, key: str, image: NDArray[np.uint8]) -
     for logger in trainer.loggers:
         if isinstance(logger, TensorBoardLogger):
             logger.experiment.add_image(key, image, global_step=trainer.global_step, dataformats="HWC")
-        elif callable(getattr(logger, "log_image", None)):
-            logger.log_image(key=key, images=[image], step=trainer.global_step)
+        elif callable(log_image := getattr(logger, "log_image", None)):
+            log_image(key=key, images=[image], step=trainer.global_step)
         else:
             continue
         sent.append(type(logger).__name__)

@@ -22,9 +22,8 @@ from __future__ import annotations
 import statistics
 from typing import Any
 
-from lightning.pytorch import Callback, LightningModule, Trainer
-
 from lfp_lightning.callbacks.capture import ForwardWatcher
+from lightning.pytorch import Callback, LightningModule, Trainer
 
 __all__ = ["LatencyCallback"]
 

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
+
 from lfp_lightning.variants import VARIANTS
 from sweeps.data import ensure_dataset
 from sweeps.loggers import finish_wandb, run_loggers
@@ -230,7 +231,9 @@ def run_one(
         return dict(json.loads(result_file.read_text()))
     spec = RunSpec(variant, profile, data_dir, run_dir, seed)
     name = f"{variant}-seed{seed}"
-    loggers = run_loggers(run_dir, group=f"ablations-{profile.name}", name=name, config=spec.config(), use_wandb=use_wandb)
+    loggers = run_loggers(
+        run_dir, group=f"ablations-{profile.name}", name=name, config=spec.config(), use_wandb=use_wandb
+    )
     callbacks = [
         LatencyCallback(),
         LidarFeatureCountCallback(),
@@ -240,7 +243,7 @@ def run_one(
         result = train_and_evaluate(spec, callbacks, loggers, test=True)
     finally:
         finish_wandb()
-    record = {
+    record: dict[str, Any] = {
         "variant": variant,
         "seed": seed,
         "profile": profile.name,
@@ -271,7 +274,9 @@ def run_ablation(
     for variant in variants:
         for seed in range(seeds):
             record = run_one(variant, seed, profile, data_dir, out, use_wandb, force)
-            print(f"ablations: {variant} seed {seed}: {table_values(record['test'])} ({record['seconds']} s)", flush=True)
+            print(
+                f"ablations: {variant} seed {seed}: {table_values(record['test'])} ({record['seconds']} s)", flush=True
+            )
             runs.append(record)
     summary = aggregate(runs)
     run_rows = [

@@ -49,7 +49,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import optuna
 from optuna.samplers import BaseSampler, BruteForceSampler, TPESampler
@@ -96,7 +96,7 @@ class SweepConfig:
     sampler_seed: int = 0
     train_seed: int = 0
     max_retry: int = 2
-    catch: tuple[type[BaseException], ...] = field(default=(RuntimeError, ValueError))
+    catch: tuple[type[Exception], ...] = field(default=(RuntimeError, ValueError))
 
     def __post_init__(self) -> None:
         if self.search not in SEARCHES:
@@ -113,7 +113,7 @@ class SweepConfig:
         return self.out_dir / self.study
 
     @property
-    def directions(self) -> list[str]:
+    def directions(self) -> list[Literal["maximize", "minimize"]]:
         return ["maximize", "minimize"] if self.multi_objective else ["maximize"]
 
     @property
@@ -184,6 +184,7 @@ class TrialObjective:
     def __call__(self, trial: optuna.trial.Trial) -> float | tuple[float, float]:
         from lfp_lightning.callbacks import LatencyCallback
         from lfp_lightning.callbacks.pruning import pruning_callback
+
         from sweeps.loggers import finish_wandb, run_loggers
         from sweeps.training import RunSpec, finite, train_and_evaluate
 
@@ -195,7 +196,9 @@ class TrialObjective:
         else:
             variant, seed, weights = c.variant, c.train_seed, suggest_loss_weights(trial, c.spread)
         name = f"{variant}-trial{trial.number:04d}"
-        spec = RunSpec(variant, c.profile, c.data_dir, c.study_dir / "runs" / f"trial_{trial.number:04d}", seed, weights)
+        spec = RunSpec(
+            variant, c.profile, c.data_dir, c.study_dir / "runs" / f"trial_{trial.number:04d}", seed, weights
+        )
         latency = LatencyCallback()
         callbacks: list[Any] = [latency]
         if not c.multi_objective:
@@ -311,7 +314,10 @@ def write_summary(study: optuna.Study, out_dir: Path) -> dict[str, Any]:
         summary["best"] = {"number": best.number, names[0]: best.value, "params": best.params}
         _atomic_text(out_dir / "best.json", json.dumps(summary["best"], indent=2) + "\n")
     elif complete:
-        front = [{"number": t.number, **dict(zip(names, t.values, strict=True)), "params": t.params} for t in study.best_trials]
+        front = [
+            {"number": t.number, **dict(zip(names, t.values, strict=True)), "params": t.params}
+            for t in study.best_trials
+        ]
         summary["pareto_front"] = front
         _atomic_text(out_dir / "pareto_front.json", json.dumps(front, indent=2) + "\n")
     from sweeps.plots import save_study_plots
@@ -328,7 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--trials", type=int, default=None, help="finished trials the study should hold (loss: 20)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes on the same storage (default 1)")
-    parser.add_argument("--storage", default=None, help="journal file path or SQLAlchemy URL (default: <out>/<study>.journal)")
+    parser.add_argument(
+        "--storage", default=None, help="journal file path or SQLAlchemy URL (default: <out>/<study>.journal)"
+    )
     parser.add_argument("--study", default=None, help="study name (default lfp-<search>[-latency])")
     parser.add_argument("--data", type=Path, default=None, help="format-v1 dataset (default: generate SimTown data)")
     parser.add_argument("--profile", choices=sorted(PROFILES), default="smoke", help="run sizes (default smoke)")

@@ -27,9 +27,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import optuna  # noqa: E402
-from optuna.trial import TrialState  # noqa: E402
-from optuna.visualization import matplotlib as optuna_plots  # noqa: E402
+import optuna
+from optuna.trial import TrialState
+from optuna.visualization import matplotlib as optuna_plots
 
 __all__ = ["save_study_plots"]
 

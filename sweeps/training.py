@@ -25,19 +25,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lfp_lightning.callbacks import EvaluationMetricsCallback
 from lightning.pytorch import Callback, Trainer, seed_everything
 from lightning.pytorch.loggers import Logger
 
 from lfp_lightning.data import LFPDataModule, read_dataset_info, resolve_splits
 from lfp_lightning.data.format import DatasetInfo
 from lfp_lightning.loss import LFPLoss
-from lfp_lightning.callbacks import EvaluationMetricsCallback
 from lfp_lightning.module import LFPModule
 from lfp_lightning.variants import ModelConfig, build, resolve_config
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, Profile
 
 __all__ = ["PAPER_LOSS_WEIGHTS", "RunResult", "RunSpec", "dataset_splits", "model_config_for", "train_and_evaluate"]
-
 
 
 @dataclass

@@ -10,18 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
+from lfp_lightning.callbacks.lane_plot import project_to_camera
 from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.loggers import CSVLogger
 from PIL import Image
-from synthetic import tiny_rig, write_dataset
 from torch import nn
 
-from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
-from lfp_lightning.callbacks.lane_plot import project_to_camera
 from lfp_lightning.data import LFPDataModule
 from lfp_lightning.model import BEV_MAX, BEV_MIN
 from lfp_lightning.module import LFPModule
 from lfp_lightning.variants import build
+from synthetic import tiny_rig, write_dataset
 
 SMALL = {"embed_dim": 16, "num_lanes": 4, "points_per_lane": 8, "num_heads": 2, "pillar_channels": 16}
 SPLITS = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
@@ -124,7 +124,9 @@ def test_lidar_counts_logged_and_match_an_independent_count(data_dir: Path, run_
     datamodule.setup("validate")
     frames = [batch.sensors for batch in datamodule.val_dataloader()]
     reference = [
-        _reference_pillar_count(s.lidar[i, : int(s.lidar_counts[i])].numpy()) for s in frames for i in range(s.batch_size)
+        _reference_pillar_count(s.lidar[i, : int(s.lidar_counts[i])].numpy())
+        for s in frames
+        for i in range(s.batch_size)
     ]
     assert counts.last["val_lidar_pillars_before"] == pytest.approx(np.mean(reference))
     assert counts.last["val_lidar_pillars_after"] == pytest.approx(SMALL["num_lanes"] * SMALL["points_per_lane"])
@@ -194,9 +196,8 @@ def test_latency_times_the_network_only(tmp_path: Path) -> None:
 
 def test_wandb_offline_run_gets_the_lane_plot(data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     pytest.importorskip("wandb")
-    from lightning.pytorch.loggers import WandbLogger
-
     import wandb
+    from lightning.pytorch.loggers import WandbLogger
 
     for name in ("WANDB_API_KEY", "WANDB_MODE", "WANDB_BASE_URL"):
         monkeypatch.delenv(name, raising=False)

@@ -143,7 +143,7 @@ def test_no_valid_lanes_gives_zero_lane_terms() -> None:
 
 def test_loss_needs_labels() -> None:
     output, batch = _example()
-    with pytest.raises(ValueError, match="batch.labels"):
+    with pytest.raises(ValueError, match=r"batch\.labels"):
         LFPLoss()(output, LFPBatch(batch.sensors, None))
 
 

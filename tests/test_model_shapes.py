@@ -92,7 +92,7 @@ def test_image_shape_error_names_field() -> None:
     net = build("C", MICRO)
     sensors = sensor_batch(MICRO, batch=1)
     sensors.images = sensors.images[:, :1]
-    with pytest.raises(ValueError, match="SensorBatch.images"):
+    with pytest.raises(ValueError, match=r"SensorBatch\.images"):
         net(sensors)
 
 

@@ -11,11 +11,13 @@ from lightning.pytorch import LightningDataModule, Trainer
 from torch.utils.data import DataLoader
 from torchmetrics import Metric, MetricCollection
 
+from lfp_lightning.cli import main
 from lfp_lightning.loss import LFPLoss
 from lfp_lightning.module import LFPModule, warmup_cosine
 from lfp_lightning.structures import LFPBatch, LFPOutput, collate_frames
 from lfp_lightning.variants import PRESETS, ModelConfig, build
 from model_helpers import MICRO, labelled_batch
+from synthetic import tiny_rig, write_dataset
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -154,6 +156,14 @@ def test_camera_only_module_checkpoint_rebuilds_variant_c(tmp_path: Path) -> Non
     assert restored.loss.point_reduction == "mean"
 
 
+def _tiny_dataset(root: Path) -> Path:
+    """Six frames in three towns (one per split), 4 x 64x128 images, N_d=12, N_p=20."""
+    data = root / "data"
+    splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
+    write_dataset(data, rig=tiny_rig(width=128, height=64), n_lanes=12, n_points=20, frames=2, splits=splits)
+    return data
+
+
 def test_lfp_fit_on_tiny_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     sys.path.insert(0, str(Path(__file__).parent))
     from lfp_lightning.cli import main
@@ -176,3 +186,16 @@ def test_lfp_fit_on_tiny_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     status = main(["validate", *common, "--trainer.limit_val_batches=1", f"--ckpt_path={checkpoints[-1]}"])
     assert status == 0
     assert main(["fit", "--config", str(CONFIGS / "tiny.yaml"), "--print_config"]) == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["A", "B", "C"])
+def test_lfp_fit_variant_configs(variant: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    data = _tiny_dataset(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["lfp"])
+    args = ["fit", "--config", str(CONFIGS / "tiny.yaml"), "--config", str(CONFIGS / "variants" / f"{variant}.yaml")]
+    args += [f"--data.init_args.data_dir={data}", f"--trainer.default_root_dir={tmp_path}", "--trainer.max_steps=2"]
+    assert main([*args, "--trainer.limit_val_batches=1", "--trainer.enable_progress_bar=false"]) == 0
+    checkpoint = sorted(tmp_path.rglob("*.ckpt"))[-1]
+    restored = LFPModule.load_from_checkpoint(checkpoint, weights_only=True)
+    assert (restored.net.lidar_branch is None) == (variant == "C")

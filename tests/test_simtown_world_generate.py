@@ -102,4 +102,4 @@ def test_route_plan_is_stable_and_split_keeps_the_eval_town_for_test() -> None:
     assert not set(splits["train"]) & set(splits["test"]) and not set(splits["val"]) & set(splits["train"])
     assert len(splits["val"]) == 2 and len(splits["train"]) + len(splits["val"]) + len(splits["test"]) == 30
     net = RouteJob("route_0000", "/data/nets/Town05.net.xml", "ClearNoon", 1, 5)
-    assert dataset_splits([net], eval_town="Town05")["test"] == ["route_0000"]
+    assert dataset_splits([net], test_towns=["Town05"])["test"] == ["route_0000"]

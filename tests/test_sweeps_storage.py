@@ -24,9 +24,8 @@ sys.path.insert(0, str(ROOT))
 
 from sweeps.loss_sweep import FINISHED, SweepConfig, open_study, run_worker  # noqa: E402
 from sweeps.plots import save_study_plots  # noqa: E402
-from sweeps.profiles import get_profile  # noqa: E402
+from sweeps.profiles import PAPER_LOSS_WEIGHTS, get_profile  # noqa: E402
 from sweeps.storage import fail_dead_trials, open_storage  # noqa: E402
-from sweeps.profiles import PAPER_LOSS_WEIGHTS  # noqa: E402
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 

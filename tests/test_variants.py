@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from lightning.pytorch import LightningDataModule
 
+from lfp_lightning.lightning_cli import LFPLightningCLI
 from lfp_lightning.loss import LFPLoss
 from lfp_lightning.model import (
     CameraOnlyFusion,
@@ -21,6 +23,7 @@ from lfp_lightning.model import (
     PillarVFE,
     RandomLanePrior,
 )
+from lfp_lightning.module import LFPModule
 from lfp_lightning.structures import SensorBatch
 from lfp_lightning.variants import build, resolve_config
 from model_helpers import MICRO, labelled_batch, sensor_batch
@@ -57,7 +60,7 @@ def test_variant_c_builds_no_lidar_and_never_reads_it() -> None:
     assert isinstance(net.fusion, CameraOnlyFusion)
     plain = sensor_batch(MICRO)
     guarded = LidarGuard(**{k: getattr(plain, k) for k in plain.__dataclass_fields__})
-    with pytest.raises(AssertionError, match="read SensorBatch.lidar"):
+    with pytest.raises(AssertionError, match=r"read SensorBatch\.lidar"):
         _ = guarded.lidar
     out = net.eval()(guarded)
     assert out.lanes.points.shape[0] == 2
@@ -150,11 +153,6 @@ def test_build_rejects_unknown_variant_and_fields() -> None:
 def test_variant_yaml_composes_with_tiny(
     variant: str, prior: type, lidar: type, fusion: type, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from lightning.pytorch import LightningDataModule
-
-    from lfp_lightning.lightning_cli import LFPLightningCLI
-    from lfp_lightning.module import LFPModule
-
     monkeypatch.setattr(sys, "argv", ["lfp"])
     args = ["--config", str(CONFIGS / "tiny.yaml"), "--config", str(CONFIGS / "variants" / f"{variant}.yaml")]
     cli = LFPLightningCLI(LFPModule, LightningDataModule, subclass_mode_data=True, args=args, run=False)
@@ -162,5 +160,14 @@ def test_variant_yaml_composes_with_tiny(
     assert isinstance(net.image_branch.lane_prior, prior)
     assert isinstance(net.lidar_branch, lidar)
     assert isinstance(net.fusion, fusion)
-    reference = build(variant, "tiny")
-    assert sorted(n for n, _ in net.named_parameters()) == sorted(n for n, _ in reference.named_parameters())
+    reference = {n: p.shape for n, p in build(variant, "tiny").named_parameters()}
+    assert {n: p.shape for n, p in net.named_parameters()} == reference
+
+
+def test_paper_yaml_matches_paper_preset(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(sys, "argv", ["lfp"])
+    args = ["--config", str(CONFIGS / "paper.yaml"), "--trainer.accelerator=cpu"]
+    cli = LFPLightningCLI(LFPModule, LightningDataModule, subclass_mode_data=True, args=args, run=False)
+    shapes = {n: p.shape for n, p in cli.model.net.named_parameters()}
+    reference = {n: p.shape for n, p in build("D", "paper").named_parameters()}
+    assert shapes == reference

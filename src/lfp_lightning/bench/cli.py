@@ -177,6 +177,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     run: dict[str, Any] = {"machine": machine_info(device), "arguments": vars(args), "errors": {}, "seconds": {}}
     inputs = _Inputs(args)
+    run_key = device.type + ("-compile" if args.compile else "")  # a compiled run sits beside the eager one
     for name in BENCHMARKS:
         if name not in args.only:
             continue
@@ -188,6 +189,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             run["errors"][name] = f"{type(err).__name__}: {err}"
             traceback.print_exc()
         run["seconds"][name] = time.perf_counter() - start
-        json_path, md_path = write_results(args.out, str(device.type), run)  # partial results survive a crash
+        json_path, md_path = write_results(args.out, run_key, run)  # partial results survive a crash
     print(f"lfp bench: wrote {json_path} and {md_path}")
     return 1 if run["errors"] else 0

@@ -47,7 +47,11 @@ def training_batch_sizes(configs: Sequence[str], config_dir: Path = _CONFIG_DIR)
         size = DEFAULT_TRAIN_BATCH.get(name, 2)
         path = config_dir / f"{name}.yaml"
         if path.is_file():
-            import yaml
+            try:
+                import yaml
+            except ImportError:  # a bare environment without PyYAML keeps the defaults
+                sizes[name] = size
+                continue
 
             data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
             size = int(((data.get("data") or {}).get("init_args") or {}).get("batch_size", size))

@@ -241,8 +241,12 @@ class ClosedLoopRunner:
 
     def _actors(self, sim: TrafficSimulation) -> list[ActorBox]:
         api = sim.raw()
-        self._actor_ids = [v for v in sorted(api.vehicle.getIDList()) if v != EGO_ID] + sorted(api.person.getIDList())
-        return sim.actors()
+        actors = sim.actors()
+        vehicles = sorted(v for v in api.vehicle.getAllSubscriptionResults() if v != EGO_ID)
+        self._actor_ids = vehicles + sorted(api.person.getAllSubscriptionResults())
+        if len(self._actor_ids) != len(actors):
+            raise RuntimeError(f"actor ids ({len(self._actor_ids)}) do not match actor boxes ({len(actors)})")
+        return actors
 
     def _insert_ego(self, sim: TrafficSimulation, route: Route, state: VehicleState) -> None:
         api = sim.raw()
@@ -250,7 +254,7 @@ class ClosedLoopRunner:
         for vid in list(api.vehicle.getIDList()):
             x, y = api.vehicle.getPosition(vid)
             if math.hypot(x - cx, y - cy) < self.config.clear_radius_m:
-                api.vehicle.remove(vid)
+                _remove_vehicle(api, vid)
         route_name = f"lfp_{route.route_id}"
         api.route.add(route_name, list(route.edges))
         first_lane = self.town.lanes[route.segments[0].lane_id]
@@ -266,7 +270,7 @@ class ClosedLoopRunner:
         api.vehicle.setSpeedMode(EGO_ID, 0)
         api.vehicle.setLaneChangeMode(EGO_ID, 0)
         self._place(api, state)
-        api.simulationStep()
+        sim.advance(CONTROL_DT_S)
         if EGO_ID not in api.vehicle.getIDList():
             raise RuntimeError(f"route {route.route_id!r}: SUMO did not insert the ego vehicle")
 
@@ -332,7 +336,7 @@ class ClosedLoopRunner:
                 front_before = self._front_arc(route, state, arc)
                 state = self.vehicle.step(state, command)
                 self._place(api, state)
-                api.simulationStep()
+                sim.advance(CONTROL_DT_S)
                 steps += 1
                 if cfg.stuck_removal_s is not None and steps % 20 == 0:
                     self._remove_stuck(api, cfg.stuck_removal_s)
@@ -373,7 +377,7 @@ class ClosedLoopRunner:
             lights = api.vehicle.getNextTLS(vid)
             if lights and lights[0][3] in "rRyY":
                 continue
-            api.vehicle.remove(vid)
+            _remove_vehicle(api, vid)
 
     def _snapshot(self, sim: TrafficSimulation, state: VehicleState, route: Route) -> SceneSnapshot:
         cx, cy = self.vehicle.centre(state)
@@ -408,6 +412,12 @@ class ClosedLoopRunner:
                 if char in "rR":
                     crossed.append(f"{stop.tls_id}:{stop.link_index}")
         return tuple(crossed)
+
+
+def _remove_vehicle(api: Any, vid: str) -> None:
+    if vid in api.vehicle.getAllSubscriptionResults():
+        api.vehicle.unsubscribe(vid)
+    api.vehicle.remove(vid)
 
 
 def _arc(points: NDArray[np.float64]) -> NDArray[np.float64]:

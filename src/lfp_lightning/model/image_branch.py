@@ -87,6 +87,11 @@ class ImageFeatures:
 class ImageBranch(RecordsInitArgs, nn.Module):
     """CLM of the paper; ``forward(SensorBatch) -> ImageFeatures``. Reads images, target point, ego speed only."""
 
+    bev_low: Tensor
+    bev_high: Tensor
+    mean: Tensor
+    std: Tensor
+
     def __init__(
         self,
         backbone: str = "resnet18",

@@ -45,6 +45,8 @@ class CLMLanePrior(RecordsInitArgs, nn.Module):
     """
 
     learned = True
+    bev_low: Tensor
+    bev_high: Tensor
 
     def __init__(
         self,
@@ -101,6 +103,8 @@ class RandomLanePrior(RecordsInitArgs, nn.Module):
     """
 
     learned = False
+    bev_low: Tensor
+    bev_high: Tensor
 
     def __init__(
         self,

@@ -42,7 +42,7 @@ class RecordsInitArgs:
                 values.pop(next(iter(signature.parameters)))
                 object.__setattr__(self, "init_args", values)
 
-        cls.__init__ = recording_init  # type: ignore[misc]
+        cls.__init__ = recording_init  # type: ignore[method-assign]
 
 
 def _class_path(obj: Any) -> str:

@@ -285,6 +285,7 @@ class CameraRenderer:
             raise RuntimeError("CameraRenderer: Panda3D's p3tinydisplay offscreen pipe is not available")
         self._engine = GraphicsEngine(self._pipe)
         self._outputs: dict[str, tuple[GraphicsOutput, Texture, NodePath, CameraSpec]] = {}
+        self._noise = _ImageNoise(*rig.image_size)
         for spec in rig.cameras:
             self._outputs[spec.name] = self._make_camera(spec, near_m, far_m)
 
@@ -412,7 +413,7 @@ class CameraRenderer:
             raw = np.frombuffer(texture.get_ram_image_as("RGB"), dtype=np.uint8)
             rows = raw.reshape(texture.get_y_size(), texture.get_x_size(), 3)  # bottom row first
             image = np.ascontiguousarray(rows[: spec.height, : spec.width][::-1])
-            images[name] = _post_process(image, weather, rng)
+            images[name] = self._noise.apply(image, weather, rng)
         return images
 
     def close(self) -> None:
@@ -468,26 +469,39 @@ def _place_light(head: LightHead, parts: dict[str, NodePath]) -> None:
         parts[name].set_color(_rgba(_LAMP_ON[signal] if state == signal else _LAMP_OFF[signal]))
 
 
-def _post_process(image: NDArray[np.uint8], weather: Weather, rng: np.random.Generator) -> NDArray[np.uint8]:
-    """Rain streaks (density ``weather.rain``) and Gaussian sensor noise, drawn from ``rng``."""
-    if weather.rain <= 0 and weather.sensor_noise <= 0:
-        return image
-    out = image.astype(np.float32)
-    height, width = image.shape[:2]
-    if weather.rain > 0:
-        out = out * (1.0 - 0.12 * weather.rain) + out.mean(axis=(0, 1), keepdims=True) * 0.12 * weather.rain
-        count = int(weather.rain * 0.004 * height * width)
-        length = max(3, height // 20)
-        u0 = rng.uniform(0, width, count)
-        v0 = rng.uniform(-length, height, count)
-        slope = rng.normal(0.25, 0.05, count)
-        steps = np.arange(length)
-        u = (u0[:, None] + slope[:, None] * steps[None]).astype(np.int64).ravel()
-        v = (v0[:, None] + steps[None]).astype(np.int64).ravel()
-        keep = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-        alpha = np.zeros((height, width), np.float32)
-        np.maximum.at(alpha, (v[keep], u[keep]), 0.35)
-        out = out * (1.0 - alpha[..., None]) + 215.0 * alpha[..., None]
-    if weather.sensor_noise > 0:
-        out += rng.normal(0.0, weather.sensor_noise, out.shape).astype(np.float32)
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+class _ImageNoise:
+    """Seeded image post-processing: rain streaks and Gaussian sensor noise.
+
+    Drawing fresh normals for every pixel costs more than rasterising, so the
+    noise comes from a fixed bank of standard normals ``[2H, 2W, 3]``
+    (generated once from seed 0) at an ``rng``-drawn offset and sign; the
+    result is deterministic for a given ``rng`` state.
+    """
+
+    def __init__(self, height: int, width: int) -> None:
+        self._bank = np.random.default_rng(0).standard_normal((2 * height, 2 * width, 3), dtype=np.float32)
+
+    def apply(self, image: NDArray[np.uint8], weather: Weather, rng: np.random.Generator) -> NDArray[np.uint8]:
+        if weather.rain <= 0 and weather.sensor_noise <= 0:
+            return image
+        out = image.astype(np.float32)
+        height, width = image.shape[:2]
+        if weather.rain > 0:
+            out = out * (1.0 - 0.12 * weather.rain) + out.mean(axis=(0, 1), keepdims=True) * 0.12 * weather.rain
+            count = int(weather.rain * 0.004 * height * width)
+            length = max(3, height // 20)
+            u0 = rng.uniform(0, width, count)
+            v0 = rng.uniform(-length, height, count)
+            slope = rng.normal(0.25, 0.05, count)
+            steps = np.arange(length)
+            u = (u0[:, None] + slope[:, None] * steps[None]).astype(np.int64).ravel()
+            v = (v0[:, None] + steps[None]).astype(np.int64).ravel()
+            keep = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+            alpha = np.zeros((height, width, 1), np.float32)
+            alpha[v[keep], u[keep]] = 0.35
+            out = out * (1.0 - alpha) + 215.0 * alpha
+        if weather.sensor_noise > 0:
+            dy, dx = (int(k) for k in rng.integers(0, (self._bank.shape[0] - height, self._bank.shape[1] - width)))
+            sign = 1.0 if rng.random() < 0.5 else -1.0
+            out += self._bank[dy : dy + height, dx : dx + width] * (sign * weather.sensor_noise)
+        return np.clip(np.rint(out), 0, 255).astype(np.uint8)

@@ -40,6 +40,13 @@ def generate_parser() -> argparse.ArgumentParser:
     parser.add_argument("--height", type=int, default=128, help="camera image height in pixels (default 128)")
     parser.add_argument("--n-lanes", type=int, default=12, help="N_d, lanes per frame (default 12)")
     parser.add_argument("--n-points", type=int, default=20, help="N_p, points per lane, both edges (default 20)")
+    parser.add_argument(
+        "--test-towns",
+        nargs="+",
+        default=[EVAL_TOWN],
+        metavar="TOWN",
+        help=f"towns whose routes form the test split (default {EVAL_TOWN}; e.g. a Town05 .net.xml)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
@@ -65,6 +72,7 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
         height=args.height,
         n_lanes=args.n_lanes,
         n_points=args.n_points,
+        test_towns=tuple(args.test_towns),
         progress=not args.no_progress,
     )
     try:
@@ -84,7 +92,7 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
         return 1
     seconds = time.perf_counter() - start
     frames = sum(int(r["num_frames"]) for r in info.routes)
-    print(f"lfp generate: {len(info.routes)} routes, {frames} frames in {info.root} ({seconds:.1f} s)")
+    print(f"lfp generate: {len(info.routes)} routes, {frames} frames in {info.root} ({seconds:.1f} s)")  # incl. resumed
     return 0
 
 

@@ -92,10 +92,11 @@ def plan_routes(towns: Sequence[str], weathers: Sequence[str], routes: int, fram
     return jobs
 
 
-def dataset_splits(jobs: Sequence[RouteJob], eval_town: str = EVAL_TOWN) -> dict[str, list[str]]:
-    """Route names per split: the eval town's routes are ``test``; every tenth other route is ``val``."""
-    test = [j.name for j in jobs if town_label(j.town) == eval_town]
-    rest = [j.name for j in jobs if town_label(j.town) != eval_town]
+def dataset_splits(jobs: Sequence[RouteJob], test_towns: Sequence[str] = (EVAL_TOWN,)) -> dict[str, list[str]]:
+    """Route names per split: routes in ``test_towns`` are ``test``; every tenth other route is ``val``."""
+    held_out = {town_label(t) for t in test_towns}
+    test = [j.name for j in jobs if town_label(j.town) in held_out]
+    rest = [j.name for j in jobs if town_label(j.town) not in held_out]
     val = rest[9::10]
     train = [name for name in rest if name not in set(val)]
     return {"train": train, "val": val, "test": test}
@@ -227,6 +228,7 @@ class GenerateConfig:
     height: int = 128
     n_lanes: int = 12
     n_points: int = 20
+    test_towns: tuple[str, ...] = (EVAL_TOWN,)
     progress: bool = True
 
     def validate(self) -> GenerateConfig:
@@ -313,7 +315,7 @@ def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None
                     progress(name, frames, on_route)
     finally:
         progress.close()  # type: ignore[attr-defined]
-    return writer.finalize(splits=dataset_splits(jobs))
+    return writer.finalize(splits=dataset_splits(jobs, config.test_towns))
 
 
 def _progress(config: GenerateConfig, total: int, initial: int) -> Any:

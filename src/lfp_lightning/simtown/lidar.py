@@ -88,16 +88,22 @@ class LidarSimulator:
         self._directions = beam_directions(spec)
 
     def _dynamic_mesh(
-        self, snapshot: SceneSnapshot
+        self, snapshot: SceneSnapshot, sensor_position: NDArray[np.float64]
     ) -> tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.uint8]]:
+        """Boxes of the actors and light heads that a beam can reach (within range plus 10 m)."""
+        reach = self.spec.max_range_m + 10.0
         corners, classes = [], []
         for actor in snapshot.actors:
+            if np.linalg.norm(np.asarray(actor.center)[:2] - sensor_position[:2]) > reach:
+                continue
             pose = pose_of(actor.center, actor.yaw)
             cls = SurfaceClass.VEHICLE if actor.kind == Agent.VEHICLE else SurfaceClass.PEDESTRIAN
             for part in actor_parts(actor).values():
                 corners.append(part_corners(pose, part))
                 classes.append(cls)
         for head in snapshot.lights:
+            if np.linalg.norm(np.asarray(head.position)[:2] - sensor_position[:2]) > reach:
+                continue
             pose = pose_of(head.position, head.yaw)
             for part in light_head_parts().values():
                 corners.append(part_corners(pose, part))
@@ -130,7 +136,7 @@ class LidarSimulator:
 
         distance, prim, normal = self._cast(self._static, origins, directions)
         face_class = np.where(prim >= 0, self._static_class[np.maximum(prim, 0)], 0).astype(np.uint8)
-        dyn_vertices, dyn_faces, dyn_class = self._dynamic_mesh(snapshot)
+        dyn_vertices, dyn_faces, dyn_class = self._dynamic_mesh(snapshot, sensor_to_world[:3, 3])
         if len(dyn_faces):
             d_distance, d_prim, d_normal = self._cast(_embree_scene(dyn_vertices, dyn_faces), origins, directions)
             nearer = d_distance < distance

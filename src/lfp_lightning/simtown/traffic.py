@@ -46,6 +46,9 @@ VEHICLE_TYPES = (  # id, length, width, height, probability
 )
 EGO_SIZE = (4.6, 1.9, 1.5)
 PALETTE = ((200, 30, 30), (30, 60, 170), (230, 230, 230), (25, 25, 25), (140, 140, 145), (200, 160, 30), (40, 120, 60))
+_POS3D = sumo_api.constants.VAR_POSITION3D
+_ANGLE = sumo_api.constants.VAR_ANGLE
+_POSE_VARS = (_POS3D, _ANGLE)
 PED_PALETTE = ((180, 60, 60), (60, 80, 160), (70, 70, 70), (200, 180, 120), (90, 140, 90))
 
 
@@ -66,12 +69,13 @@ class TrafficConfig:
 
     step_s: float = 0.1  # SUMO step length
     warmup_s: float = 40.0  # traffic runs this long before the ego enters
-    vehicles_per_lane_km: float = 10.0  # target number of active background vehicles
-    pedestrians_per_km: float = 6.0  # per km of sidewalk
+    vehicles_per_lane_km: float = 6.0  # sets the insertion rate (SUMO queues make the active count higher)
+    pedestrians_per_km: float = 4.0  # per km of sidewalk
     vehicle_trip_s: float = 60.0  # assumed mean trip duration (sets the insertion rate)
     pedestrian_trip_s: float = 150.0
     min_route_ahead_m: float = 250.0  # the ego's route is extended below this
     signal_range_m: float = 45.0  # a light further ahead than this does not govern the ego yet
+    actor_radius_m: float = 160.0  # snapshots keep actors this close to the ego (the cameras' far plane)
 
 
 @dataclass
@@ -216,6 +220,14 @@ class TrafficSimulation:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _step(self) -> None:
+        """One SUMO step; new vehicles and persons get a position/angle subscription (read in bulk later)."""
+        sumo_api.simulationStep()
+        for vid in sumo_api.simulation.getDepartedIDList():
+            sumo_api.vehicle.subscribe(vid, _POSE_VARS)
+        for pid in sumo_api.simulation.getDepartedPersonIDList():
+            sumo_api.person.subscribe(pid, _POSE_VARS)
+
     @property
     def time_s(self) -> float:
         return float(sumo_api.simulation.getTime())
@@ -224,7 +236,7 @@ class TrafficSimulation:
         """Run SUMO for ``seconds`` (whole steps), extending the ego's route as needed."""
         steps = round(seconds / self.config.step_s)
         for _ in range(steps):
-            sumo_api.simulationStep()
+            self._step()
         if self.ego_present():
             self._extend_ego_route()
 
@@ -264,12 +276,12 @@ class TrafficSimulation:
             sumo_api.vehicle.setColor(EGO_ID, (255, 255, 255, 255))
             waited = 0.0
             while waited < max_wait_s:
-                sumo_api.simulationStep()
+                self._step()
                 waited += self.config.step_s
                 if self.ego_present():
                     return
             sumo_api.vehicle.remove(EGO_ID)
-            sumo_api.simulationStep()
+            self._step()
         raise RuntimeError(f"town {self.town.name!r}: could not insert the ego vehicle after 20 attempts")
 
     def ego_present(self) -> bool:
@@ -338,24 +350,31 @@ class TrafficSimulation:
             self._sizes[actor_id] = size
         return size
 
-    def actors(self) -> list[ActorBox]:
-        """Every vehicle except the ego and every pedestrian, as world-frame boxes (vehicles, then persons, by id)."""
+    def actors(self, around: tuple[float, float] | None = None) -> list[ActorBox]:
+        """Vehicles (not the ego) then pedestrians, each sorted by id, as world-frame boxes.
+
+        With ``around`` only actors within ``actor_radius_m`` of that point are returned.
+        """
         rows = []  # kind, x, y, z_sumo, yaw, size, color
-        vehicle, person = sumo_api.vehicle, sumo_api.person
-        for vid in sorted(vehicle.getIDList()):
-            if vid == EGO_ID:
-                continue
-            x, y, z = vehicle.getPosition3D(vid)
-            yaw = math.radians(90.0 - vehicle.getAngle(vid))
-            size = self._size(vehicle, vid)
-            color = PALETTE[zlib.crc32(vid.encode()) % len(PALETTE)]
-            half = size[0] / 2  # SUMO positions are front-bumper centres
-            rows.append((int(Agent.VEHICLE), x - half * math.cos(yaw), y - half * math.sin(yaw), z, yaw, size, color))
-        for pid in sorted(person.getIDList()):
-            x, y, z = person.getPosition3D(pid)
-            yaw = math.radians(90.0 - person.getAngle(pid))
-            color = PED_PALETTE[zlib.crc32(pid.encode()) % len(PED_PALETTE)]
-            rows.append((int(Agent.PEDESTRIAN), x, y, z, yaw, self._size(person, pid), color))
+        radius2 = self.config.actor_radius_m**2
+        for kind, domain in ((Agent.VEHICLE, sumo_api.vehicle), (Agent.PEDESTRIAN, sumo_api.person)):
+            results = domain.getAllSubscriptionResults()
+            for actor_id in sorted(results):
+                if actor_id == EGO_ID:
+                    continue
+                values = results[actor_id]
+                x, y, z = values[_POS3D]
+                if around is not None and (x - around[0]) ** 2 + (y - around[1]) ** 2 > radius2:
+                    continue
+                yaw = math.radians(90.0 - values[_ANGLE])
+                size = self._size(domain, actor_id)
+                if kind == Agent.VEHICLE:
+                    color = PALETTE[zlib.crc32(actor_id.encode()) % len(PALETTE)]
+                    half = size[0] / 2  # SUMO vehicle positions are front-bumper centres
+                    x, y = x - half * math.cos(yaw), y - half * math.sin(yaw)
+                else:
+                    color = PED_PALETTE[zlib.crc32(actor_id.encode()) % len(PED_PALETTE)]
+                rows.append((int(kind), x, y, z, yaw, size, color))
         if not rows:
             return []
         xyz = np.array([(r[1], r[2], r[3]) for r in rows])
@@ -383,7 +402,7 @@ class TrafficSimulation:
         return SceneSnapshot(
             time_s=self.time_s,
             ego_to_world=pose_matrix(ego.x, ego.y, ground, ego.yaw),
-            actors=self.actors(),
+            actors=self.actors(around=(ego.x, ego.y)),
             lights=self.lights(mounts),
             ego_box=ego_box,
         )

@@ -1,0 +1,97 @@
+"""The ablation driver: Table V aggregation and layout, and a real (small) run that resumes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sweeps.ablations import aggregate, render_markdown, run_ablation, table_values  # noqa: E402
+from sweeps.profiles import get_profile  # noqa: E402
+
+from synthetic import tiny_rig, write_dataset  # noqa: E402
+
+KEYS = ("DS_proxy", "RC_proxy", "IS_proxy", "lane_l1", "f1_intersection", "f1_direction", "f1_occupancy", "f1_plan")
+
+
+def _record(variant: str, seed: int, rng: np.random.Generator) -> dict:
+    return {"variant": variant, "seed": seed, "test": {f"test_{k}": float(rng.uniform(0.1, 0.9)) for k in KEYS}}
+
+
+def test_aggregate_matches_numpy_mean_and_sample_std() -> None:
+    rng = np.random.default_rng(0)
+    runs = [_record(v, s, rng) for v in "ABCD" for s in range(3)]
+    summary = aggregate(runs)
+    for variant in "ABCD":
+        tests = [r["test"] for r in runs if r["variant"] == variant]
+        ds = np.array([t["test_DS_proxy"] for t in tests])
+        f1 = np.array([np.mean([t[f"test_{a}"] for a in KEYS[4:]]) for t in tests])
+        mean, std, n = summary[variant]["DS_proxy"]
+        assert (mean, std, n) == pytest.approx((ds.mean(), ds.std(ddof=1), 3))
+        assert summary[variant]["attribute_f1"][:2] == pytest.approx((f1.mean(), f1.std(ddof=1)))
+
+
+def test_undefined_metrics_stay_nan_and_render_as_na() -> None:
+    rng = np.random.default_rng(1)
+    run = _record("C", 0, rng)
+    run["test"]["test_lane_l1"] = None  # no predicted lane: nothing to score
+    run["test"]["test_f1_plan"] = None
+    values = table_values(run["test"])
+    assert math.isnan(values["lane_l1"])
+    expected_f1 = np.mean([run["test"][f"test_{a}"] for a in ("f1_intersection", "f1_direction", "f1_occupancy")])
+    assert values["attribute_f1"] == pytest.approx(expected_f1)
+    text = render_markdown(aggregate([run]), "# t")
+    row = next(line for line in text.splitlines() if line.startswith("| C |"))
+    assert "n/a" in row and "±" not in row  # one seed: no std
+
+
+def test_table_layout_follows_paper_table_v() -> None:
+    rng = np.random.default_rng(2)
+    text = render_markdown(aggregate([_record(v, s, rng) for v in "ABCD" for s in range(2)]), "# t")
+    ours = text.split("For reference")[0]
+    rows = {line.split("|")[1].strip(): line for line in ours.splitlines() if line.startswith("| ")}
+    assert rows["A"].split("|")[2:5] == [" ✗ ", " ✓ ", " ✓ "]
+    assert rows["B"].split("|")[2:5] == [" ✓ ", " ✗ ", " ✓ "]
+    assert rows["C"].split("|")[2:5] == [" ✓ ", " ✓ ", " ✗ "]
+    assert rows["**D**"].split("|")[2:5] == [" ✓ ", " ✓ ", " ✓ "]
+    assert "91.1" in text  # the paper's closed-loop numbers are quoted for reference
+
+
+def test_missing_metric_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="lane_l1"):
+        table_values({"test_DS_proxy": 0.5})
+
+
+@pytest.mark.slow
+def test_real_ablation_writes_table_and_resumes(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
+    write_dataset(data, frames=2, rig=tiny_rig(128, 64), n_lanes=4, n_points=8, splits=splits)
+    out = tmp_path / "results"
+    report = run_ablation(get_profile("test"), data, out, seeds=2, variants=("C", "D"), use_wandb=False)
+    for path in report["files"].values():
+        assert path.is_file() and path.stat().st_size > 0
+    with open(out / "ablations_runs.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [(r["variant"], r["seed"]) for r in rows] == [("C", "0"), ("C", "1"), ("D", "0"), ("D", "1")]
+    for row in rows:
+        assert 0.0 <= float(row["DS_proxy"]) <= 1.0
+    result = json.loads((out / "ablation_runs" / "test" / "D_seed0" / "result.json").read_text())
+    assert result["test"]["test_DS_proxy"] == pytest.approx(float(rows[2]["DS_proxy"]))
+    markdown = (out / "ablations.md").read_text()
+    assert "| C | ✓ | ✓ | ✗ |" in markdown and "| **D** | ✓ | ✓ | ✓ |" in markdown
+    assert list((out / "ablation_runs" / "test" / "D_seed0" / "lane_plots").glob("*.png"))
+
+    start = time.perf_counter()
+    again = run_ablation(get_profile("test"), data, out, seeds=2, variants=("C", "D"), use_wandb=False)
+    assert time.perf_counter() - start < 10  # finished runs are loaded, not retrained
+    assert again["summary"] == pytest.approx(report["summary"], nan_ok=True)
