@@ -34,8 +34,12 @@ def arc_length(points: ArrayLike) -> NDArray[np.float64]:
 def interpolate_at(points: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:
     """Points ``[K, D]`` at arc lengths ``s [K]`` (clamped to the polyline's length)."""
     line = _as_polyline(points, "interpolate_at")
-    cum = arc_length(line)
-    query = np.clip(np.asarray(s, dtype=np.float64), 0.0, cum[-1])
+    return _interpolate(line, arc_length(line), np.asarray(s, dtype=np.float64))
+
+
+def _interpolate(line: NDArray[np.float64], cum: NDArray[np.float64], s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``interpolate_at`` for a checked polyline with its cumulative arc length ``cum``."""
+    query = np.clip(s, 0.0, cum[-1])
     return np.stack([np.interp(query, cum, line[:, k]) for k in range(line.shape[1])], axis=1)
 
 
@@ -50,16 +54,18 @@ def resample_polyline(points: ArrayLike, num: int) -> NDArray[np.float64]:
     return interpolate_at(line, np.linspace(0.0, total, num))
 
 
-def _tangents(line: NDArray[np.float64], s: NDArray[np.float64], h: float) -> NDArray[np.float64]:
+def _tangents(
+    line: NDArray[np.float64], cum: NDArray[np.float64], s: NDArray[np.float64], h: float
+) -> NDArray[np.float64]:
     """Horizontal tangent directions ``[K, 2]`` (unnormalised) at arc lengths ``s``.
 
     Central differences inside; second-order one-sided differences within
     ``h`` of either end, so end points get the true end direction.
     """
-    total = arc_length(line)[-1]
+    total = cum[-1]
 
     def at(offset: float) -> NDArray[np.float64]:
-        return interpolate_at(line, s + offset)[:, :2]
+        return _interpolate(line[:, :2], cum, s + offset)
 
     tangent = at(h) - at(-h)
     start, end = s - h < 0, s + h > total
@@ -91,8 +97,8 @@ def centerline_to_edges(
     if not np.isfinite(widths).all() or (widths <= 0).any():
         raise ValueError(f"centerline_to_edges: width must be finite and > 0, got {np.asarray(width)}")
     s = np.linspace(0.0, total, num)
-    centre = interpolate_at(line, s)
-    tangent = _tangents(line, s, h=min(0.25, total / (4 * num)))
+    centre = _interpolate(line, cum, s)
+    tangent = _tangents(line, cum, s, h=min(0.25, total / (4 * num)))
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
     normal = np.stack([-tangent[:, 1], tangent[:, 0], np.zeros(num)], axis=1)
     half = (np.interp(s, cum, widths) / 2.0)[:, None]

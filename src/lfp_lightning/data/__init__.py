@@ -1,7 +1,12 @@
-"""Datasets: sensor rig, format v1 reader/writer, torch Dataset and LFPDataModule."""
+"""Datasets: sensor rig, format v1 reader/writer, torch Dataset and LFPDataModule.
 
-from lfp_lightning.data.datamodule import LFPDataModule, resolve_splits
-from lfp_lightning.data.dataset import LFPDataset, frame_to_batch
+The torch/Lightning parts (``LFPDataset``, ``frame_to_batch``,
+``LFPDataModule``, ``resolve_splits``) are imported lazily so that a data
+writer (e.g. a SimTown worker process) does not pay for importing them.
+"""
+
+from typing import TYPE_CHECKING, Any
+
 from lfp_lightning.data.format import (
     BevRange,
     DatasetFormatError,
@@ -12,6 +17,10 @@ from lfp_lightning.data.format import (
     read_frame,
 )
 from lfp_lightning.data.rig import CameraSpec, LidarSpec, SensorRig
+
+if TYPE_CHECKING:
+    from lfp_lightning.data.datamodule import LFPDataModule, resolve_splits
+    from lfp_lightning.data.dataset import LFPDataset, frame_to_batch
 
 __all__ = [
     "BevRange",
@@ -29,3 +38,19 @@ __all__ = [
     "read_frame",
     "resolve_splits",
 ]
+
+
+_LAZY = {
+    "LFPDataModule": "datamodule",
+    "resolve_splits": "datamodule",
+    "LFPDataset": "dataset",
+    "frame_to_batch": "dataset",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f"lfp_lightning.data.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'lfp_lightning.data' has no attribute {name!r}")
