@@ -11,7 +11,8 @@ Search spaces (``--search``):
   pruning on the validation DS proxy through
   ``optuna_integration.PyTorchLightningPruningCallback``.
 * ``variant`` — the ablation variants A–D (× ``--seeds``) with
-  ``BruteForceSampler``: every combination once, then the study stops.
+  ``BruteForceSampler``: every combination once, then the study stops
+  (no pruning: each variant is trained to the end).
 
 The objective is the validation ``DS_proxy`` of the last epoch (maximised).
 ``--multi-objective`` adds the network's median forward latency in ms
@@ -137,7 +138,7 @@ def _sampler(config: SweepConfig, worker_index: int) -> BaseSampler:
 
 
 def _pruner(config: SweepConfig) -> optuna.pruners.BasePruner:
-    if config.multi_objective:
+    if config.multi_objective or config.search == "variant":  # every variant must be trained to the end
         return optuna.pruners.NopPruner()
     return optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0)
 
@@ -201,7 +202,7 @@ class TrialObjective:
         )
         latency = LatencyCallback()
         callbacks: list[Any] = [latency]
-        if not c.multi_objective:
+        if not c.multi_objective and c.search == "loss":
             callbacks.append(pruning_callback(trial, c.monitor))
         config = {**spec.config(), "study": c.study, "trial": trial.number, "search": c.search}
         loggers = run_loggers(c.study_dir, group=c.study, name=name, config=config, use_wandb=c.use_wandb)

@@ -88,13 +88,13 @@ PROFILES: dict[str, Profile] = {
     "smoke": Profile(
         name="smoke",
         model=dict(_SMALL_NET, embed_dim=32, num_lanes=6, points_per_lane=10, image_size=(64, 128)),
-        max_epochs=4,
+        max_epochs=3,
         batch_size=4,
         seeds=2,
         generate={
             "towns": ["town_grid", "town_spider", "town_random", "town_eval"],
             "routes": 8,
-            "frames_per_route": 8,
+            "frames_per_route": 6,
             "width": 128,
             "height": 64,
             "n_lanes": 6,

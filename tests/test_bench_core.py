@@ -112,3 +112,11 @@ def test_machine_info_names_the_machine():
     for key in ("cpu_model", "torch_version", "torch_threads", "device", "cpu_usable_cores"):
         assert info[key] not in (None, "")
     assert info["device"] == "cpu"
+
+
+def test_merge_keeps_other_benchmarks_of_the_same_device():
+    first = merge_run(None, "cpu", {"latency": {"a": 1}, "errors": {"memory": "boom"}, "seconds": {"memory": 1.0}})
+    second = merge_run(first, "cpu", {"memory": {"rows": []}, "errors": {}, "seconds": {"memory": 2.0}})
+    run = second["runs"]["cpu"]
+    assert run["latency"] == {"a": 1} and run["memory"] == {"rows": []}
+    assert run["errors"] == {} and run["seconds"] == {"memory": 2.0}

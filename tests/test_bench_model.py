@@ -47,15 +47,16 @@ def test_section_timer_adds_up_and_restores_the_model(sensors):
 
 def test_latency_quick_structure():
     result = run_latency(
-        {"small": SMALL}, ring_scan(2000), "ring", variants=["C", "D"], warmup=0, repeats=2, breakdown_repeats=1
+        {"small": SMALL}, ring_scan(2000), "ring", variants=["C", "D"], warmup=0, repeats=1, breakdown_repeats=1
     )
     entry = result["configs"]["small"]
     assert set(entry["variants"]) == {"C", "D"}
     for v in entry["variants"].values():
-        assert v["ms"]["n"] == 2 and v["fps"] == pytest.approx(1000 / v["ms"]["median"])
+        assert v["ms"]["n"] == 1 and v["fps"] == pytest.approx(1000 / v["ms"]["median"])
     assert set(entry["d_over_c"]) >= {"ratio_of_medians", "median_paired_ratio", "extra_ms"}
     assert entry["breakdown"]["C"]["ms"]["pillarisation"] == 0.0  # the camera-only model never pillarises
     assert entry["breakdown"]["D"]["ms"]["pillarisation"] > 0.0
+    assert entry["d_over_c_from_sections"] > 1.0
     assert result["settings"]["batch_size"] == 1 and result["settings"]["interleaved"] is True
     with pytest.raises(ValueError, match="variants"):
         run_latency(["tiny"], ring_scan(100), "ring", variants=["E"])

@@ -42,6 +42,9 @@ def test_reference_groups_like_pillarize_and_decorates_points():
     ref = reference_pillar_generation(points, counts, grid)
     ours = pillarize(points, counts, grid)
     assert ref.num_pillars == int(ours.count[0])
+    flat = reference_pillar_generation(points, counts, grid, flat_key=True)
+    assert torch.equal(flat.coords, ref.coords) and torch.equal(flat.inverse, ref.inverse)
+    assert torch.equal(flat.features, ref.features)
     assert ref.features.shape == (int(ours.points_in_range[0]), 10)
     # point-mean offsets sum to zero inside every pillar
     sums = torch.zeros(ref.num_pillars, 3).index_add_(0, ref.inverse, ref.features[:, 4:7].double().float())
@@ -65,7 +68,7 @@ def test_count_features_structure_and_model_agreement():
     scans = [Scan(ring_scan(3000, seed=s), straight_lane_roi(4, 20), "synthetic-test") for s in range(2)]
     result = count_features(scans, num_lanes=6, points_per_lane=20)
     summary = result["summary"]
-    assert summary["pillar_counts_agree"] is True
+    assert summary["pillar_counts_agree"] is True and summary["pillar_count_max_abs_diff"] <= 2
     assert summary["scans"] == summary["scans_with_lanes"] == 2
     assert summary["lane_level"]["mean"] == 120  # N_d * N_p, every ROI point keeps a pillar
     assert 0 < summary["lane_level_distinct"]["mean"] <= 120

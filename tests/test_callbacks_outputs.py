@@ -10,7 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
+from lfp_lightning.callbacks import (
+    EvaluationMetricsCallback,
+    LanePlotCallback,
+    LatencyCallback,
+    LidarFeatureCountCallback,
+)
 from lfp_lightning.callbacks.lane_plot import project_to_camera
 from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.loggers import CSVLogger
@@ -59,6 +64,7 @@ class _Run:
     plots: LanePlotCallback
     latency: LatencyCallback
     counts: LidarFeatureCountCallback
+    metrics: EvaluationMetricsCallback
     tensorboard_dir: Path
 
 
@@ -71,9 +77,11 @@ def run_d(data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> _Run:
     tmp_path = tmp_path_factory.mktemp("run_d")
     plots = LanePlotCallback(every_n_batches=1, out_dir=tmp_path / "plots")
     latency, counts = LatencyCallback(warmup_batches=1), LidarFeatureCountCallback()
+    metrics = EvaluationMetricsCallback()
     tb = TensorBoardLogger(tmp_path / "tb", name="run", version=0)
-    trainer = _fit(data_dir, tmp_path, [plots, latency, counts], loggers=[CSVLogger(tmp_path / "logs"), tb])
-    return _Run(trainer, plots, latency, counts, Path(tb.log_dir))
+    callbacks = [plots, latency, counts, metrics]
+    trainer = _fit(data_dir, tmp_path, callbacks, loggers=[CSVLogger(tmp_path / "logs"), tb])
+    return _Run(trainer, plots, latency, counts, metrics, Path(tb.log_dir))
 
 
 def test_lane_plot_writes_png_and_tensorboard_image(run_d: _Run) -> None:
@@ -212,3 +220,22 @@ def test_wandb_offline_run_gets_the_lane_plot(data_dir: Path, tmp_path: Path, mo
     assert list(runs[0].glob("run-*.wandb"))
     media = list(runs[0].glob("files/media/images/val_lane_plot_*.png"))
     assert len(media) == 2, sorted(os.listdir(runs[0] / "files"))
+
+
+def test_evaluation_metrics_equal_a_direct_pass_over_the_val_split(data_dir: Path, run_d: _Run) -> None:
+    from lfp_lightning.metrics import default_metrics
+
+    net = run_d.trainer.lightning_module.net.eval()
+    datamodule = LFPDataModule(data_dir, batch_size=2)
+    datamodule.setup("validate")
+    reference = default_metrics()
+    with torch.no_grad():
+        for batch in datamodule.val_dataloader():
+            reference.update(net(batch.sensors), batch)
+    expected = {f"val_{k}": float(v) for k, v in reference.compute().items()}
+    assert set(expected) <= set(run_d.metrics.last)
+    assert "val_DS_proxy" in expected and "val_lane_l1" in expected
+    for key, value in expected.items():
+        assert run_d.metrics.last[key] == pytest.approx(value, rel=1e-5, nan_ok=True), key
+        logged = float(run_d.trainer.callback_metrics[key])
+        assert logged == pytest.approx(value, rel=1e-5, nan_ok=True), key

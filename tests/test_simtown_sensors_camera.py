@@ -57,7 +57,7 @@ def test_rendered_square_centre_matches_pinhole_projection(camera: CameraSpec) -
     camera_to_world = ego_to_world @ camera.extrinsics
     k = camera.intrinsics
     errors = []
-    for _ in range(12):
+    for _ in range(24):
         depth = rng.uniform(5.0, 30.0)
         u, v = rng.uniform(0.25, 0.75) * camera.width, rng.uniform(0.25, 0.75) * camera.height
         centre = np.array([(u - k[0, 2]) / k[0, 0], (v - k[1, 2]) / k[1, 1], 1.0]) * depth
@@ -69,7 +69,7 @@ def test_rendered_square_centre_matches_pinhole_projection(camera: CameraSpec) -
         errors.append((cols.mean() - u, rows.mean() - v))
     errors_px = np.array(errors)
     assert np.abs(errors_px).max() < 1.0, errors_px
-    assert np.abs(errors_px.mean(axis=0)).max() < 0.3, errors_px.mean(axis=0)
+    assert np.abs(errors_px.mean(axis=0)).max() < 0.2, errors_px.mean(axis=0)  # no systematic shift
 
 
 @pytest.mark.parametrize("hilly", [False, True], ids=["flat", "hilly"])
@@ -158,6 +158,16 @@ def test_same_inputs_give_same_bytes_and_weathers_differ() -> None:
     assert means["ClearNight"] < 0.4 * means["ClearNoon"]
     assert abs(means["HardRainNoon"] - means["ClearNoon"]) > 3
     assert not np.array_equal(clear["front"], a["front"])
+
+
+def test_closed_renderer_and_unknown_actor_kind_are_errors() -> None:
+    renderer = CameraRenderer(road_world(False, extent=10.0), SensorRig.default(width=64, height=32))
+    odd = ActorBox(7, np.zeros(3), 0.0, np.ones(3), (1, 2, 3))
+    with pytest.raises(ValueError, match="kind"):
+        renderer.render(snapshot(np.eye(4), [odd]), FLAT_LIGHT)
+    renderer.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        renderer.render(snapshot(np.eye(4)), FLAT_LIGHT)
 
 
 def test_bad_intrinsics_are_rejected() -> None:

@@ -24,15 +24,13 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.simtown.actor_shapes import BOX_FACES, actor_parts, part_corners, pose_of
+from lfp_lightning.simtown.actor_shapes import BOX_FACES, SOLID_PARTS, part_boxes
 from lfp_lightning.simtown.camera import CameraRenderer
 from lfp_lightning.simtown.generate import WorldCache
 from lfp_lightning.simtown.labels import LabelConfig
 from lfp_lightning.simtown.scene import StaticMesh, SurfaceClass
 from lfp_lightning.simtown.traffic import TrafficConfig, TrafficSimulation
 from simtown_sensors_helpers import FLAT_LIGHT, project, road_near_pixel
-
-pytestmark = pytest.mark.slow
 
 ROAD_RGB = (230, 20, 230)  # what simtown_sensors_helpers.is_road_pixel accepts
 PALETTE = np.full((256, 3), 40, np.uint8)  # everything that is not road: dark grey
@@ -46,15 +44,16 @@ def _class_mesh(static: StaticMesh) -> StaticMesh:
 
 def _occluders(static: StaticMesh, snapshot) -> trimesh.Trimesh:
     """Static mesh plus this frame's actor solids, for the independent visibility ray cast."""
-    vertices, faces = [np.asarray(static.vertices, np.float64)], [np.asarray(static.faces)]
-    offset = len(static.vertices)
-    for actor in snapshot.actors:
-        pose = pose_of(actor.center, actor.yaw)
-        for part in actor_parts(actor).values():
-            vertices.append(part_corners(pose, part))
-            faces.append(BOX_FACES + offset)
-            offset += 8
-    return trimesh.Trimesh(np.concatenate(vertices), np.concatenate(faces), process=False)
+    boxes = [
+        part_boxes([a for a in snapshot.actors if a.kind == kind], table)[0] for kind, table in SOLID_PARTS.items()
+    ]
+    corners = np.concatenate(boxes)
+    faces = (BOX_FACES[None] + len(static.vertices) + 8 * np.arange(len(corners))[:, None, None]).reshape(-1, 3)
+    return trimesh.Trimesh(
+        np.concatenate([np.asarray(static.vertices, np.float64), corners.reshape(-1, 3)]),
+        np.concatenate([np.asarray(static.faces), faces]),
+        process=False,
+    )
 
 
 def _visible(mesh: trimesh.Trimesh, eye: np.ndarray, points: np.ndarray) -> np.ndarray:

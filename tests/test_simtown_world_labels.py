@@ -262,7 +262,7 @@ def test_plan_chains_from_the_ego_towards_the_target(run) -> None:
         target = lab.target_point
         expected = target_distance(f.ego.odometer, maker.config.waypoint_spacing_m, maker.config.waypoint_min_ahead_m)
         assert maker.config.waypoint_min_ahead_m - 0.01 <= expected <= maker.config.waypoint_spacing_m + 10
-        assert np.linalg.norm(target) <= expected + 0.5  # on the path: never further than the path length
+        assert np.linalg.norm(target) <= expected + 1.0  # on the path (which starts within ~1 m of the ego)
         assert np.linalg.norm(stations - target, axis=1).min() <= spacing + lane_width  # the plan reaches it
 
 

@@ -77,8 +77,9 @@ def test_two_trial_study_completes_and_resumes_to_a_third(data_dir: Path, tmp_pa
         assert trial.value == pytest.approx(trial.user_attrs["val_metrics"]["val_DS_proxy"])
     runs = sorted((tmp_path / "s" / "wandb").glob("offline-run-*"))
     assert len(runs) == 2 and all(list(r.glob("run-*.wandb")) for r in runs)
-    config = (runs[0] / "files" / "config.yaml").read_text()
-    assert "study" in config and "loss_weights" in config
+    record = next(runs[0].glob("run-*.wandb")).read_bytes()  # the offline run's transaction log
+    for text in (b"D-trial0000", b"loss_weights", b"val_DS_proxy"):  # run name, config, logged metric
+        assert text in record
 
     assert loss_sweep.main(_args(data_dir, tmp_path, "--trials", "3", "--study", "s")) == 0
     again = _load(tmp_path, "s").get_trials()

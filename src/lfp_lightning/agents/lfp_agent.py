@@ -203,5 +203,8 @@ class LFPAgent:
         return make_control(control.steer, control.throttle, control.brake)
 
     def destroy(self) -> None:
-        self.net = None
+        """End of route: forget the route and the last outputs (the network is kept for reuse)."""
+        self.planner = RoutePlanner(self.planner.min_distance, self.planner.max_distance)
+        self._plan_set = False
         self.last_plan = self.last_output = None
+        self.controller.reset()

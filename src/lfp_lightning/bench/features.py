@@ -4,8 +4,11 @@ Per scan, in the BEV range x in [-20, 60), y in [-30, 30), z in [-4, 4) m:
 
 * ``voxels``: non-empty voxels at ``[0.5, 0.5, 0.5]`` m (counted with numpy);
 * ``pillars``: non-empty pillars at ``[0.5, 0.5, 8]`` m, counted with numpy
-  and with the model's own ``pillarize`` (the two must agree:
-  ``pillar_counts_agree``);
+  (float64) and with the model's own ``pillarize`` (float32). They agree up
+  to points within float32 rounding of a cell edge (e.g. a beam at exactly
+  90 degrees azimuth gives x = -2e-15 m, which float32 puts in the cell at
+  x >= 0): ``pillar_count_max_abs_diff``, and ``pillar_counts_agree`` when
+  that is at most 0.1 % of the count (or 2);
 * ``lane_level``: what the LFE keeps, ``N_d * N_p`` pillars (one per ROI
   point; ``sample_lane_pillars``), and how many of them are distinct, for
   the scan's lane ROI (ground-truth lanes of the frame, repeated
@@ -83,7 +86,9 @@ def count_features(scans: Sequence[Scan], num_lanes: int = 30, points_per_lane: 
     summary: dict[str, Any] = {
         key: _stats([float(r[key]) for r in rows]) for key in ("points", "points_in_range", "voxels", "pillars")
     }
-    summary["pillar_counts_agree"] = all(r["pillars"] == r["pillars_model"] for r in rows)
+    diffs = [abs(r["pillars"] - r["pillars_model"]) for r in rows]
+    summary["pillar_count_max_abs_diff"] = max(diffs)
+    summary["pillar_counts_agree"] = all(d <= max(2, 0.001 * r["pillars"]) for d, r in zip(diffs, rows, strict=True))
     summary["scans"] = len(rows)
     summary["scans_with_lanes"] = len(with_lanes)
     if with_lanes:

@@ -5,7 +5,8 @@ mode and timed under ``torch.inference_mode`` round-robin
 (``timing.interleaved_samples``), so the D/C ratio comes from one run with
 C and D alternating. The ratio is given two ways: the ratio of the median
 latencies, and the median of the per-round ratios ``D_i / C_i`` with its
-IQR (paired, so slow phases of a shared machine cancel). On a GPU the
+IQR (paired, so slow phases of a shared machine cancel), and a third way
+from the breakdown, ``(C_total + D_lidar_sections) / C_total``. On a GPU the
 forward runs under bf16 autocast; ``compile=True`` wraps each net in
 ``torch.compile`` first (eager otherwise). A second, instrumented pass
 (``sections.SectionTimer``, eager only) gives the per-module breakdown.
@@ -166,6 +167,12 @@ def run_latency(
             if "C" in samples and "D" in samples:
                 entry["d_over_c"] = _ratio(samples, "D", "C")
             entry["breakdown"] = _breakdown(nets, sensors, device, bf16, breakdown_repeats)
+            bd = entry["breakdown"]
+            if "C" in bd and "D" in bd and bd["C"]["total_ms"] > 0:
+                # the LiDAR sections of D on top of C's whole forward: not swayed by noise in the shared backbone
+                entry["d_over_c_from_sections"] = (bd["C"]["total_ms"] + bd["D"]["lidar_total_ms"]) / bd["C"][
+                    "total_ms"
+                ]
             if device.type == "cuda":
                 torch.cuda.empty_cache()
             results["configs"][config] = entry

@@ -9,6 +9,8 @@ On the same scans, in the same run, interleaved (``timing.interleaved_samples``)
 * ``ref_pillar_generation``: ``reference_pillars.reference_pillar_generation``
   (``torch.unique(..., return_inverse=True, dim=0)`` + scatter, every point
   decorated, as LAV / OpenPCDet's dynamic pillars);
+* ``ref_pillar_generation_flat_key``: the same with a 1-D ``unique`` over an
+  integer pillar key (a stronger baseline than the public code);
 * ``ref_pillar_net``: + Linear-BN-ReLU + scatter max over every pillar.
 
 Throughput is scan points per second. To show that the pillar encoder's
@@ -70,6 +72,9 @@ def _ops(
     def ref_pillar_generation() -> Any:
         return reference_pillar_generation(points, counts, grid)
 
+    def ref_pillar_generation_flat_key() -> Any:
+        return reference_pillar_generation(points, counts, grid, flat_key=True)
+
     def ref_pillar_net() -> Any:
         return reference(points, counts)
 
@@ -78,6 +83,7 @@ def _ops(
         "ours_pillarize_sample": ours_pillarize_sample,
         "ours_lfe_front": ours_lfe_front,
         "ref_pillar_generation": ref_pillar_generation,
+        "ref_pillar_generation_flat_key": ref_pillar_generation_flat_key,
         "ref_pillar_net": ref_pillar_net,
     }
 
@@ -152,6 +158,7 @@ def run_pillar_throughput(
             "speedup_pillarize_sample_vs_ref_generation": median["ref_pillar_generation"]
             / median["ours_pillarize_sample"],
             "speedup_lfe_front_vs_ref_pillar_net": median["ref_pillar_net"] / median["ours_lfe_front"],
+            "speedup_pillarize_vs_ref_flat_key": median["ref_pillar_generation_flat_key"] / median["ours_pillarize"],
         }
         largest = ops
     smallest, biggest = str(min(sizes)), str(max(sizes))

@@ -13,6 +13,10 @@ results). This is the baseline the benchmarks compare ``pillarize`` +
   ``(batch, ix, iy)``, ``unique(..., dim=0)``, and OpenPCDet's 10 point
   features (x, y, z, intensity, offset from the pillar's point mean, offset
   from the pillar centre) for every point of the sweep;
+* ``flat_key=True``: the same with a 1-D ``unique`` over one integer key
+  per pillar instead of ``unique(dim=0)`` over coordinate rows (PyTorch's
+  row-wise unique is slow on the CPU); a stronger baseline than the public
+  code, reported beside it;
 * ``ReferencePillarNet``: that, then Linear-BN-ReLU per point and a scatter
   max into one feature per non-empty pillar (all of them, not lane-level).
 """
@@ -42,7 +46,9 @@ class DynamicPillars:
         return int(self.coords.shape[0])
 
 
-def reference_pillar_generation(points: Tensor, counts: Tensor, grid: PillarGrid) -> DynamicPillars:
+def reference_pillar_generation(
+    points: Tensor, counts: Tensor, grid: PillarGrid, flat_key: bool = False
+) -> DynamicPillars:
     """``points [B, N, 4]`` (valid up to ``counts [B]``) -> decorated points and their dynamic pillars."""
     n = points.shape[1]
     low = points.new_tensor(grid.bev_min)
@@ -53,8 +59,14 @@ def reference_pillar_generation(points: Tensor, counts: Tensor, grid: PillarGrid
     batch_index, point_index = torch.nonzero(keep, as_tuple=True)
     kept = points[batch_index, point_index]  # [P, 4]
     cell = torch.floor((kept[:, :2] - low[:2]) / size[:2]).long()
-    coords = torch.cat([batch_index[:, None], cell], dim=1)  # [P, 3]
-    unique_coords, inverse = torch.unique(coords, return_inverse=True, dim=0)
+    if flat_key:
+        key = (batch_index * grid.nx + cell[:, 0]) * grid.ny + cell[:, 1]
+        unique_key, inverse = torch.unique(key, return_inverse=True)
+        cells = unique_key % (grid.nx * grid.ny)
+        unique_coords = torch.stack([unique_key // (grid.nx * grid.ny), cells // grid.ny, cells % grid.ny], dim=1)
+    else:
+        coords = torch.cat([batch_index[:, None], cell], dim=1)  # [P, 3]
+        unique_coords, inverse = torch.unique(coords, return_inverse=True, dim=0)
     m = unique_coords.shape[0]
     xyz = kept[:, :3]
     count = torch.zeros(m, dtype=kept.dtype, device=kept.device).index_add_(0, inverse, torch.ones_like(xyz[:, 0]))

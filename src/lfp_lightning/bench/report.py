@@ -36,11 +36,22 @@ def _atomic_write_text(path: Path, text: str) -> None:
 
 
 def merge_run(existing: dict[str, Any] | None, device: str, run: dict[str, Any]) -> dict[str, Any]:
-    """``existing`` bench.json content (or None) with ``run`` stored under ``device``."""
+    """``existing`` bench.json content (or None) with ``run`` merged in under ``device``.
+
+    The benchmarks in ``run`` replace those of the stored run for ``device``;
+    the stored run's other benchmarks stay (``lfp bench --only X`` reruns X).
+    """
     runs: dict[str, Any] = {}
     if existing and existing.get("format") == FORMAT and isinstance(existing.get("runs"), dict):
         runs = dict(existing["runs"])
-    runs[device] = run
+    stored = runs.get(device)
+    old: dict[str, Any] = stored if isinstance(stored, dict) else {}
+    merged = {**old, **run}
+    merged["seconds"] = {**old.get("seconds", {}), **run.get("seconds", {})}
+    rerun = set(run.get("seconds", {}))  # a rerun benchmark's old error goes with it
+    merged["errors"] = {k: v for k, v in old.get("errors", {}).items() if k not in rerun}
+    merged["errors"].update(run.get("errors", {}))
+    runs[device] = merged
     return {"format": FORMAT, "version": VERSION, "runs": runs}
 
 
@@ -149,7 +160,8 @@ def _latency(section: dict[str, Any]) -> list[str]:
             lines.append(
                 f"D/C = {dc['median_paired_ratio']:.3f} (paired per-round median, IQR "
                 f"{dc['paired_ratio_q1']:.3f}–{dc['paired_ratio_q3']:.3f}; ratio of medians "
-                f"{dc['ratio_of_medians']:.3f}); LiDAR adds {dc['extra_ms']:.1f} ms. "
+                f"{dc['ratio_of_medians']:.3f}; from the breakdown {_f(entry.get('d_over_c_from_sections'), 3)}); "
+                f"LiDAR adds {dc['extra_ms']:.1f} ms (median difference). "
                 f"Paper: {PAPER['d_over_c']:.2f} (51.9 vs 44.3 ms, different camera-only model)."
             )
             lines.append("")
@@ -185,7 +197,8 @@ def _features(section: dict[str, Any]) -> list[str]:
             f"Reduction: voxels / lane-level {summary['ratio_voxels_over_lane_level']:.2f}x (paper 7.27x), "
             f"pillars / lane-level {summary['ratio_pillars_over_lane_level']:.2f}x (paper 5.74x); pillars / "
             f"distinct kept {summary['ratio_pillars_over_lane_level_distinct']:.1f}x. Model pillariser agrees "
-            f"with numpy counts: {summary.get('pillar_counts_agree')}."
+            f"with numpy counts: {summary.get('pillar_counts_agree')} (largest difference "
+            f"{summary.get('pillar_count_max_abs_diff')} pillars, float32 rounding at cell edges)."
         )
         lines.append("")
     return lines
@@ -195,13 +208,24 @@ def _throughput(section: dict[str, Any]) -> list[str]:
     s = section.get("settings", {})
     lines = [f"Scans: random subsets of {s.get('scan_source')} ({s.get('source_scan_points')} points); "
              f"ROI {s.get('roi')} ({s.get('kept_pillars')} kept pillars).", ""]  # fmt: skip
-    names = ["ours_pillarize", "ours_pillarize_sample", "ours_lfe_front", "ref_pillar_generation", "ref_pillar_net",
-             "encoder_on_kept", "reference_pointnet_on_all"]  # fmt: skip
+    names = [
+        "ours_pillarize",
+        "ours_pillarize_sample",
+        "ours_lfe_front",
+        "ref_pillar_generation",
+        "ref_pillar_generation_flat_key",
+        "ref_pillar_net",
+        "encoder_on_kept",
+        "reference_pointnet_on_all",
+    ]
     per = section.get("per_scan_size", {})
-    rows = [[n] + [_f(per[k]["ms"][n]["median"], 2) for k in per] for n in names]
+    rows = [[n] + [_f(per[k]["ms"][n]["median"], 2) if n in per[k]["ms"] else "—" for k in per] for n in names]
     rows.append(["non-empty pillars"] + [str(per[k]["pillars"]) for k in per])
     rows.append(["points in kept pillars"] + [str(per[k].get("kept_points")) for k in per])
     rows.append(["pillarize speed-up vs ref"] + [_f(per[k]["speedup_pillarize_vs_ref_generation"], 2) for k in per])
+    rows.append(
+        ["pillarize speed-up vs flat-key ref"] + [_f(per[k].get("speedup_pillarize_vs_ref_flat_key"), 2) for k in per]
+    )
     rows.append(
         ["pillarize+sample speed-up vs ref"]
         + [_f(per[k]["speedup_pillarize_sample_vs_ref_generation"], 2) for k in per]

@@ -172,7 +172,7 @@ def _choose_connections(town: Town, edges: list[str], hints: dict[int, int]) -> 
                 for k, n in enumerate(options[i + 1])
             ]
             k = int(np.argmin(totals))
-            row.append(totals[k])
+            row.append(totals[k] + hint_cost(i + 1, to_index))
             pick.append(k)
         cost.insert(0, row)
         choice.insert(0, pick)

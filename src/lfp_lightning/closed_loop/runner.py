@@ -29,7 +29,11 @@ walkers on sidewalks and crossings only; the ego's physics is kinematic
 (no tyre slip, no suspension, no pitch on slopes). SUMO's random trips
 sometimes deadlock (a vehicle waiting forever for a lane change); background
 vehicles that have stood still for ``stuck_removal_s`` without a red light
-ahead are removed, as SUMO's own teleporting would do after 120 s.
+ahead are removed, as SUMO's own teleporting would do after 120 s. SUMO's
+default signal plans (31 s greens, cycles of up to ~90 s) would often make a
+0.8 s/m time budget unreachable; the runner retimes every green phase to
+``green_s`` (12 s) and yellow to ``yellow_s`` (3 s), close to CARLA's default
+light timings.
 
 Agents: anything with ``sensors()``, ``set_global_plan(gps, world)``,
 ``run_step(input_data, timestamp)`` returning an object with ``steer``,
@@ -92,7 +96,9 @@ class RunnerConfig:
     clear_radius_m: float = 12.0  # background vehicles this close to the ego's start are removed
     max_steps: int | None = None  # stop early (tests, benchmarks); the route is then scored as it stands
     lane_tolerance_m: float = 0.3  # extra half-width when testing "on a route lane"
-    stuck_removal_s: float | None = 30.0  # remove background vehicles standing this long, not queued at a red light
+    green_s: float | None = 12.0  # CARLA-like light timings: every green phase lasts this long (None: SUMO's)
+    yellow_s: float = 3.0
+    stuck_removal_s: float | None = 15.0  # remove background vehicles standing this long, not queued at a red light
 
 
 @dataclass
@@ -299,6 +305,8 @@ class ClosedLoopRunner:
         started = time.perf_counter()
         steps = 0
         with sim:
+            if cfg.green_s is not None:
+                _retime_lights(sim.raw(), cfg.green_s, cfg.yellow_s)
             sim.advance(cfg.warmup_s)
             self._insert_ego(sim, route, state)
             api = sim.raw()
@@ -412,6 +420,23 @@ class ClosedLoopRunner:
                 if char in "rR":
                     crossed.append(f"{stop.tls_id}:{stop.link_index}")
         return tuple(crossed)
+
+
+def _retime_lights(api: Any, green_s: float, yellow_s: float) -> None:
+    """Set every signal programme's green phases to ``green_s`` and yellow phases to ``yellow_s`` seconds."""
+    for tls in api.trafficlight.getIDList():
+        logics = api.trafficlight.getAllProgramLogics(tls)
+        if not logics:
+            continue
+        logic = logics[0]
+        phases = []
+        for phase in logic.phases:
+            state = phase.state
+            duration = yellow_s if "y" in state.lower() else green_s if "g" in state.lower() else phase.duration
+            phases.append(api.trafficlight.Phase(duration, state, duration, duration))
+        api.trafficlight.setProgramLogic(
+            tls, api.trafficlight.Logic(logic.programID, logic.type, 0, phases)
+        )
 
 
 def _remove_vehicle(api: Any, vid: str) -> None:

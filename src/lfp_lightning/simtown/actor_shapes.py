@@ -1,65 +1,77 @@
-"""Shapes of moving things, shared by the cameras and the LiDAR so both sensors see the same solid.
+"""Shapes of moving things, shared by the cameras and the LiDAR so both sensors see the same solids.
 
-An ``ActorBox`` (vehicle or pedestrian) and a ``LightHead`` are drawn as a few
-axis-aligned boxes in their own frame (x along ``yaw``, z up, origin at the
-box centre). Each part is ``(offset [3], size [3])`` in metres; the union of
-the parts fits inside the actor's ``size`` box, so label footprints
-(``ActorBox.footprint``) bound what the sensors see.
+An ``ActorBox`` (vehicle or pedestrian) is drawn as a few boxes in its own
+frame (x along ``yaw``, z up, origin at the box centre); each part's offset
+and size are fixed fractions of the actor's ``size`` (length, width,
+height), so the union of the parts fits inside the ``size`` box and the
+label footprints (``ActorBox.footprint``) bound what the sensors see. A
+``LightHead`` is a housing of ``LIGHT_HEAD_SIZE`` with three lamps on the face
+pointing along its ``yaw``. Lamps (vehicle head/tail lamps, signal lamps) are
+thin boxes on the solids' faces, drawn by the cameras only.
+
+Everything is vectorised: ``box_corners`` turns ``N`` boxes into world corners
+``[N, 8, 3]`` (metres) whose 12 triangles are ``BOX_FACES`` (outward wound).
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.simtown.scene import ActorBox
-from lfp_lightning.structures import Agent
+from lfp_lightning.simtown.scene import ActorBox, LightHead
+from lfp_lightning.structures import Agent, Signal
 
-__all__ = ["LIGHT_HEAD_SIZE", "Part", "actor_parts", "light_head_parts", "part_corners", "pose_of"]
+__all__ = [
+    "BOX_FACES",
+    "LIGHT_HEAD_SIZE",
+    "LIGHT_LAMPS",
+    "SOLID_PARTS",
+    "VEHICLE_LAMPS",
+    "Part",
+    "actor_parts",
+    "box_corners",
+    "light_head_boxes",
+    "part_boxes",
+    "pose_of",
+]
 
 Part = tuple[tuple[float, float, float], tuple[float, float, float]]  # (offset, size), metres
+PartTable = tuple[tuple[str, tuple[float, float, float], tuple[float, float, float]], ...]  # name, fractions
+
+SOLID_PARTS: dict[int, PartTable] = {
+    Agent.VEHICLE: (
+        ("body", (0.0, 0.0, -0.225), (1.0, 1.0, 0.55)),
+        ("cabin", (-0.05, 0.0, 0.275), (0.55, 0.92, 0.45)),
+    ),
+    Agent.PEDESTRIAN: (
+        ("body", (0.0, 0.0, -0.09), (1.0, 1.0, 0.82)),
+        ("head", (0.0, 0.0, 0.41), (0.6, 0.6, 0.18)),
+    ),
+}
+"""Solid parts per agent kind: offset and size as fractions of (length, width, height)."""
+
+VEHICLE_LAMPS: PartTable = (
+    ("head_l", (0.5, 0.33, -0.12), (0.015, 0.22, 0.1)),
+    ("head_r", (0.5, -0.33, -0.12), (0.015, 0.22, 0.1)),
+    ("tail_l", (-0.5, 0.33, -0.12), (0.015, 0.22, 0.1)),
+    ("tail_r", (-0.5, -0.33, -0.12), (0.015, 0.22, 0.1)),
+)
+"""Head and tail lamps of a vehicle (camera only), fractions of its size."""
 
 LIGHT_HEAD_SIZE = (0.35, 0.35, 1.0)
 """Housing of a traffic-light head (depth along ``yaw``, width, height), metres."""
 
+LIGHT_LAMPS: tuple[tuple[Signal, tuple[float, float, float], tuple[float, float, float]], ...] = (
+    (Signal.RED, (0.195, 0.0, 0.3), (0.04, 0.24, 0.24)),
+    (Signal.YELLOW, (0.195, 0.0, 0.0), (0.04, 0.24, 0.24)),
+    (Signal.GREEN, (0.195, 0.0, -0.3), (0.04, 0.24, 0.24)),
+)
+"""The three lamps of a light head, top to bottom: offset and size in metres."""
 
-def actor_parts(actor: ActorBox) -> dict[str, Part]:
-    """Solid parts of a vehicle (``body``, ``cabin``) or a pedestrian (``body``, ``head``)."""
-    length, width, height = (float(s) for s in actor.size)
-    if actor.kind == Agent.VEHICLE:
-        return {
-            "body": ((0.0, 0.0, -0.5 * height + 0.275 * height), (length, width, 0.55 * height)),
-            "cabin": (
-                (-0.05 * length, 0.0, 0.5 * height - 0.225 * height),
-                (0.55 * length, 0.92 * width, 0.45 * height),
-            ),
-        }
-    if actor.kind == Agent.PEDESTRIAN:
-        return {
-            "body": ((0.0, 0.0, -0.5 * height + 0.41 * height), (length, width, 0.82 * height)),
-            "head": ((0.0, 0.0, 0.5 * height - 0.09 * height), (0.6 * length, 0.6 * width, 0.18 * height)),
-        }
-    raise ValueError(f"ActorBox.kind: expected Agent.VEHICLE (1) or Agent.PEDESTRIAN (2), got {actor.kind}")
-
-
-def light_head_parts() -> dict[str, Part]:
-    """The housing of a traffic-light head (the lamps are drawn on its face by the camera only)."""
-    return {"housing": ((0.0, 0.0, 0.0), LIGHT_HEAD_SIZE)}
-
-
-def pose_of(center: NDArray[np.floating] | tuple[float, ...], yaw: float) -> NDArray[np.float64]:
-    """``[4, 4]`` local-to-world transform: rotation ``yaw`` about z, translation ``center``."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    pose = np.eye(4)
-    pose[:2, :2] = [[c, -s], [s, c]]
-    pose[:3, 3] = np.asarray(center, dtype=np.float64)
-    return pose
-
-
+# corner index = 4*ix + 2*iy + iz over (-0.5, 0.5)^3; the 12 triangles below are wound outwards
 _UNIT_CORNERS = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
-# 12 outward-wound triangles over the corners above (index = 4*ix + 2*iy + iz)
 BOX_FACES = np.array(
     [
         [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
@@ -69,8 +81,68 @@ BOX_FACES = np.array(
 )  # fmt: skip
 
 
-def part_corners(pose: NDArray[np.float64], part: Part) -> NDArray[np.float64]:
-    """World corners ``[8, 3]`` of one part (ordered as ``BOX_FACES`` expects)."""
-    offset, size = part
-    local = _UNIT_CORNERS * np.asarray(size) + np.asarray(offset)
-    return local @ pose[:3, :3].T + pose[:3, 3]
+def pose_of(center: NDArray[np.floating] | Sequence[float], yaw: float) -> NDArray[np.float64]:
+    """``[4, 4]`` local-to-world transform: rotation ``yaw`` (radians) about z, translation ``center``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    pose = np.eye(4)
+    pose[:2, :2] = [[c, -s], [s, c]]
+    pose[:3, 3] = np.asarray(center, dtype=np.float64)
+    return pose
+
+
+def box_corners(
+    centers: NDArray[np.floating],
+    yaws: NDArray[np.floating],
+    offsets: NDArray[np.floating],
+    sizes: NDArray[np.floating],
+) -> NDArray[np.float64]:
+    """World corners ``[N, 8, 3]`` of boxes (``offsets``, ``sizes`` ``[N, 3]``, local) in frames
+    ``centers [N, 3]``, ``yaws [N]``."""
+    local = _UNIT_CORNERS[None] * np.asarray(sizes, np.float64)[:, None] + np.asarray(offsets, np.float64)[:, None]
+    c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+    x, y = local[..., 0], local[..., 1]
+    rotated = np.stack([c * x - s * y, s * x + c * y, local[..., 2]], axis=-1)
+    return rotated + np.asarray(centers, np.float64)[:, None]
+
+
+def actor_parts(actor: ActorBox) -> dict[str, Part]:
+    """Solid parts of one vehicle (``body``, ``cabin``) or pedestrian (``body``, ``head``), metres."""
+    if actor.kind not in SOLID_PARTS:
+        raise ValueError(f"ActorBox.kind: expected Agent.VEHICLE (1) or Agent.PEDESTRIAN (2), got {actor.kind}")
+    size = np.asarray(actor.size, np.float64)
+    return {
+        name: (tuple((np.array(offset) * size).tolist()), tuple((np.array(fraction) * size).tolist()))  # type: ignore[misc]
+        for name, offset, fraction in SOLID_PARTS[actor.kind]
+    }
+
+
+def part_boxes(actors: Sequence[ActorBox], table: PartTable) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Corners ``[A * len(table), 8, 3]`` of ``table``'s parts for every actor, and the actor index of each box."""
+    if not actors or not table:
+        return np.zeros((0, 8, 3)), np.zeros(0, np.int64)
+    centers = np.array([a.center for a in actors], np.float64)
+    yaws = np.array([a.yaw for a in actors], np.float64)
+    sizes = np.array([a.size for a in actors], np.float64)
+    offset_fraction = np.array([row[1] for row in table])  # [P, 3]
+    size_fraction = np.array([row[2] for row in table])
+    count = len(table)
+    corners = box_corners(
+        np.repeat(centers, count, axis=0),
+        np.repeat(yaws, count),
+        (sizes[:, None] * offset_fraction[None]).reshape(-1, 3),
+        (sizes[:, None] * size_fraction[None]).reshape(-1, 3),
+    )
+    return corners, np.repeat(np.arange(len(actors)), count)
+
+
+def light_head_boxes(heads: Sequence[LightHead], lamps: bool = False) -> NDArray[np.float64]:
+    """Corners of each head's housing ``[H, 8, 3]``, or with ``lamps`` of its three lamps ``[H * 3, 8, 3]``."""
+    if not heads:
+        return np.zeros((0, 8, 3))
+    parts = [(offset, size) for _, offset, size in LIGHT_LAMPS] if lamps else [((0.0, 0.0, 0.0), LIGHT_HEAD_SIZE)]
+    count = len(parts)
+    centers = np.repeat(np.array([h.position for h in heads], np.float64), count, axis=0)
+    yaws = np.repeat(np.array([h.yaw for h in heads], np.float64), count)
+    offsets = np.tile(np.array([p[0] for p in parts], np.float64), (len(heads), 1))
+    sizes = np.tile(np.array([p[1] for p in parts], np.float64), (len(heads), 1))
+    return box_corners(centers, yaws, offsets, sizes)

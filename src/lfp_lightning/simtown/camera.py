@@ -4,8 +4,9 @@
 Panda3D's ``p3tinydisplay`` offscreen pipe: a real scan-line rasteriser with
 a depth buffer, needing neither a GPU nor a display. The static town is
 uploaded once, cut into square tiles so that view-frustum culling drops what
-a camera cannot see; vehicles, pedestrians and traffic-light heads come from
-node pools that are moved (never rebuilt) every frame.
+a camera cannot see; vehicles, pedestrians and traffic-light heads (solids
+from ``actor_shapes``, shared with the LiDAR) form two small meshes rebuilt
+per frame, one lit and one of glowing lamps. See ``docs/simtown_sensors.md``.
 
 Geometry conventions (``lfp_lightning.data.rig``): world x east, y north,
 z up (metres); ego x forward, y left, z up; cameras in OpenCV axes (x right,
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,14 +60,13 @@ from panda3d.core import (
 from lfp_lightning.data.rig import CameraSpec, SensorRig
 from lfp_lightning.simtown.actor_shapes import (
     BOX_FACES,
-    LIGHT_HEAD_SIZE,
-    Part,
-    actor_parts,
-    light_head_parts,
-    part_corners,
-    pose_of,
+    LIGHT_LAMPS,
+    SOLID_PARTS,
+    VEHICLE_LAMPS,
+    light_head_boxes,
+    part_boxes,
 )
-from lfp_lightning.simtown.scene import ActorBox, LightHead, SceneSnapshot, StaticMesh, SurfaceClass
+from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass
 from lfp_lightning.simtown.weather import Weather
 from lfp_lightning.structures import Agent, Signal
 
@@ -89,9 +90,13 @@ _WET_CLASSES = (SurfaceClass.ROAD, SurfaceClass.MARKING, SurfaceClass.SIDEWALK)
 # below; what it costs is about one pixel of overdraw where a decal meets a solid (a tyre on the road).
 _DECAL_LAYER: dict[int, int] = {SurfaceClass.ROAD: 1, SurfaceClass.SIDEWALK: 1, SurfaceClass.MARKING: 2}
 _DEPTH_UNITS = 65536
-_ACTOR_DRAW_ORDER = 1 << 24  # actor pools draw after every static tile, each pool in its own range
+_ACTOR_DRAW_ORDER = 1 << 24  # the dynamic layers draw after every static tile
 _LAMP_ON = {Signal.RED: (255, 30, 20), Signal.YELLOW: (255, 200, 0), Signal.GREEN: (40, 255, 90)}
 _LAMP_OFF = {Signal.RED: (70, 15, 15), Signal.YELLOW: (70, 55, 10), Signal.GREEN: (15, 60, 25)}
+_VEHICLE_LAMPS_ON = np.array([(255, 248, 215), (255, 248, 215), (255, 25, 20), (255, 25, 20)], np.float64)
+_VEHICLE_LAMPS_OFF = np.array([(170, 170, 160), (170, 170, 160), (120, 14, 12), (120, 14, 12)], np.float64)
+_SKIN = np.array([217.0, 173.0, 140.0])
+_HOUSING = np.array([30.0, 30.0, 30.0])
 
 
 def _panda_mat(matrix: NDArray[np.float64]) -> LMatrix4f:
@@ -99,12 +104,18 @@ def _panda_mat(matrix: NDArray[np.float64]) -> LMatrix4f:
     return LMatrix4f(*np.asarray(matrix, dtype=np.float64).T.reshape(-1).tolist())
 
 
+# tinydisplay's coverage rule fills about one extra pixel row and column on the top-left of each polygon, so
+# rendered shapes sit ~0.25 px up-left of the exact projection (measured on squares of 4-32 px, both axes).
+_RASTER_SHIFT_PX = 0.25
+
+
 def panda_lens_for(camera: CameraSpec, near_m: float, far_m: float) -> PerspectiveLens:
     """A Panda3D lens whose projection equals the pinhole ``K`` of ``camera`` (OpenCV pixel centres).
 
     Film units are "metres at unit depth": film size ``(W/fx, H/fy)``, focal
     length 1, and a film offset that moves the image centre onto
-    ``(cx + 0.5, cy + 0.5)`` in Panda's continuous pixel coordinates.
+    ``(cx + 0.5, cy + 0.5)`` in Panda's continuous pixel coordinates (plus
+    ``_RASTER_SHIFT_PX``, which cancels the rasteriser's fill bias).
     """
     k = camera.intrinsics
     if abs(k[0, 1]) > 1e-9 or abs(k[1, 0]) > 1e-9 or abs(k[2, 0]) > 1e-9 or abs(k[2, 1]) > 1e-9 or k[2, 2] != 1.0:
@@ -112,10 +123,11 @@ def panda_lens_for(camera: CameraSpec, near_m: float, far_m: float) -> Perspecti
     fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
     if fx <= 0 or fy <= 0:
         raise ValueError(f"camera {camera.name!r} intrinsics: focal lengths must be positive, got fx={fx} fy={fy}")
+    u0, v0 = cx + 0.5 + _RASTER_SHIFT_PX, cy + 0.5 + _RASTER_SHIFT_PX  # continuous pixel coords of the axis
     lens = PerspectiveLens()
     lens.set_film_size(camera.width / fx, camera.height / fy)
     lens.set_focal_length(1.0)
-    lens.set_film_offset((camera.width / 2.0 - cx - 0.5) / fx, (cy + 0.5 - camera.height / 2.0) / fy)
+    lens.set_film_offset((camera.width / 2.0 - u0) / fx, (v0 - camera.height / 2.0) / fy)
     lens.set_near_far(near_m, far_m)
     return lens
 
@@ -135,11 +147,10 @@ def _vertex_format() -> GeomVertexFormat:
     return GeomVertexFormat.register_format(GeomVertexFormat(array))
 
 
-def _triangle_node(
-    name: str, corners: NDArray[np.float32], colors: NDArray[np.uint8], *, normals_up: bool = True
-) -> GeomNode:
-    """A GeomNode of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face (or ``[F,3,3]``
+def _triangle_geom(corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8], normals_up: bool) -> Geom:
+    """A Geom of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face (or ``[F,3,3]``
     per corner), flat normals (turned upwards when ``normals_up``: ground is lit from above whatever its winding)."""
+    corners = np.asarray(corners, dtype=np.float32)
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     if normals_up:
@@ -150,7 +161,7 @@ def _triangle_node(
     record["n"] = np.repeat(normals, 3, axis=0)
     record["c"][:, :3] = colors.reshape(-1, 3) if colors.ndim == 3 else np.repeat(colors, 3, axis=0)
     record["c"][:, 3] = 255
-    vdata = GeomVertexData(name, _vertex_format(), Geom.UH_static)
+    vdata = GeomVertexData("triangles", _vertex_format(), Geom.UH_static)
     vdata.unclean_set_num_rows(count)
     view = memoryview(vdata.modify_array(0)).cast("B")  # type: ignore[arg-type]
     view[:] = record.tobytes()
@@ -158,26 +169,29 @@ def _triangle_node(
     triangles.add_consecutive_vertices(0, count)
     geom = Geom(vdata)
     geom.add_primitive(triangles)
+    return geom
+
+
+def _triangle_node(
+    name: str, corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8], *, normals_up: bool = True
+) -> GeomNode:
     node = GeomNode(name)
-    node.add_geom(geom)
+    node.add_geom(_triangle_geom(corners, colors, normals_up))
     return node
 
 
-def _unit_box() -> GeomNode:
-    """White box of side 1 centred at the origin with outward normals (scaled per actor part)."""
-    corners = part_corners(np.eye(4), ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))).astype(np.float32)
-    return _triangle_node("box", corners[BOX_FACES], np.full((len(BOX_FACES), 3), 255, np.uint8), normals_up=False)
-
-
-def _sky_dome(radius: float, zenith: tuple[float, ...], horizon: tuple[float, ...]) -> GeomNode:
-    """Low-poly sphere, colour interpolated from horizon (elevation 0) to zenith, ground-coloured below."""
+def _sky_dome(
+    radius: float, zenith: tuple[float, ...], horizon: tuple[float, ...], ground: NDArray[np.float64]
+) -> GeomNode:
+    """Low-poly sphere, colour from horizon (elevation 0) to zenith; below the horizon it fades into
+    ``ground`` (hazy distant terrain beyond the far plane)."""
     elevations = np.radians(np.array([-90, -5, 0, 5, 12, 25, 45, 70, 90], dtype=np.float64))
     azimuths = np.radians(np.arange(0, 361, 20, dtype=np.float64))
     el, az = np.meshgrid(elevations, azimuths, indexing="ij")
     points = radius * np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
     t = np.clip(np.sin(el), 0.0, 1.0) ** 0.6
     color = (1 - t)[..., None] * np.array(horizon) + t[..., None] * np.array(zenith)
-    color[el < 0] *= 0.8
+    color[el < 0] = 0.3 * np.array(horizon) + 0.7 * ground
     rows, cols = el.shape
     quads = [
         (r * cols + c, r * cols + c + 1, (r + 1) * cols + c + 1, (r + 1) * cols + c)
@@ -189,59 +203,30 @@ def _sky_dome(radius: float, zenith: tuple[float, ...], horizon: tuple[float, ..
     return _triangle_node("sky", flat_pts[tris].astype(np.float32), flat_col[tris])
 
 
-class _ActorPool:
-    """Reusable vehicle / pedestrian / traffic-light node groups under one parent; only transforms change."""
+class _DynamicLayer:
+    """One GeomNode rebuilt every frame from boxes ``[B, 8, 3]`` (world) with a colour ``[B, 3]`` each."""
 
-    def __init__(self, parent: NodePath, box: GeomNode, kind: str, draw_order: int) -> None:
-        self._parent, self._box, self._kind, self._draw_order = parent, box, kind, draw_order
-        self._items: list[dict[str, NodePath]] = []
-        self._count = 0
+    def __init__(self, parent: NodePath, name: str, lit: bool, draw_order: int) -> None:
+        self._node = GeomNode(name)
+        self.path = parent.attach_new_node(self._node)
+        self.path.set_bin("fixed", draw_order)
+        if not lit:
+            self.path.set_light_off(1)  # lamps glow: their colour is their radiance
 
-    def _make(self) -> dict[str, NodePath]:
-        root = self._parent.attach_new_node(f"{self._kind}_{len(self._items)}")
-        parts = {"root": root}
-        names = {
-            "vehicle": ("body", "cabin", "head_l", "head_r", "tail_l", "tail_r"),
-            "pedestrian": ("body", "head"),
-            "light": ("housing", "red", "yellow", "green"),
-        }[self._kind]
-        for name in names:
-            parts[name] = root.attach_new_node(self._box.make_copy())
-            parts[name].set_bin("fixed", self._draw_order + self._count)
-            self._count += 1
-        for name in ("head_l", "head_r", "tail_l", "tail_r", "red", "yellow", "green"):
-            if name in parts:
-                parts[name].set_light_off(1)
-        return parts
-
-    def take(self, count: int) -> list[dict[str, NodePath]]:
-        while len(self._items) < count:
-            self._items.append(self._make())
-        for index, item in enumerate(self._items):
-            if index < count:
-                item["root"].show()
-            else:
-                item["root"].hide()
-        return self._items[:count]
-
-
-def _place(node: NodePath, part: Part) -> None:
-    (x, y, z), (sx, sy, sz) = part
-    node.set_pos(x, y, z)
-    node.set_scale(max(sx, 1e-3), max(sy, 1e-3), max(sz, 1e-3))
-
-
-def _rgba(color: tuple[int, int, int] | tuple[float, ...], alpha: float = 1.0) -> tuple[float, float, float, float]:
-    return (color[0] / 255.0, color[1] / 255.0, color[2] / 255.0, alpha)
+    def update(self, corners: NDArray[np.float64], colors: NDArray[np.uint8]) -> None:
+        self._node.remove_all_geoms()
+        if len(corners):
+            triangles = corners[:, BOX_FACES].reshape(-1, 3, 3)
+            self._node.add_geom(_triangle_geom(triangles, np.repeat(colors, len(BOX_FACES), axis=0), False))
 
 
 class CameraRenderer:
     """Render the rig cameras of one town: ``render(snapshot, weather) -> {name: [H,W,3] uint8}``.
 
     ``static`` is uploaded once (tiles of ``tile_m`` metres for culling);
-    ``near_m``/``far_m`` clip the view. Actors move via node pools, so a
-    frame costs only the rasterisation. Call ``close()`` (or use ``with``)
-    to free the offscreen buffers.
+    ``near_m``/``far_m`` clip the view. Actors, pedestrians and light heads
+    form two small meshes rebuilt per frame (lit solids, glowing lamps).
+    Call ``close()`` (or use ``with``) to free the offscreen buffers.
     """
 
     def __init__(
@@ -251,20 +236,22 @@ class CameraRenderer:
         *,
         tile_m: float = 40.0,
         near_m: float = 0.5,
-        far_m: float = 160.0,
+        far_m: float = 120.0,
     ) -> None:
         self._rig = rig
         self._far = far_m
         self._decal_offset = decal_depth_offset(rig, near_m)
         self._root = NodePath("simtown")
-        self._box = _unit_box()
         self._wet_nodes: list[NodePath] = []
-        self._build_static(static, tile_m)
-        self._vehicles = _ActorPool(self._root.attach_new_node("vehicles"), self._box, "vehicle", 1 * _ACTOR_DRAW_ORDER)
-        self._pedestrians = _ActorPool(
-            self._root.attach_new_node("pedestrians"), self._box, "pedestrian", 2 * _ACTOR_DRAW_ORDER
+        terrain = np.asarray(static.face_class) == SurfaceClass.TERRAIN
+        self._terrain_albedo = (
+            np.asarray(static.face_colors)[terrain].mean(axis=0) / 255.0
+            if terrain.any()
+            else np.array([0.35, 0.45, 0.3])
         )
-        self._heads = _ActorPool(self._root.attach_new_node("lights"), self._box, "light", 3 * _ACTOR_DRAW_ORDER)
+        self._build_static(static, tile_m)
+        self._solids = _DynamicLayer(self._root, "actors", lit=True, draw_order=_ACTOR_DRAW_ORDER)
+        self._lamps = _DynamicLayer(self._root, "lamps", lit=False, draw_order=2 * _ACTOR_DRAW_ORDER)
         self._sky: NodePath | None = None
         self._ambient = self._root.attach_new_node(AmbientLight("ambient"))
         self._sun = self._root.attach_new_node(DirectionalLight("sun"))
@@ -353,7 +340,10 @@ class CameraRenderer:
         )
         if self._sky is not None:
             self._sky.remove_node()
-        self._sky = self._root.attach_new_node(_sky_dome(self._far * 0.9, zenith, horizon))
+        sun_height = max(0.0, math.sin(math.radians(weather.sun_altitude_deg)))
+        light = np.array(weather.ambient()) + np.array(weather.sun_intensity()) * sun_height
+        ground = np.clip(self._terrain_albedo * light, 0.0, 1.0) * (1 - fog_mix) + np.array(horizon) * fog_mix
+        self._sky = self._root.attach_new_node(_sky_dome(self._far * 0.9, zenith, horizon, ground))
         self._sky.set_bin("background", 0)
         self._sky.set_depth_write(False)
         self._sky.set_depth_test(False)
@@ -374,17 +364,43 @@ class CameraRenderer:
 
     # ------------------------------------------------------------------ frame
     def _place_actors(self, snapshot: SceneSnapshot, weather: Weather) -> None:
-        vehicles = [a for a in snapshot.actors if a.kind == Agent.VEHICLE]
-        pedestrians = [a for a in snapshot.actors if a.kind == Agent.PEDESTRIAN]
-        unknown = [a.kind for a in snapshot.actors if a.kind not in (Agent.VEHICLE, Agent.PEDESTRIAN)]
+        """Rebuild the two dynamic layers (lit solids, glowing lamps) from the actors and lights in view range."""
+        unknown = sorted({int(a.kind) for a in snapshot.actors} - set(SOLID_PARTS))
         if unknown:
-            raise ValueError(f"SceneSnapshot.actors: kind must be Agent.VEHICLE or PEDESTRIAN, got {unknown[:5]}")
-        for actor, parts in zip(vehicles, self._vehicles.take(len(vehicles)), strict=True):
-            _place_vehicle(actor, parts, weather.lamps_on)
-        for actor, parts in zip(pedestrians, self._pedestrians.take(len(pedestrians)), strict=True):
-            _place_pedestrian(actor, parts)
-        for head, parts in zip(snapshot.lights, self._heads.take(len(snapshot.lights)), strict=True):
-            _place_light(head, parts)
+            raise ValueError(f"SceneSnapshot.actors: kind must be Agent.VEHICLE or PEDESTRIAN, got {unknown}")
+        ego = np.asarray(snapshot.ego_to_world, dtype=np.float64)[:2, 3]
+
+        def in_range(position: NDArray[np.floating[Any]]) -> bool:
+            return bool(np.hypot(position[0] - ego[0], position[1] - ego[1]) <= self._far + 10.0)
+
+        vehicles = [a for a in snapshot.actors if a.kind == Agent.VEHICLE and in_range(a.center)]
+        walkers = [a for a in snapshot.actors if a.kind == Agent.PEDESTRIAN and in_range(a.center)]
+        heads = [h for h in snapshot.lights if in_range(h.position)]
+        solids, solid_colors = [], []
+        body, _ = part_boxes(vehicles, SOLID_PARTS[Agent.VEHICLE])
+        paint = np.array([a.color for a in vehicles], np.float64).reshape(-1, 3)
+        glass = 40.0 + 0.25 * paint + np.array([0.0, 8.0, 18.0])
+        solids.append(body)
+        solid_colors.append(np.stack([paint, glass], axis=1).reshape(-1, 3))  # SOLID_PARTS order: body, cabin
+        body, _ = part_boxes(walkers, SOLID_PARTS[Agent.PEDESTRIAN])
+        clothes = np.array([a.color for a in walkers], np.float64).reshape(-1, 3)
+        solids.append(body)
+        solid_colors.append(np.stack([clothes, np.broadcast_to(_SKIN, clothes.shape)], axis=1).reshape(-1, 3))
+        housings = light_head_boxes(heads)
+        solids.append(housings)
+        solid_colors.append(np.broadcast_to(_HOUSING, (len(housings), 3)))
+        self._solids.update(np.concatenate(solids), np.concatenate(solid_colors).astype(np.uint8))
+
+        lamp_boxes, _ = part_boxes(vehicles, VEHICLE_LAMPS)
+        lamp_colors = np.tile(_VEHICLE_LAMPS_ON if weather.lamps_on else _VEHICLE_LAMPS_OFF, (len(vehicles), 1))
+        signal_boxes = light_head_boxes(heads, lamps=True)
+        states = np.array([int(h.state) for h in heads], np.int64)
+        signal_colors = np.array(
+            [[_LAMP_ON[s] if state == s else _LAMP_OFF[s] for s, _, _ in LIGHT_LAMPS] for state in states], np.float64
+        ).reshape(-1, 3)
+        self._lamps.update(
+            np.concatenate([lamp_boxes, signal_boxes]), np.concatenate([lamp_colors, signal_colors]).astype(np.uint8)
+        )
 
     def render(
         self, snapshot: SceneSnapshot, weather: Weather, rng: np.random.Generator | None = None
@@ -395,6 +411,8 @@ class CameraRenderer:
         seeded from ``snapshot.time_s`` and the weather name is used, so the
         same call gives the same bytes.
         """
+        if not self._outputs:
+            raise RuntimeError("CameraRenderer.render: the renderer was closed")
         ego_to_world = np.asarray(snapshot.ego_to_world, dtype=np.float64)
         if ego_to_world.shape != (4, 4) or not np.isfinite(ego_to_world).all():
             raise ValueError(f"SceneSnapshot.ego_to_world: expected a finite 4x4 matrix, got {ego_to_world.shape}")
@@ -428,45 +446,6 @@ class CameraRenderer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def _place_vehicle(actor: ActorBox, parts: dict[str, NodePath], lamps_on: bool) -> None:
-    """Body and cabin as in ``actor_parts``; head and tail lamps (emissive at night) on the body's ends."""
-    length, width, height = (float(s) for s in actor.size)
-    parts["root"].set_mat(_panda_mat(pose_of(actor.center, actor.yaw)))
-    for name, part in actor_parts(actor).items():
-        _place(parts[name], part)
-    body = _rgba(actor.color)
-    parts["body"].set_color(body)
-    parts["cabin"].set_color(0.15 + 0.25 * body[0], 0.18 + 0.25 * body[1], 0.22 + 0.25 * body[2], 1.0)
-    lamp_z = -0.5 * height + 0.38 * height
-    lamp = (0.06, 0.22 * width, 0.1 * height)
-    for side, y in (("l", 0.33 * width), ("r", -0.33 * width)):
-        _place(parts[f"head_{side}"], ((0.5 * length, y, lamp_z), lamp))
-        _place(parts[f"tail_{side}"], ((-0.5 * length, y, lamp_z), lamp))
-        parts[f"head_{side}"].set_color((1.0, 0.97, 0.85, 1.0) if lamps_on else (0.75, 0.75, 0.72, 1.0))
-        parts[f"tail_{side}"].set_color((1.0, 0.1, 0.08, 1.0) if lamps_on else (0.55, 0.06, 0.05, 1.0))
-
-
-def _place_pedestrian(actor: ActorBox, parts: dict[str, NodePath]) -> None:
-    parts["root"].set_mat(_panda_mat(pose_of(actor.center, actor.yaw)))
-    for name, part in actor_parts(actor).items():
-        _place(parts[name], part)
-    parts["body"].set_color(_rgba(actor.color))
-    parts["head"].set_color(0.85, 0.68, 0.55, 1.0)
-
-
-def _place_light(head: LightHead, parts: dict[str, NodePath]) -> None:
-    """Housing ``LIGHT_HEAD_SIZE`` centred at ``position``; lamps on the face pointing along ``yaw``."""
-    parts["root"].set_mat(_panda_mat(pose_of(head.position, head.yaw)))
-    _place(parts["housing"], light_head_parts()["housing"])
-    parts["housing"].set_color(0.12, 0.12, 0.12, 1.0)
-    state = int(head.state)
-    depth, _, height = LIGHT_HEAD_SIZE
-    lamp_size = (0.04, 0.24, 0.24)
-    for signal, name, z in ((Signal.RED, "red", 0.3), (Signal.YELLOW, "yellow", 0.0), (Signal.GREEN, "green", -0.3)):
-        _place(parts[name], ((0.5 * depth + 0.02, 0.0, z * height), lamp_size))
-        parts[name].set_color(_rgba(_LAMP_ON[signal] if state == signal else _LAMP_OFF[signal]))
 
 
 class _ImageNoise:

@@ -219,7 +219,7 @@ class GenerateConfig:
 
     out: Path
     towns: tuple[str, ...] = tuple(TOWN_PRESETS)
-    weathers: tuple[str, ...] = ()  # empty: all presets
+    weathers: tuple[str, ...] = ()  # empty: the 13 CARLA presets (CARLA_WEATHERS)
     routes: int = 10
     frames_per_route: int = 20
     seed: int = 0
@@ -287,10 +287,10 @@ def _check_resumed(writer: DatasetWriter, jobs: Sequence[RouteJob]) -> set[str]:
 
 def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None] | None = None) -> DatasetInfo:
     """Generate (or resume) a dataset; returns the finalised ``DatasetInfo``."""
-    from lfp_lightning.simtown.weather import WEATHERS
+    from lfp_lightning.simtown.weather import CARLA_WEATHERS
 
     config.validate()
-    weathers = config.weathers or tuple(WEATHERS)
+    weathers = config.weathers or CARLA_WEATHERS  # the paper's 13; ClearNight only when asked for
     rig = SensorRig.default(width=config.width, height=config.height)
     writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
     jobs = plan_routes(config.towns, weathers, config.routes, config.frames_per_route, config.seed)

@@ -27,7 +27,7 @@ from embreex.mesh_construction import TriangleMesh
 from numpy.typing import NDArray
 
 from lfp_lightning.data.rig import LidarSpec
-from lfp_lightning.simtown.actor_shapes import BOX_FACES, actor_parts, light_head_parts, part_corners, pose_of
+from lfp_lightning.simtown.actor_shapes import BOX_FACES, SOLID_PARTS, light_head_boxes, part_boxes
 from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass
 from lfp_lightning.structures import Agent
 
@@ -85,34 +85,34 @@ class LidarSimulator:
             if static.num_faces
             else None
         )
-        self._directions = beam_directions(spec)
+        self._directions32 = beam_directions(spec).astype(np.float32)  # sensor frame
+        self._ego_directions = (beam_directions(spec) @ spec.mount[:3, :3].T).astype(np.float32)
+        self._mount_origin = spec.mount[:3, 3].astype(np.float32)
 
     def _dynamic_mesh(
         self, snapshot: SceneSnapshot, sensor_position: NDArray[np.float64]
     ) -> tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.uint8]]:
         """Boxes of the actors and light heads that a beam can reach (within range plus 10 m)."""
         reach = self.spec.max_range_m + 10.0
+
+        def near(position: NDArray[np.float64]) -> bool:
+            return bool(np.hypot(position[0] - sensor_position[0], position[1] - sensor_position[1]) <= reach)
+
         corners, classes = [], []
-        for actor in snapshot.actors:
-            if np.linalg.norm(np.asarray(actor.center)[:2] - sensor_position[:2]) > reach:
-                continue
-            pose = pose_of(actor.center, actor.yaw)
-            cls = SurfaceClass.VEHICLE if actor.kind == Agent.VEHICLE else SurfaceClass.PEDESTRIAN
-            for part in actor_parts(actor).values():
-                corners.append(part_corners(pose, part))
-                classes.append(cls)
-        for head in snapshot.lights:
-            if np.linalg.norm(np.asarray(head.position)[:2] - sensor_position[:2]) > reach:
-                continue
-            pose = pose_of(head.position, head.yaw)
-            for part in light_head_parts().values():
-                corners.append(part_corners(pose, part))
-                classes.append(SurfaceClass.LIGHT)
-        if not corners:
+        for kind, surface in ((Agent.VEHICLE, SurfaceClass.VEHICLE), (Agent.PEDESTRIAN, SurfaceClass.PEDESTRIAN)):
+            actors = [a for a in snapshot.actors if a.kind == kind and near(a.center)]
+            boxes, _ = part_boxes(actors, SOLID_PARTS[kind])
+            corners.append(boxes)
+            classes.append(np.full(len(boxes), surface, np.uint8))
+        housings = light_head_boxes([h for h in snapshot.lights if near(h.position)])
+        corners.append(housings)
+        classes.append(np.full(len(housings), SurfaceClass.LIGHT, np.uint8))
+        all_corners = np.concatenate(corners)
+        if not len(all_corners):
             return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros(0, np.uint8)
-        vertices = (np.concatenate(corners) - self._origin).astype(np.float32)
-        faces = (BOX_FACES[None] + 8 * np.arange(len(corners))[:, None, None]).reshape(-1, 3).astype(np.int32)
-        return vertices, faces, np.repeat(np.array(classes, np.uint8), len(BOX_FACES))
+        vertices = (all_corners.reshape(-1, 3) - self._origin).astype(np.float32)
+        faces = (BOX_FACES[None] + 8 * np.arange(len(all_corners))[:, None, None]).reshape(-1, 3).astype(np.int32)
+        return vertices, faces, np.repeat(np.concatenate(classes), len(BOX_FACES))
 
     def _cast(
         self, scene: rtcore_scene.EmbreeScene | None, origins: NDArray[np.float32], directions: NDArray[np.float32]
@@ -122,38 +122,41 @@ class LidarSimulator:
             return np.full(n, _NO_HIT, np.float32), np.full(n, -1, np.int32), np.zeros((n, 3), np.float32)
         hit = scene.run(origins, directions, output=1)
         distance = np.where(hit["primID"] >= 0, hit["tfar"], _NO_HIT).astype(np.float32)
-        return distance, hit["primID"], hit["Ng"]
+        return distance, hit["primID"], np.array(hit["Ng"], dtype=np.float32)
 
     def scan(self, snapshot: SceneSnapshot, rng: np.random.Generator) -> NDArray[np.float32]:
         """Point cloud ``[N, 4]`` float32 of ``snapshot``: x, y, z in the ego frame (metres), intensity in [0, 1]."""
         ego_to_world = np.asarray(snapshot.ego_to_world, dtype=np.float64)
         if ego_to_world.shape != (4, 4) or not np.isfinite(ego_to_world).all():
             raise ValueError(f"SceneSnapshot.ego_to_world: expected a finite 4x4 matrix, got {ego_to_world.shape}")
+        unknown = sorted({int(a.kind) for a in snapshot.actors} - set(SOLID_PARTS))
+        if unknown:
+            raise ValueError(f"SceneSnapshot.actors: kind must be Agent.VEHICLE or PEDESTRIAN, got {unknown}")
         sensor_to_world = ego_to_world @ self.spec.mount
-        directions = (self._directions @ sensor_to_world[:3, :3].T).astype(np.float32)
-        origins = np.broadcast_to((sensor_to_world[:3, 3] - self._origin).astype(np.float32), directions.shape)
-        origins = np.ascontiguousarray(origins)
-
+        directions = self._directions32 @ sensor_to_world[:3, :3].T.astype(np.float32)  # world frame
+        origins = np.ascontiguousarray(
+            np.broadcast_to((sensor_to_world[:3, 3] - self._origin).astype(np.float32), directions.shape)
+        )
         distance, prim, normal = self._cast(self._static, origins, directions)
-        face_class = np.where(prim >= 0, self._static_class[np.maximum(prim, 0)], 0).astype(np.uint8)
+        face_class = self._static_class[np.maximum(prim, 0)]
         dyn_vertices, dyn_faces, dyn_class = self._dynamic_mesh(snapshot, sensor_to_world[:3, 3])
         if len(dyn_faces):
             d_distance, d_prim, d_normal = self._cast(_embree_scene(dyn_vertices, dyn_faces), origins, directions)
-            nearer = d_distance < distance
-            distance = np.where(nearer, d_distance, distance)
-            normal = np.where(nearer[:, None], d_normal, normal)
-            face_class = np.where(nearer, dyn_class[np.maximum(d_prim, 0)], face_class)
+            nearer = np.flatnonzero(d_distance < distance)
+            distance[nearer] = d_distance[nearer]
+            normal[nearer] = d_normal[nearer]
+            face_class[nearer] = dyn_class[d_prim[nearer]]
 
-        keep = distance <= self.spec.max_range_m
-        keep &= rng.random(len(distance)) >= self.spec.dropout
-        distance, normal, face_class = distance[keep], normal[keep], face_class[keep]
-        sensor_dirs = self._directions[keep]
-        cos_incidence = np.abs(np.einsum("ij,ij->i", normal, directions[keep])) / np.maximum(
-            np.linalg.norm(normal, axis=1), 1e-12
+        in_range = distance <= self.spec.max_range_m
+        kept = np.flatnonzero(in_range & (rng.random(len(distance), dtype=np.float32) >= self.spec.dropout))
+        normal, face_class = normal[kept], face_class[kept]
+        cos_incidence = np.abs(np.einsum("ij,ij->i", normal, directions[kept])) / np.maximum(
+            np.sqrt(np.einsum("ij,ij->i", normal, normal)), np.float32(1e-12)
         )
-        noisy = distance + rng.normal(0.0, self.spec.range_noise_m, len(distance))
-        points_sensor = sensor_dirs * noisy[:, None]
-        points_ego = points_sensor @ self.spec.mount[:3, :3].T + self.spec.mount[:3, 3]
-        intensity = self._reflectivity[face_class] * (0.2 + 0.8 * cos_incidence)
-        intensity = np.clip(intensity + rng.normal(0.0, 0.02, len(intensity)), 0.0, 1.0)
-        return np.concatenate([points_ego, intensity[:, None]], axis=1).astype(np.float32)
+        noise = rng.standard_normal((2, len(kept)), dtype=np.float32)
+        out = np.empty((len(kept), 4), np.float32)
+        out[:, :3] = self._ego_directions[kept] * (distance[kept] + self.spec.range_noise_m * noise[0])[:, None]
+        out[:, :3] += self._mount_origin
+        intensity = self._reflectivity[face_class] * (0.2 + 0.8 * cos_incidence) + 0.02 * noise[1]
+        out[:, 3] = np.clip(intensity, 0.0, 1.0)
+        return out

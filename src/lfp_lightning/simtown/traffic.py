@@ -71,8 +71,8 @@ class TrafficConfig:
     warmup_s: float = 40.0  # traffic runs this long before the ego enters
     vehicles_per_lane_km: float = 6.0  # sets the insertion rate (SUMO queues make the active count higher)
     pedestrians_per_km: float = 4.0  # per km of sidewalk
-    vehicle_trip_s: float = 60.0  # assumed mean trip duration (sets the insertion rate)
-    pedestrian_trip_s: float = 150.0
+    vehicle_trip_s: float | None = None  # mean trip duration (sets the insertion rate); None: from the town size
+    pedestrian_trip_s: float | None = None
     min_route_ahead_m: float = 250.0  # the ego's route is extended below this
     signal_range_m: float = 45.0  # a light further ahead than this does not govern the ego yet
     actor_radius_m: float = 160.0  # snapshots keep actors this close to the ego (the cameras' far plane)
@@ -130,7 +130,11 @@ class TrafficSimulation:
         walk_km = sum(lane.arc[-1] for lane in self.town.lanes.values() if lane.kind == "sidewalk") / 1000.0
         cfg = self.config
         items: list[tuple[float, str]] = []
-        n_veh = round(cfg.vehicles_per_lane_km * lane_km * (1 + self.duration_s / cfg.vehicle_trip_s))
+        x0, y0, x1, y1 = self.town.bounds()
+        crossing_m = 0.5 * math.hypot(x1 - x0, y1 - y0)  # typical distance between two random edges
+        vehicle_trip_s = cfg.vehicle_trip_s or 30.0 + crossing_m / 6.0
+        pedestrian_trip_s = cfg.pedestrian_trip_s or crossing_m / 1.2
+        n_veh = round(cfg.vehicles_per_lane_km * lane_km * (1 + self.duration_s / vehicle_trip_s))
         initial = round(cfg.vehicles_per_lane_km * lane_km)
         edges = self._vehicle_edges
         for k in range(n_veh):
@@ -145,7 +149,7 @@ class TrafficSimulation:
             )
         if self._walk_edges:
             walks = self._walk_edges
-            n_ped = round(cfg.pedestrians_per_km * walk_km * (1 + self.duration_s / cfg.pedestrian_trip_s))
+            n_ped = round(cfg.pedestrians_per_km * walk_km * (1 + self.duration_s / pedestrian_trip_s))
             initial_ped = round(cfg.pedestrians_per_km * walk_km)
             for k in range(n_ped):
                 depart = rng.uniform(0, 5.0) if k < initial_ped else rng.uniform(0, self.duration_s)
@@ -199,7 +203,9 @@ class TrafficSimulation:
             "--no-step-log",
             "--no-warnings",
             "--time-to-teleport",
-            "120",
+            "90",
+            "--ignore-junction-blocker",
+            "20",
             "--collision.action",
             "warn",
             "--end",

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["WEATHERS", "Weather", "weather_by_name"]
+__all__ = ["CARLA_WEATHERS", "WEATHERS", "Weather", "weather_by_name"]
 
 RGB = tuple[float, float, float]
 
@@ -136,6 +136,9 @@ _PRESETS = (
 
 WEATHERS: dict[str, Weather] = {w.name: w for w in _PRESETS}
 """The 13 CARLA-like presets (Sec. IV-A of the paper) plus ``ClearNight``, by name."""
+
+CARLA_WEATHERS: tuple[str, ...] = tuple(w.name for w in _PRESETS if not w.is_night)
+"""The 13 presets named after CARLA's, the set the paper trains with (no night)."""
 
 
 def weather_by_name(name: str) -> Weather:
