@@ -31,7 +31,13 @@ def generate_parser() -> argparse.ArgumentParser:
         metavar="TOWN",
         help=f"town presets ({', '.join(TOWN_PRESETS)}) or SUMO .net.xml files; default: all presets",
     )
-    parser.add_argument("--weathers", nargs="+", default=[], metavar="WEATHER", help="weather presets; default: the 13 CARLA ones (ClearNight on request)")
+    parser.add_argument(
+        "--weathers",
+        nargs="+",
+        default=[],
+        metavar="WEATHER",
+        help="weather presets; default: the 13 CARLA ones (ClearNight on request)",
+    )
     parser.add_argument("--routes", type=int, default=10, help="number of routes (default 10)")
     parser.add_argument("--frames-per-route", type=int, default=20, help="frames per route at 2 Hz (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
