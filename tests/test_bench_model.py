@@ -57,6 +57,8 @@ def test_latency_quick_structure():
     assert entry["breakdown"]["C"]["ms"]["pillarisation"] == 0.0  # the camera-only model never pillarises
     assert entry["breakdown"]["D"]["ms"]["pillarisation"] > 0.0
     assert entry["d_over_c_from_sections"] > 1.0
+    assert entry["variants"]["D"]["lidar_pillars"] == entry["variants"]["D"]["lidar_pillars_float32"] > 0
+    assert "lidar_pillars" not in entry["variants"]["C"]
     assert result["settings"]["batch_size"] == 1 and result["settings"]["interleaved"] is True
     with pytest.raises(ValueError, match="variants"):
         run_latency(["tiny"], ring_scan(100), "ring", variants=["E"])

@@ -88,17 +88,30 @@ def test_town05_long_xml_waypoints_lie_on_lanes():
     town = load_network_town(TOWN05_NET)
     waypoints = xml_waypoints(TOWN05_LONG, town)
     assert len(waypoints) == 10 and sum(len(w) for w in waypoints.values()) == 330
-    distances = []
-    for points in waypoints.values():
-        for p in points:
-            lanes = town.net.getNeighboringLanes(float(p[0]), float(p[1]), 5.0, includeJunctions=False)
-            distances.append(min(d for _, d in lanes))
+    # reference: planar distance to every passenger-lane segment of the SUMO network (sumolib shapes)
+    segments = []
+    for edge in town.net.getEdges(withInternal=False):
+        for lane in edge.getLanes():
+            if lane.allows("passenger"):
+                shape = np.asarray(lane.getShape())[:, :2]
+                segments.append(np.stack([shape[:-1], shape[1:]], axis=1))
+    seg = np.concatenate(segments)  # [S, 2, 2]
+    points = np.concatenate(list(waypoints.values()))[:, :2]
+    rel, d = points[:, None] - seg[None, :, 0], seg[:, 1] - seg[:, 0]
+    t = np.clip((rel * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0.0, 1.0)
+    distances = np.linalg.norm(rel - t[..., None] * d, axis=-1).min(axis=1)
     assert np.median(distances) < 0.1
     routes = load_route_xml(TOWN05_LONG, town)
     assert len(routes) == 10
+    off_route = []
     for route, points in zip(routes, waypoints.values(), strict=True):
         _check_route(town, route)
         along, _ = project_to_polyline(points[:, :2], route.points[:, :2])
-        assert np.median(along) < 0.1  # the route passes through its waypoints
-        assert along.max() < 7.5  # at most two lanes off (where the waypoint sits on a parallel lane)
+        off_route.append(along)
         assert 400.0 < route.length_m < 2500.0
+    off = np.concatenate(off_route)
+    # the route passes through its waypoints, except where SUMO's Town05 connects only another lane of the
+    # same road (route 17 enters edge 35 on lane 2 while its waypoints sit on lane 4): never beyond two lanes
+    assert np.median(off) < 0.1
+    assert (off < 3.6).mean() > 0.9
+    assert off.max() < 7.5

@@ -38,8 +38,10 @@ def downsample_route(points: ArrayLike, sample_m: float = 50.0, turn_deg: float 
         heading = math.atan2(step[1], step[0]) if np.linalg.norm(step) > 1e-9 else last_heading
         if last_heading is None:
             last_heading = heading
-        turned = heading is not None and last_heading is not None
-        turned = turned and abs(math.degrees(math.atan2(math.sin(heading - last_heading), math.cos(heading - last_heading)))) > turn_deg  # type: ignore[operator]
+        turned = False
+        if heading is not None and last_heading is not None:
+            change = math.atan2(math.sin(heading - last_heading), math.cos(heading - last_heading))
+            turned = abs(math.degrees(change)) > turn_deg
         if travelled >= sample_m or turned or k == route.shape[0] - 1:
             kept.append(k)
             travelled = 0.0

@@ -186,6 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             run[name] = _run_one(name, args, inputs, device)
             run[name]["machine"] = machine_info(device)  # load and threads at the time of this benchmark
+            run[name]["arguments"] = vars(args)
         except Exception as err:  # a failed benchmark is reported, the others still run
             run["errors"][name] = f"{type(err).__name__}: {err}"
             traceback.print_exc()

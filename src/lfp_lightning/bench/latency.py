@@ -163,6 +163,11 @@ def run_latency(
             for v, s in samples.items():
                 stats = summarize(s)
                 per_variant[v] = {"ms": stats, "fps": 1000.0 / float(stats["median"])}
+                if nets[v].lidar_branch is not None:  # sanity: the timed precision pillarises like float32
+                    timed_aux = _forward_fn(nets[v], sensors, device, bf16)().aux
+                    fp32_aux = _forward_fn(nets[v], sensors, device, False)().aux
+                    per_variant[v]["lidar_pillars"] = int(timed_aux["lidar_pillars"][0])
+                    per_variant[v]["lidar_pillars_float32"] = int(fp32_aux["lidar_pillars"][0])
             entry: dict[str, Any] = {"variants": per_variant}
             if "C" in samples and "D" in samples:
                 entry["d_over_c"] = _ratio(samples, "D", "C")

@@ -27,6 +27,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        os.fchmod(fd, 0o644)  # mkstemp makes 0600; results are meant to be read
         with os.fdopen(fd, "w", encoding="utf-8") as handle:
             handle.write(text)
         os.replace(tmp, path)
@@ -89,10 +90,17 @@ def goals(data: dict[str, Any]) -> list[dict[str, Any]]:
     """The issue's goals with the measured figure and whether it is met (None: not measured)."""
     out: list[dict[str, Any]] = []
     for device, run in data.get("runs", {}).items():
-        lat = run.get("latency", {}).get("configs", {}).get("paper", {}).get("d_over_c")
+        paper = run.get("latency", {}).get("configs", {}).get("paper", {})
+        lat = paper.get("d_over_c")
         if lat:
             value = lat["median_paired_ratio"]
-            out.append({"goal": f"D/C latency ratio <= 1.10, paper config ({device})", "measured": f"{value:.3f}",
+            text = f"{value:.3f} (paired IQR {lat['paired_ratio_q1']:.3f}–{lat['paired_ratio_q3']:.3f}"
+            if paper.get("d_over_c_from_sections"):
+                text += f"; from the breakdown {paper['d_over_c_from_sections']:.3f}"
+            flops = run.get("flops", {}).get("configs", {}).get("paper", {}).get("variants", {})
+            if "C" in flops and "D" in flops:
+                text += f"; FLOPs {flops['D']['gflops']['total'] / flops['C']['gflops']['total']:.3f}"
+            out.append({"goal": f"D/C latency ratio <= 1.10, paper config ({device})", "measured": text + ")",
                         "met": value <= 1.10})  # fmt: skip
         feat = run.get("features", {}).get("summary", {})
         if "ratio_pillars_over_lane_level" in feat:
@@ -151,10 +159,11 @@ def _latency(section: dict[str, Any]) -> list[str]:
         rows = []
         for v, r in entry.get("variants", {}).items():
             ms = r["ms"]
-            rows.append([v, _f(ms["median"]), f"{_f(ms['q1'])}–{_f(ms['q3'])}", _f(r["fps"], 2)])
+            pillars = f"{r['lidar_pillars']} / {r['lidar_pillars_float32']}" if "lidar_pillars" in r else "—"
+            rows.append([v, _f(ms["median"]), f"{_f(ms['q1'])}–{_f(ms['q3'])}", _f(r["fps"], 2), pillars])
         lines.append(f"**{config}**")
         lines.append("")
-        lines += _table(["variant", "median ms", "IQR ms", "FPS"], rows)
+        lines += _table(["variant", "median ms", "IQR ms", "FPS", "pillars (timed / fp32)"], rows)
         dc = entry.get("d_over_c")
         if dc:
             lines.append(

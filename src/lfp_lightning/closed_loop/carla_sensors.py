@@ -78,7 +78,9 @@ class CarlaSensorSuite:
                 continue
             name = str(spec.get("id", "")).removeprefix("rgb_")
             if name not in cameras:
-                raise ValueError(f"agent sensor {spec.get('id')!r}: no SimTown camera {name!r} (have {sorted(cameras)})")
+                raise ValueError(
+                    f"agent sensor {spec.get('id')!r}: no SimTown camera {name!r} (have {sorted(cameras)})"
+                )
             camera = cameras[name]
             if (int(spec["width"]), int(spec["height"])) != (camera.width, camera.height):
                 raise ValueError(

@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lfp evaluate", description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", "--ckpt", dest="checkpoint", help="LFPModule checkpoint (agent 'lfp')")
     parser.add_argument("--agent", choices=("lfp", "expert", "brake"), default="lfp")
-    parser.add_argument("--untrained", metavar="VARIANT", help="drive an untrained tiny model of VARIANT (speed checks)")
+    parser.add_argument("--untrained", metavar="VARIANT", help="untrained tiny model of VARIANT (speed checks)")
     parser.add_argument("--suite", required=True, help="long | short | xml:ROUTES.xml")
     parser.add_argument("--net", help="SUMO network for an xml: suite (e.g. CARLA's Town05.net.xml)")
     parser.add_argument("--routes", type=int, help="evaluate only the first N routes")
@@ -83,12 +83,19 @@ def _agent_factory(args: argparse.Namespace) -> Callable[[], Any]:
         from lfp_lightning.variants import build
 
         torch.manual_seed(args.seed)
-        net = build(args.untrained, "tiny")
+        net: Any = build(args.untrained, "tiny")
     elif args.checkpoint:
         net = load_net(args.checkpoint, map_location=args.device)
     else:
         raise ValueError("--agent lfp needs --checkpoint CKPT (or --untrained VARIANT)")
     return lambda: LFPAgent(net=net, device=args.device)
+
+
+def _progress(bar: Any) -> Callable[[int, Any], None]:
+    def update(_step: int, _scorer: Any) -> None:
+        bar.update(1)
+
+    return update
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -111,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         for index, route in enumerate(routes):
             with tqdm(desc=route.route_id, unit="step", leave=False) as bar:
-                score = runner.run_route(route, make_agent(), index, on_step=lambda _k, _s, bar=bar: bar.update(1))
+                score = runner.run_route(route, make_agent(), index, on_step=_progress(bar))
             if args.untrained:
                 score.meta["untrained_variant"] = args.untrained
             scores.append(score)

@@ -21,6 +21,7 @@ left-handed) on any SUMO network: CARLA ``(x, y)`` → SUMO
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import xml.etree.ElementTree as ET
@@ -30,8 +31,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
 
-from lfp_lightning.simtown.towns import Town
+from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.simtown.towns import LANE_STEP_M, Town
 
 __all__ = [
     "SUITES",
@@ -145,7 +148,7 @@ def _choose_connections(town: Town, edges: list[str], hints: dict[int, int]) -> 
     """One connection per consecutive edge pair, minimising lane changes and hint mismatches (DP)."""
     net = town.net
     options = []
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
+    for a, b in itertools.pairwise(edges):
         conns = [
             c
             for c in net.getEdge(a).getOutgoing().get(net.getEdge(b), [])
@@ -190,7 +193,7 @@ def _blend(town: Town, entry: str, exit_: str) -> NDArray[np.float64]:
     if entry == exit_:
         return a.centre.copy()
     b = town.lanes[exit_]
-    n = max(2, int(math.ceil(max(a.arc[-1], b.arc[-1]) / POINT_SPACING_M)) + 1)
+    n = max(2, math.ceil(max(a.arc[-1], b.arc[-1]) / POINT_SPACING_M) + 1)
     u = np.linspace(0.0, 1.0, n)
     pa = np.stack([np.interp(u * a.arc[-1], a.arc, a.centre[:, k]) for k in range(3)], axis=1)
     pb = np.stack([np.interp(u * b.arc[-1], b.arc, b.centre[:, k]) for k in range(3)], axis=1)
@@ -204,7 +207,7 @@ def _arc(points: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def _resample(points: NDArray[np.float64], start: float, end: float) -> NDArray[np.float64]:
     arc = _arc(points)
-    n = max(2, int(math.ceil((end - start) / POINT_SPACING_M)) + 1)
+    n = max(2, math.ceil((end - start) / POINT_SPACING_M) + 1)
     s = np.linspace(start, end, n)
     return np.stack([np.interp(s, arc, points[:, k]) for k in range(3)], axis=1)
 
@@ -226,7 +229,7 @@ def _lane_path(
     pieces: list[tuple[str, NDArray[np.float64]]] = []
     stops: list[tuple[int, str, int]] = []
     entry = conns[0].getFromLane().getID()
-    for i, conn in enumerate(conns):
+    for conn in conns:
         exit_ = conn.getFromLane().getID()
         pieces.append((exit_, _blend(town, entry, exit_)))
         if conn.getTLSID():
@@ -235,7 +238,9 @@ def _lane_path(
             pieces.append((via, town.lanes[via].centre.copy()))
         entry = conn.getToLane().getID()
     pieces.append((entry, town.lanes[entry].centre.copy()))
-    parts, segments, offset = [], [], 0.0
+    parts: list[NDArray[np.float64]] = []
+    segments: list[RouteSegment] = []
+    offset = 0.0
     piece_start = []
     for k, (lane_id, pts) in enumerate(pieces):
         if parts and np.linalg.norm(parts[-1][-1, :2] - pts[0, :2]) < 1e-6:
@@ -277,7 +282,7 @@ def _trim(
     original = next(s for s in segments if s.lane_id == first.lane_id and s.end_m > start)
     lane_arc = start - original.start_m
     start_pos = lane_arc * lane.sumo_length / max(float(lane.arc[-1]), 1e-6)
-    used_edges = []
+    used_edges: list[str] = []
     for s in kept:
         edge = town.lanes[s.lane_id].edge_id
         if not town.lanes[s.lane_id].internal and (not used_edges or used_edges[-1] != edge):
@@ -353,7 +358,7 @@ def generate_suite(town: Town, suite: str, count: int | None = None, seed: int |
         if suite == "short":
             junctions = [
                 s.start_m
-                for prev, s in zip(segments[:-1], segments[1:], strict=True)
+                for prev, s in itertools.pairwise(segments)
                 if town.lanes[s.lane_id].internal and not town.lanes[prev.lane_id].internal
             ]
             if not junctions:
@@ -376,14 +381,39 @@ class _Waypoint:
     distance: float
 
 
+class _LaneIndex:
+    """KD-tree over the centre points of a town's non-internal passenger lanes (nearest-lane queries)."""
+
+    def __init__(self, town: Town) -> None:
+        lanes = [
+            lane
+            for lane in town.lanes.values()
+            if not lane.internal and town.net.getLane(lane.lane_id).allows("passenger")
+        ]
+        self.lanes = lanes
+        self.owner = np.concatenate([np.full(len(lane.centre), k) for k, lane in enumerate(lanes)])
+        self.tree = cKDTree(np.concatenate([lane.centre[:, :2] for lane in lanes]))
+
+    def nearest(self, xy: NDArray[np.float64], radius: float) -> tuple[str, float] | None:
+        candidates = sorted({int(self.owner[i]) for i in self.tree.query_ball_point(xy, radius + LANE_STEP_M)})
+        best: tuple[str, float] | None = None
+        for k in candidates:
+            distance = float(project_to_polyline(xy[None], self.lanes[k].centre)[0][0])
+            if distance <= radius and (best is None or distance < best[1]):
+                best = (self.lanes[k].lane_id, distance)
+        return best
+
+
+_LANE_INDEX: dict[int, tuple[Town, _LaneIndex]] = {}
+
+
 def _nearest_lane(town: Town, xy: NDArray[np.float64], radius: float = 12.0) -> tuple[str, float] | None:
-    best: tuple[str, float] | None = None
-    for lane, distance in town.net.getNeighboringLanes(float(xy[0]), float(xy[1]), radius, includeJunctions=False):
-        if not lane.allows("passenger") or lane.getEdge().getFunction() == "internal":
-            continue
-        if best is None or distance < best[1]:
-            best = (lane.getID(), float(distance))
-    return best
+    """``(lane id, planar distance m)`` of the passenger lane nearest ``xy`` within ``radius``, else ``None``."""
+    cached = _LANE_INDEX.get(id(town))
+    if cached is None or cached[0] is not town:
+        cached = (town, _LaneIndex(town))
+        _LANE_INDEX[id(town)] = cached
+    return cached[1].nearest(np.asarray(xy, dtype=np.float64)[:2], radius)
 
 
 def load_route_xml(path: str | os.PathLike[str], town: Town, route_ids: list[str] | None = None) -> list[Route]:
@@ -399,7 +429,7 @@ def load_route_xml(path: str | os.PathLike[str], town: Town, route_ids: list[str
         raise ValueError(f"route file {file} does not exist")
     root = ET.parse(file).getroot()
     offset = net_offset(town)
-    routes = []
+    routes: list[Route] = []
     for element in root.iter("route"):
         rid = element.get("id", str(len(routes)))
         if route_ids is not None and rid not in route_ids:
@@ -417,7 +447,7 @@ def xml_waypoints(path: str | os.PathLike[str], town: Town) -> dict[str, NDArray
     """``{route id: [W, 3]}`` waypoints of a leaderboard XML file in the SUMO frame of ``town``."""
     root = ET.parse(Path(path)).getroot()
     offset = net_offset(town)
-    out = {}
+    out: dict[str, NDArray[np.float64]] = {}
     for element in root.iter("route"):
         carla = np.array([[float(w.get(k, 0)) for k in "xyz"] for w in element.iter("waypoint")])
         out[element.get("id", str(len(out)))] = carla_to_sumo(carla, offset)

@@ -220,7 +220,8 @@ class ClosedLoopRunner:
 
     def _ego_box(self, state: VehicleState) -> ActorBox:
         cx, cy = self.vehicle.centre(state)
-        return ActorBox(int(Agent.VEHICLE), np.array([cx, cy, EGO_SIZE[2] / 2]), state.yaw, np.array(EGO_SIZE), (255,) * 3)
+        centre = np.array([cx, cy, EGO_SIZE[2] / 2])
+        return ActorBox(int(Agent.VEHICLE), centre, state.yaw, np.array(EGO_SIZE), (255, 255, 255))
 
     def _place(self, api: Any, state: VehicleState) -> None:
         cx, cy = self.vehicle.centre(state)
@@ -434,9 +435,7 @@ def _retime_lights(api: Any, green_s: float, yellow_s: float) -> None:
             state = phase.state
             duration = yellow_s if "y" in state.lower() else green_s if "g" in state.lower() else phase.duration
             phases.append(api.trafficlight.Phase(duration, state, duration, duration))
-        api.trafficlight.setProgramLogic(
-            tls, api.trafficlight.Logic(logic.programID, logic.type, 0, phases)
-        )
+        api.trafficlight.setProgramLogic(tls, api.trafficlight.Logic(logic.programID, logic.type, 0, phases))
 
 
 def _remove_vehicle(api: Any, vid: str) -> None:

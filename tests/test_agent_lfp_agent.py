@@ -1,0 +1,162 @@
+"""LFPAgent on CARLA-format input: conversion to SensorBatch, planner targets, valid controls."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from lfp_lightning.agents.carla_io import GeoReference, compass_from_yaw, ego_to_carla_lidar, flip_y, rgb_to_bgra
+from lfp_lightning.agents.lfp_agent import LFPAgent, ego_pose_from_carla, get_entry_point, sensor_batch_from_carla
+from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.variants import build
+
+GEO = GeoReference()
+
+
+def carla_input(rig, position_rh, yaw, speed, rng, lidar_ego=None):
+    """CARLA-format input_data for an ego at ``position_rh`` (right-handed world) heading ``yaw``."""
+    h, w = rig.image_size
+    data = {}
+    for camera in rig.cameras:
+        data[f"rgb_{camera.name}"] = (0, rgb_to_bgra(rng.integers(0, 256, (h, w, 3), dtype=np.uint8)))
+    if lidar_ego is None:
+        lidar_ego = np.concatenate([rng.uniform(-20, 40, (500, 3)), rng.uniform(0, 1, (500, 1))], axis=1)
+    data["lidar"] = (0, ego_to_carla_lidar(lidar_ego.astype(np.float32), rig.lidar))
+    cx, cy = flip_y(position_rh)
+    data["gps"] = (0, np.array(GEO.to_gnss(float(cx), float(cy), 0.0)))
+    data["imu"] = (0, np.array([0, 0, 9.81, 0, 0, 0, compass_from_yaw(yaw)]))
+    data["speed"] = (0, {"speed": speed})
+    return data
+
+
+def gnss_plan(points_rh):
+    plan = []
+    for x, y in points_rh:
+        cx, cy = flip_y([x, y])
+        lat, lon, z = GEO.to_gnss(float(cx), float(cy), 0.0)
+        plan.append(({"lat": lat, "lon": lon, "z": z}, 4))
+    return plan
+
+
+def test_pose_from_carla_readings():
+    rig = SensorRig.default()
+    data = carla_input(rig, [120.0, -40.0], 0.6, 3.0, np.random.default_rng(0))
+    position, yaw = ego_pose_from_carla(data, GEO)
+    assert position == pytest.approx([120.0, -40.0], abs=1e-6)
+    assert yaw == pytest.approx(0.6)
+
+
+def test_sensor_batch_from_carla_keeps_geometry_and_colours():
+    rig = SensorRig.default()
+    rng = np.random.default_rng(1)
+    lidar = np.array([[10.0, 3.0, 0.2, 0.5], [-5.0, -2.0, 1.0, 0.1]])
+    data = carla_input(rig, [0.0, 0.0], 0.0, 2.0, rng, lidar_ego=lidar)
+    batch = sensor_batch_from_carla(data, rig, np.array([12.0, -1.0]), 2.0)
+    assert batch.images.shape == (1, 4, 3, *rig.image_size) and batch.images.dtype == torch.uint8
+    front_bgra = data["rgb_front"][1]
+    assert torch.equal(batch.images[0, 0, 0], torch.from_numpy(front_bgra[..., 2].copy()))  # R from BGRA index 2
+    np.testing.assert_allclose(batch.lidar[0].numpy(), lidar, atol=1e-5)
+    assert batch.lidar_counts.tolist() == [2]
+    assert batch.target_point.tolist() == [[12.0, -1.0]] and batch.ego_speed.tolist() == [2.0]
+    np.testing.assert_allclose(batch.extrinsics[0].numpy(), rig.extrinsics())
+    data["rgb_left"] = (0, data["rgb_left"][1][:, :-1])
+    with pytest.raises(ValueError, match="rgb_left"):
+        sensor_batch_from_carla(data, rig, np.zeros(2), 0.0)
+
+
+def test_lfp_agent_run_step_returns_valid_controls_and_targets_ahead():
+    torch.manual_seed(0)
+    agent = LFPAgent(net=build("D", "tiny"))
+    agent.setup(None)
+    assert get_entry_point() == "LFPAgent"
+    assert {s["id"] for s in agent.sensors()} >= {"rgb_front", "lidar", "gps", "imu", "speed"}
+    # ego at (50, 20) heading north (yaw = pi/2); the route runs north
+    route = [(50.0, 20.0 + k) for k in range(0, 120)]
+    agent.set_global_plan(gnss_plan(route), None)
+    rng = np.random.default_rng(2)
+    for step in range(2):
+        control = agent.run_step(carla_input(agent.rig, [50.0, 20.0 + step * 0.3], math.pi / 2, 1.0, rng), 0.05 * step)
+        assert -1.0 <= control.steer <= 1.0 and 0.0 <= control.throttle <= 1.0 and control.brake in (0.0, 1.0)
+        assert all(math.isfinite(v) for v in (control.steer, control.throttle, control.brake))
+    target = agent.last_target_ego
+    assert target[0] > 40.0 and abs(target[1]) < 1e-3  # the 50 m waypoint, straight ahead
+    assert agent.last_plan is not None and agent.last_output.lanes.points.shape[1] == 12
+    agent.destroy()
+    with pytest.raises(RuntimeError, match="set_global_plan"):
+        agent.run_step(carla_input(agent.rig, [50.0, 20.0], math.pi / 2, 1.0, rng), 1.0)
+
+
+def test_lfp_agent_needs_a_network():
+    agent = LFPAgent()
+    with pytest.raises(ValueError, match="checkpoint"):
+        agent.setup(None)
+    with pytest.raises(ValueError, match="does not exist"):
+        agent.setup("/nonexistent/model.ckpt")
+
+
+@pytest.mark.slow
+def test_lfp_agent_drives_in_simtown_with_rendered_sensors():
+    from lfp_lightning.closed_loop.routes import generate_suite
+    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+    from lfp_lightning.simtown.towns import EVAL_TOWN, load_town
+
+    town = load_town(EVAL_TOWN)
+    route = generate_suite(town, "short")[0]
+    torch.manual_seed(0)
+    agent = LFPAgent(net=build("D", "tiny"))
+    runner = ClosedLoopRunner(town, config=RunnerConfig(seed=0, warmup_s=2.0, max_steps=10))
+    started = time.perf_counter()
+    score = runner.run_route(route, agent)
+    runner.close()
+    assert score.meta["steps"] == 10
+    assert 0.0 <= score.route_completion <= 100.0
+    print(
+        f"LFPAgent tiny closed loop: {score.meta['steps_per_second']:.2f} steps/s "
+        f"({time.perf_counter() - started:.1f} s incl. setup)"
+    )
+
+
+class _ProbeAgent(LFPAgent):
+    """Declares LFPAgent's sensors, converts the runner's CARLA-format data, brakes; keeps what it saw."""
+
+    def __init__(self):
+        super().__init__(net=torch.nn.Identity())
+        self.seen = []
+
+    def run_step(self, input_data, timestamp):
+        position, yaw = ego_pose_from_carla(input_data, self.geo)
+        batch = sensor_batch_from_carla(input_data, self.rig, np.zeros(2), 0.0)
+        self.seen.append((position, yaw, batch, input_data))
+        from lfp_lightning.agents.lfp_agent import make_control
+
+        return make_control(0.0, 0.0, 1.0)
+
+
+def test_runner_feeds_lfp_agent_carla_format_sensors():
+    from lfp_lightning.closed_loop.routes import generate_suite, net_offset
+    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+    from lfp_lightning.simtown.towns import EVAL_TOWN, load_town
+
+    town = load_town(EVAL_TOWN)
+    route = generate_suite(town, "short")[0]
+    agent = _ProbeAgent()
+    runner = ClosedLoopRunner(town, config=RunnerConfig(seed=0, warmup_s=1.0, max_steps=2))
+    runner.run_route(route, agent)
+    runner.close()
+    position, yaw, batch, raw = agent.seen[0]
+    start = route.points[0, :2] - np.asarray(net_offset(town))  # the agent's world is SUMO minus netOffset
+    assert position == pytest.approx(start, abs=1e-3)
+    heading = route.points[1, :2] - route.points[0, :2]
+    assert yaw == pytest.approx(math.atan2(heading[1], heading[0]), abs=1e-6)
+    image = raw["rgb_front"][1]
+    assert image.dtype == np.uint8 and image.shape == (128, 256, 4) and (image[..., 3] == 255).all()
+    assert raw["lidar"][1].dtype == np.float32 and raw["lidar"][1].shape[1] == 4
+    batch.validate()
+    points = batch.lidar[0, : int(batch.lidar_counts[0])].numpy()
+    near = (np.abs(points[:, 0]) < 8.0) & (np.abs(points[:, 1]) < 4.0)
+    assert near.sum() > 20
+    assert np.median(np.abs(points[near, 2])) < 0.3  # ground under the car is at ego z = 0 after conversion

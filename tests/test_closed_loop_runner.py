@@ -1,0 +1,134 @@
+"""Closed-loop runner: scripted agents drive SimTown routes through SUMO and get leaderboard scores."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lfp_lightning.closed_loop.expert import AlwaysBrakeAgent, RouteExpertAgent
+from lfp_lightning.closed_loop.routes import generate_suite
+from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig, boxes_overlap
+from lfp_lightning.closed_loop.scoring import InfractionKind, RouteStatus
+from lfp_lightning.simtown.towns import EVAL_TOWN, load_town
+from lfp_lightning.structures import Signal
+
+EMPTY = RunnerConfig(seed=0, warmup_s=1.0, vehicles_per_lane_km=0.0, pedestrians_per_km=0.0)
+
+
+@pytest.fixture(scope="module")
+def town():
+    return load_town(EVAL_TOWN)
+
+
+@pytest.fixture(scope="module")
+def short_routes(town):
+    return generate_suite(town, "short")
+
+
+def test_boxes_overlap_separating_axes():
+    square = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+    assert boxes_overlap(square, square + np.array([1.5, 0.0]))
+    assert not boxes_overlap(square, square + np.array([2.1, 0.0]))
+    diamond = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]) + np.array([1.8, 1.8])
+    assert not boxes_overlap(square, diamond)  # bounding boxes overlap, the shapes do not (corner: 1.6 > 1)
+    assert boxes_overlap(square, diamond - [0.4, 0.4])  # corner (1, 1) inside: 0.4 + 0.4 <= 1
+
+
+def test_expert_completes_a_short_route(town, short_routes):
+    route = short_routes[0]
+    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, RouteExpertAgent())
+    assert score.status == RouteStatus.COMPLETED, score.infractions
+    assert score.route_completion > 90.0 and score.driving_score >= 90.0
+    assert score.duration_s < 0.8 * route.length_m + 5.0
+
+
+def test_always_braking_gets_no_completion_and_times_out(town, short_routes):
+    route = short_routes[1]
+    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, AlwaysBrakeAgent())
+    assert score.route_completion < 2.0
+    assert score.status == RouteStatus.TIMED_OUT  # 0.8 s/m x ~70 m + 5 s comes before 180 s of blocking
+    assert score.duration_s == pytest.approx(0.8 * score.route_length_m + 5.0, abs=0.1)
+
+
+class _Reckless(RouteExpertAgent):
+    """Follows the route and sees neither lights nor actors."""
+
+    def _signal(self, speed: float) -> Signal:
+        return Signal.NONE
+
+    def _occupied(self, path_world):
+        return np.zeros(len(path_world), dtype=bool)
+
+
+class _RamsABlocker(_Reckless):
+    def attach_world(self, view):
+        super().attach_world(view)
+        route = view.route
+        api = view.api
+        api.vehicle.add(
+            "blocker",
+            f"lfp_{route.route_id}",
+            typeID="ego_type",
+            depart="now",
+            departLane=str(int(route.segments[0].lane_id.rsplit("_", 1)[1])),
+            departPos=f"{route.start_pos_m + 20.0:.2f}",
+            departSpeed="0",
+        )
+        api.vehicle.setSpeedMode("blocker", 0)
+        api.vehicle.setSpeed("blocker", 0.0)
+
+
+def test_driving_through_a_standing_car_is_one_vehicle_collision(town, short_routes):
+    route = next(r for r in short_routes if r.segments[0].end_m > 30.0)  # a straight start of at least 30 m
+    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, _RamsABlocker())
+    assert score.count(InfractionKind.COLLISION_VEHICLE) == 1, score.infractions
+    assert score.penalty == pytest.approx(0.6)
+
+
+class _RunsTheRed(_Reckless):
+    def attach_world(self, view):
+        super().attach_world(view)
+        for stop in view.route.stop_lines:
+            state = view.api.trafficlight.getRedYellowGreenState(stop.tls_id)
+            view.api.trafficlight.setRedYellowGreenState(stop.tls_id, "r" * len(state))
+
+
+def test_crossing_a_red_stop_line_is_a_red_light_infraction(town, short_routes):
+    route = next(r for r in short_routes if len(r.stop_lines) == 1)
+    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, _RunsTheRed())
+    assert score.count(InfractionKind.RED_LIGHT) == 1, score.infractions
+    assert score.status == RouteStatus.COMPLETED
+    assert score.penalty == pytest.approx(0.7)
+
+
+def test_the_expert_waits_at_the_same_red_light(town, short_routes):
+    route = next(r for r in short_routes if len(r.stop_lines) == 1)
+
+    class Expert(RouteExpertAgent):
+        def attach_world(self, view):
+            super().attach_world(view)
+            for stop in view.route.stop_lines:
+                state = view.api.trafficlight.getRedYellowGreenState(stop.tls_id)
+                view.api.trafficlight.setRedYellowGreenState(stop.tls_id, "r" * len(state))
+
+    config = RunnerConfig(seed=0, warmup_s=1.0, vehicles_per_lane_km=0.0, pedestrians_per_km=0.0, max_steps=600)
+    score = ClosedLoopRunner(town, config=config).run_route(route, Expert())
+    assert score.count(InfractionKind.RED_LIGHT) == 0
+    assert 0.0 < score.route_completion < 100.0
+
+
+@pytest.mark.slow
+def test_expert_in_traffic_on_short_routes(town, short_routes):
+    runner = ClosedLoopRunner(town, config=RunnerConfig(seed=0))
+    scores = [runner.run_route(r, RouteExpertAgent(), i) for i, r in enumerate(short_routes[:6])]
+    mean_ds = np.mean([s.driving_score for s in scores])
+    assert mean_ds >= 75.0, [(s.status.value, s.driving_score) for s in scores]
+
+
+def test_same_seed_same_closed_loop_run(town, short_routes):
+    config = RunnerConfig(seed=3, warmup_s=5.0, max_steps=150)
+    runs = [ClosedLoopRunner(town, config=config).run_route(short_routes[2], RouteExpertAgent()) for _ in range(2)]
+    a, b = runs
+    assert a.route_completion == b.route_completion and a.duration_s == b.duration_s
+    assert [i.message for i in a.infractions] == [i.message for i in b.infractions]
+    assert a.meta["steps"] == b.meta["steps"] == 150
