@@ -33,3 +33,10 @@ def lint(session: nox.Session) -> None:
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
     session.run("mypy", "src/")
+
+
+@nox.session
+def bench(session: nox.Session) -> None:
+    """Efficiency benchmarks (issue 8): results/bench.json and bench.md; ``-- --quick`` for a smoke run."""
+    _install(session)
+    session.run("lfp", "bench", *session.posargs)

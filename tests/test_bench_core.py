@@ -90,7 +90,7 @@ def test_goals_compare_the_measured_figures():
     assert checked["D/C latency ratio <= 1.10, paper config (cpu)"]["met"] is True
     assert checked["lane-level pillars >= 5x fewer than pillars"]["met"] is False
     assert checked["tiny training < 4 GB RSS (CPU, variant D)"]["met"] is False
-    assert checked["D/C latency ratio <= 1.10, paper config (cpu)"]["measured"] == "1.050"
+    assert checked["D/C latency ratio <= 1.10, paper config (cpu)"]["measured"].startswith("1.050 (paired IQR")
 
 
 def test_write_results_merges_devices_atomically(tmp_path):
