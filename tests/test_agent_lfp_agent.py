@@ -83,7 +83,7 @@ def test_lfp_agent_run_step_returns_valid_controls_and_targets_ahead():
         assert -1.0 <= control.steer <= 1.0 and 0.0 <= control.throttle <= 1.0 and control.brake in (0.0, 1.0)
         assert all(math.isfinite(v) for v in (control.steer, control.throttle, control.brake))
     target = agent.last_target_ego
-    assert target[0] > 40.0 and abs(target[1]) < 1e-3  # the 50 m waypoint, straight ahead
+    assert 30.0 < target[0] <= 50.0 and abs(target[1]) < 1e-3  # the next 40 m route waypoint, straight ahead
     assert agent.last_plan is not None and agent.last_output.lanes.points.shape[1] == 12
     agent.destroy()
     with pytest.raises(RuntimeError, match="set_global_plan"):

@@ -126,9 +126,30 @@ def test_expert_in_traffic_on_short_routes(town, short_routes):
 
 
 def test_same_seed_same_closed_loop_run(town, short_routes):
-    config = RunnerConfig(seed=3, warmup_s=5.0, max_steps=150)
+    config = RunnerConfig(seed=3, warmup_s=2.0, max_steps=120)
     runs = [ClosedLoopRunner(town, config=config).run_route(short_routes[2], RouteExpertAgent()) for _ in range(2)]
     a, b = runs
     assert a.route_completion == b.route_completion and a.duration_s == b.duration_s
     assert [i.message for i in a.infractions] == [i.message for i in b.infractions]
-    assert a.meta["steps"] == b.meta["steps"] == 150
+    assert a.meta["steps"] == b.meta["steps"] == 120
+    assert a.meta["final_position"] == b.meta["final_position"] and a.meta["final_speed"] > 0
+
+
+class _DrivesOnTheLeft(_Reckless):
+    """Follows the route shifted 8 m to its left: across the centre line, against the traffic."""
+
+    def set_global_plan(self, global_plan_gps, global_plan_world_coord):
+        super().set_global_plan(global_plan_gps, global_plan_world_coord)
+        heading = np.gradient(self.route, axis=0)
+        left = np.stack([-heading[:, 1], heading[:, 0]], axis=1) / np.linalg.norm(heading, axis=1, keepdims=True)
+        self.route = self.route + 8.0 * left
+
+
+def test_driving_outside_the_route_lanes_scales_the_penalty(town, short_routes):
+    route = short_routes[0]
+    expert = ClosedLoopRunner(town, config=EMPTY).run_route(route, RouteExpertAgent())
+    assert expert.outside_lanes_share == 0.0
+    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, _DrivesOnTheLeft())
+    assert score.outside_lanes_share > 0.5
+    assert score.count(InfractionKind.OUTSIDE_ROUTE_LANES) == 1
+    assert score.penalty == pytest.approx(1.0 - score.outside_lanes_share)

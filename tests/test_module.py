@@ -35,9 +35,16 @@ def _overfit(config: ModelConfig, steps: int, batch_size: int) -> tuple[float, f
         total.backward()
         optimizer.step()
         totals.append(float(total.detach()))
-    return totals[0], min(totals[-5:])
+    return totals[0], min(totals[-3:])
 
 
+def test_micro_model_starts_overfitting_one_batch() -> None:
+    """Fast check (about 15 s on two idle cores): the loss on one batch halves within 15 steps."""
+    first, last = _overfit(MICRO, steps=15, batch_size=1)
+    assert last <= 0.5 * first, (first, last)
+
+
+@pytest.mark.slow
 def test_micro_model_overfits_one_batch() -> None:
     first, last = _overfit(MICRO, steps=40, batch_size=1)
     assert last <= 0.1 * first, (first, last)

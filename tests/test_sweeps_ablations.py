@@ -94,4 +94,6 @@ def test_real_ablation_writes_table_and_resumes(tmp_path: Path) -> None:
     start = time.perf_counter()
     again = run_ablation(get_profile("test"), data, out, seeds=2, variants=("C", "D"), use_wandb=False)
     assert time.perf_counter() - start < 10  # finished runs are loaded, not retrained
-    assert again["summary"] == pytest.approx(report["summary"], nan_ok=True)
+    for variant, stats in report["summary"].items():
+        for metric, values in stats.items():
+            assert again["summary"][variant][metric] == pytest.approx(values, nan_ok=True)

@@ -83,7 +83,7 @@ def test_two_trial_study_completes_and_resumes_to_a_third(data_dir: Path, tmp_pa
 
     assert loss_sweep.main(_args(data_dir, tmp_path, "--trials", "3", "--study", "s")) == 0
     again = _load(tmp_path, "s").get_trials()
-    assert len(again) == 3 and again[2].state == TrialState.COMPLETE
+    assert len(again) == 3 and again[2].state in loss_sweep.FINISHED  # the median pruner may stop the third
     assert [(t.number, t.value, t.params) for t in again[:2]] == [(t.number, t.value, t.params) for t in first]
     assert len(list((tmp_path / "s" / "wandb").glob("offline-run-*"))) == 3
     with open(tmp_path / "s" / "trials.csv") as handle:

@@ -122,7 +122,9 @@ class LFPAgent:
             ``setup(path)`` loads it from an ``LFPModule`` checkpoint.
         rig: the sensor rig the network was trained with.
         interpreter / controller: injected planning components.
-        planner: route planner (target points).
+        planner: route planner (target points); the default pops points within 10 m and, with
+            ``plan_spacing_m = 40`` and no extra turn points, reproduces SimTown's training targets
+            (route waypoints every 40 m, at least 10 m ahead; ``simtown.labels.LabelConfig``).
         geo: the map's GNSS reference.
         device: torch device for the network.
     """
@@ -137,12 +139,14 @@ class LFPAgent:
         geo: GeoReference | None = None,
         device: str = "cpu",
         rear_axle_x: float = -1.45,
+        plan_spacing_m: float = 40.0,
     ) -> None:
         self.net = net
+        self.plan_spacing_m = plan_spacing_m
         self.rig = rig or SensorRig.default()
         self.interpreter = interpreter or DoubleEdgeInterpreter()
         self.controller = controller or PIDController(rear_axle_x=rear_axle_x)
-        self.planner = planner or RoutePlanner()
+        self.planner = planner or RoutePlanner(min_distance=10.0, max_distance=50.0)
         self.geo = geo or GeoReference()
         self.device = torch.device(device)
         self.last_plan: PlannedPath | None = None
@@ -178,7 +182,7 @@ class LFPAgent:
             x, y = self.geo.to_location(float(item["lat"]), float(item["lon"]))
             points.append(flip_y([x, y]))
         route = np.asarray(points)
-        self.planner.set_route(route[downsample_route(route)])
+        self.planner.set_route(route[downsample_route(route, self.plan_spacing_m, turn_deg=None)])
         self._plan_set = True
 
     def run_step(self, input_data: Mapping[str, Any], timestamp: float) -> Any:

@@ -22,8 +22,8 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = ["RoutePlanner", "downsample_route", "world_to_ego"]
 
 
-def downsample_route(points: ArrayLike, sample_m: float = 50.0, turn_deg: float = 30.0) -> list[int]:
-    """Indices of the kept points of ``points [K, 2|3]`` (first and last always kept)."""
+def downsample_route(points: ArrayLike, sample_m: float = 50.0, turn_deg: float | None = 30.0) -> list[int]:
+    """Indices of the kept points of ``points [K, 2|3]`` (first and last always kept; ``turn_deg=None``: no turns)."""
     route = np.asarray(points, dtype=np.float64)
     if route.ndim != 2 or route.shape[0] == 0:
         raise ValueError(f"downsample_route: expected [K, 2|3] points, got {list(route.shape)}")
@@ -39,7 +39,7 @@ def downsample_route(points: ArrayLike, sample_m: float = 50.0, turn_deg: float 
         if last_heading is None:
             last_heading = heading
         turned = False
-        if heading is not None and last_heading is not None:
+        if turn_deg is not None and heading is not None and last_heading is not None:
             change = math.atan2(math.sin(heading - last_heading), math.cos(heading - last_heading))
             turned = abs(math.degrees(change)) > turn_deg
         if travelled >= sample_m or turned or k == route.shape[0] - 1:

@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint", "--ckpt", dest="checkpoint", help="LFPModule checkpoint (agent 'lfp')")
     parser.add_argument("--agent", choices=("lfp", "expert", "brake"), default="lfp")
     parser.add_argument("--untrained", metavar="VARIANT", help="untrained tiny model of VARIANT (speed checks)")
-    parser.add_argument("--suite", required=True, help="long | short | xml:ROUTES.xml")
+    parser.add_argument("--suite", required=True, help="long | short | xml:ROUTES.xml (or ROUTES.xml)")
     parser.add_argument("--net", help="SUMO network for an xml: suite (e.g. CARLA's Town05.net.xml)")
     parser.add_argument("--routes", type=int, help="evaluate only the first N routes")
     parser.add_argument("--out", required=True, help="results JSON (leaderboard format)")
@@ -51,7 +51,7 @@ def _routes(args: argparse.Namespace) -> tuple[Any, list[Any]]:
     if args.suite in ("long", "short"):
         town = load_town(EVAL_TOWN)
         routes = generate_suite(town, args.suite)
-    elif args.suite.startswith("xml:"):
+    elif args.suite.startswith("xml:") or args.suite.endswith(".xml"):
         if not args.net:
             raise ValueError("--suite xml:PATH needs --net NETWORK.net.xml")
         town = load_network_town(args.net)

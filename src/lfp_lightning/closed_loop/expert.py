@@ -6,7 +6,8 @@ LFPAgent does) plus privileged world access (``attach_world``): the dense route
 stop line and the footprints of other actors. It builds a ``PlannedPath`` —
 the route ahead in the ego frame (``horizon_m``); points flagged occupied
 where an actor's footprint, grown by ``occupancy_margin_m`` along the actor
-and by the ego's half width across it, covers them; the signal RED only when a
+and by the ego's half width across it, covers them (pedestrians only while on a
+crossing or a car lane: SUMO's walking areas overlap the kerb corners of lanes); the signal RED only when a
 red stop line (or a yellow one it can still stop for) is within braking
 distance; a target speed limited by ``cruise_speed`` and the path curvature —
 and hands it to the same ``PIDController`` LFPAgent uses.
@@ -26,7 +27,7 @@ from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, make_control
 from lfp_lightning.closed_loop.runner import WorldView
 from lfp_lightning.planning import PIDController, PlannedPath
 from lfp_lightning.planning.polyline import project_to_polyline
-from lfp_lightning.structures import Signal
+from lfp_lightning.structures import Agent, Signal
 
 __all__ = ["AlwaysBrakeAgent", "RouteExpertAgent"]
 
@@ -61,7 +62,7 @@ class RouteExpertAgent:
         max_lateral_accel: float = 2.0,
         horizon_m: float = 40.0,
         occupancy_margin_m: float = 1.0,
-        ego_half_width_m: float = 1.25,
+        ego_half_width_m: float = 1.05,
         comfortable_decel: float = 3.0,
         geo: GeoReference | None = None,
         rear_axle_x: float = -1.45,
@@ -116,7 +117,9 @@ class RouteExpertAgent:
         occupied = np.zeros(len(path_world), dtype=bool)
         assert self.world is not None
         offset = np.asarray(self.world.offset)
-        for actor in self.world.actors:
+        for actor, actor_id in zip(self.world.actors, self.world.actor_ids, strict=True):
+            if actor.kind == int(Agent.PEDESTRIAN) and not self.world.pedestrian_on_road(actor_id):
+                continue
             rel = path_world - (actor.center[:2] - offset)
             c, sn = math.cos(actor.yaw), math.sin(actor.yaw)
             along, across = rel[:, 0] * c + rel[:, 1] * sn, -rel[:, 0] * sn + rel[:, 1] * c

@@ -32,7 +32,7 @@ vehicles that have stood still for ``stuck_removal_s`` without a red light
 ahead are removed, as SUMO's own teleporting would do after 120 s. SUMO's
 default signal plans (31 s greens, cycles of up to ~90 s) would often make a
 0.8 s/m time budget unreachable; the runner retimes every green phase to
-``green_s`` (12 s) and yellow to ``yellow_s`` (3 s), close to CARLA's default
+``green_s`` (10 s) and yellow to ``yellow_s`` (3 s), CARLA's default
 light timings.
 
 Agents: anything with ``sensors()``, ``set_global_plan(gps, world)``,
@@ -96,7 +96,7 @@ class RunnerConfig:
     clear_radius_m: float = 12.0  # background vehicles this close to the ego's start are removed
     max_steps: int | None = None  # stop early (tests, benchmarks); the route is then scored as it stands
     lane_tolerance_m: float = 0.3  # extra half-width when testing "on a route lane"
-    green_s: float | None = 12.0  # CARLA-like light timings: every green phase lasts this long (None: SUMO's)
+    green_s: float | None = 10.0  # CARLA-like light timings: every green phase lasts this long (None: SUMO's)
     yellow_s: float = 3.0
     stuck_removal_s: float | None = 15.0  # remove background vehicles standing this long, not queued at a red light
 
@@ -109,7 +109,13 @@ class WorldView:
     api: Any
     offset: tuple[float, float]  # agent world (right-handed CARLA world) = SUMO frame − offset
     actors: list[ActorBox] = field(default_factory=list)
+    actor_ids: list[str] = field(default_factory=list)  # SUMO ids, aligned with ``actors``
+    lane_kinds: dict[str, str] = field(default_factory=dict)  # lane id -> towns.LaneShape.kind
     ego_arc_m: float = 0.0
+
+    def pedestrian_on_road(self, actor_id: str) -> bool:
+        """Whether SUMO walker ``actor_id`` is on a crossing or a car lane (not a sidewalk or walking area)."""
+        return self.lane_kinds.get(str(self.api.person.getLaneID(actor_id)), "") in ("crossing", "vehicle")
 
     def light_ahead(self, horizon_m: float) -> tuple[str, float]:
         """(SUMO state char, distance m) of the next route stop line within ``horizon_m``; ``("", inf)`` if none."""
@@ -312,7 +318,7 @@ class ClosedLoopRunner:
             self._insert_ego(sim, route, state)
             api = sim.raw()
             lanes = _RouteLanes(self.town, route, cfg.lane_tolerance_m)
-            view = WorldView(route, api, self.offset)
+            view = WorldView(route, api, self.offset, lane_kinds={k: v.kind for k, v in self.town.lanes.items()})
             if hasattr(agent, "attach_world"):
                 agent.attach_world(view)
             agent.set_global_plan(gps_plan, world_plan)
@@ -323,7 +329,7 @@ class ClosedLoopRunner:
             while True:
                 centre = self.vehicle.centre(state)
                 arc = self._arc(route, centre, arc)
-                view.actors, view.ego_arc_m = actors, arc
+                view.actors, view.actor_ids, view.ego_arc_m = actors, list(self._actor_ids), arc
                 snapshot = None
                 if {"sensor.camera.rgb", "sensor.lidar.ray_cast"} & {s.get("type") for s in specs}:
                     snapshot = self._snapshot(sim, state, route)
@@ -373,7 +379,14 @@ class ClosedLoopRunner:
         self.wall_s += wall
         score = scorer.finish()
         score.meta.update(
-            {"duration_system": wall, "steps": steps, "steps_per_second": steps / max(wall, 1e-9), "town": route.town}
+            {
+                "duration_system": wall,
+                "steps": steps,
+                "steps_per_second": steps / max(wall, 1e-9),
+                "town": route.town,
+                "final_position": [float(v) for v in self.vehicle.centre(state)],
+                "final_speed": state.speed,
+            }
         )
         return score
 
