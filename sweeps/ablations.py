@@ -136,11 +136,13 @@ def aggregate(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, tuple[fl
     return result
 
 
-def _cell(mean: float, std: float, column: Column) -> str:
+def _cell(mean: float, std: float, n: int, seeds: int, column: Column) -> str:
+    """``mean ± std`` in display units; ``(n=k)`` when only k of the seeds had something to score."""
     if not math.isfinite(mean):
         return "n/a"
     text = f"{mean * column.scale:.{column.decimals}f}"
-    return text + (f" ± {std * column.scale:.{column.decimals}f}" if math.isfinite(std) else "")
+    text += f" ± {std * column.scale:.{column.decimals}f}" if math.isfinite(std) else ""
+    return text + (f" (n={n})" if n < seeds else "")
 
 
 def render_markdown(summary: Mapping[str, Mapping[str, tuple[float, float, int]]], header: str) -> str:
@@ -151,10 +153,10 @@ def render_markdown(summary: Mapping[str, Mapping[str, tuple[float, float, int]]
     lines += ["| " + " | ".join(head) + " |", "|" + "|".join([":-:"] * len(head)) + "|"]
     for variant, stats in summary.items():
         parts = COMPONENTS[variant]
-        cells = [_cell(stats[c.key][0], stats[c.key][1], c) for c in TABLE_METRICS]
-        seeds = str(max(n for _, _, n in stats.values()))
+        seeds = max(n for _, _, n in stats.values())
+        cells = [_cell(*stats[c.key], seeds, c) for c in TABLE_METRICS]
         row = [f"**{variant}**" if variant == "D" else variant, *(mark[parts[k]] for k in ("CLM", "CQF", "LFE"))]
-        lines.append("| " + " | ".join([*row, *cells, seeds]) + " |")
+        lines.append("| " + " | ".join([*row, *cells, str(seeds)]) + " |")
     lines += [
         "",
         "For reference, the paper's Table V (closed loop, CARLA Town05 Long; not comparable with the offline proxies):",

@@ -53,6 +53,11 @@ def test_undefined_metrics_stay_nan_and_render_as_na() -> None:
     row = next(line for line in text.splitlines() if line.startswith("| C |"))
     assert "n/a" in row and "±" not in row  # one seed: no std
 
+    other = _record("C", 1, rng)
+    text = render_markdown(aggregate([run, other]), "# t")
+    row = next(line for line in text.splitlines() if line.startswith("| C |"))
+    assert f"{other['test']['test_lane_l1']:.2f} (n=1)" in row  # the L1 of the one seed that had lanes
+
 
 def test_table_layout_follows_paper_table_v() -> None:
     rng = np.random.default_rng(2)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -114,6 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     runner = ClosedLoopRunner(town, config=config)
     scores = []
+    started = time.perf_counter()
     sensors = [str(s.get("id")) for s in make_agent().sensors()]
     try:
         for index, route in enumerate(routes):
@@ -132,7 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     means = summary(scores)
     print(
         f"{args.suite}: DS {means['DS']:.2f}  RC {means['RC']:.2f}  IS {means['IS']:.3f}  over {len(scores)} routes; "
-        f"{runner.steps_run / max(runner.wall_s, 1e-9):.1f} steps/s, {runner.wall_s:.1f} s wall -> {args.out}"
+        f"{runner.steps_run / max(runner.wall_s, 1e-9):.1f} closed-loop steps/s, "
+        f"{time.perf_counter() - started:.1f} s wall in all -> {args.out}"
     )
     return 0
 

@@ -6,8 +6,8 @@ LFPAgent does) plus privileged world access (``attach_world``): the dense route
 stop line and the footprints of other actors. It builds a ``PlannedPath`` —
 the route ahead in the ego frame (``horizon_m``); points flagged occupied
 where an actor's footprint, grown by ``occupancy_margin_m`` along the actor
-and by the ego's half width across it, covers them (pedestrians only while on a
-crossing or a car lane: SUMO's walking areas overlap the kerb corners of lanes); the signal RED only when a
+and by the ego's half width across it, covers them (a pedestrian standing on a
+sidewalk or walking area is ignored: SUMO's walking areas overlap the kerb corners of lanes); the signal RED only when a
 red stop line (or a yellow one it can still stop for) is within braking
 distance; a target speed limited by ``cruise_speed`` and the path curvature —
 and hands it to the same ``PIDController`` LFPAgent uses.

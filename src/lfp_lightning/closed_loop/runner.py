@@ -114,8 +114,10 @@ class WorldView:
     ego_arc_m: float = 0.0
 
     def pedestrian_on_road(self, actor_id: str) -> bool:
-        """Whether SUMO walker ``actor_id`` is on a crossing or a car lane (not a sidewalk or walking area)."""
-        return self.lane_kinds.get(str(self.api.person.getLaneID(actor_id)), "") in ("crossing", "vehicle")
+        """Whether SUMO walker ``actor_id`` is on a crossing or a car lane, or moving (not standing on a sidewalk
+        or walking area, which SUMO lets overlap the kerb corners of car lanes)."""
+        kind = self.lane_kinds.get(str(self.api.person.getLaneID(actor_id)), "")
+        return kind in ("crossing", "vehicle") or float(self.api.person.getSpeed(actor_id)) > 0.1
 
     def light_ahead(self, horizon_m: float) -> tuple[str, float]:
         """(SUMO state char, distance m) of the next route stop line within ``horizon_m``; ``("", inf)`` if none."""
@@ -326,6 +328,7 @@ class ClosedLoopRunner:
             arc = 0.0
             prev_yaw, prev_speed = state.yaw, state.speed
             actors = self._actors(sim)
+            loop_started = time.perf_counter()
             while True:
                 centre = self.vehicle.centre(state)
                 arc = self._arc(route, centre, arc)
@@ -372,17 +375,18 @@ class ClosedLoopRunner:
                     on_step(steps, scorer)
                 if ended or (cfg.max_steps is not None and steps >= cfg.max_steps):
                     break
+            loop_s = time.perf_counter() - loop_started
         if hasattr(agent, "destroy"):
             agent.destroy()
         wall = time.perf_counter() - started
         self.steps_run += steps
-        self.wall_s += wall
+        self.wall_s += loop_s
         score = scorer.finish()
         score.meta.update(
             {
                 "duration_system": wall,
                 "steps": steps,
-                "steps_per_second": steps / max(wall, 1e-9),
+                "steps_per_second": steps / max(loop_s, 1e-9),  # closed-loop steps only (no SUMO warm-up)
                 "town": route.town,
                 "final_position": [float(v) for v in self.vehicle.centre(state)],
                 "final_speed": state.speed,
