@@ -70,7 +70,7 @@ class LidarBranch(RecordsInitArgs, nn.Module):
         b, n_d, n_p, _ = lane_prior.shape
         lidar = sensors.lidar.to(lane_prior.dtype)
         pillars = pillarize(lidar, sensors.lidar_counts, self.grid, self.max_points)
-        kept = sample_lane_pillars(lane_prior, pillars)
+        kept = sample_lane_pillars(lane_prior, pillars, self.grid)
         f_lane = self.pillar_encoder(kept.points, kept.point_mask, kept.center)  # [B, Q, C]
         aux = {
             "lidar_empty": pillars.count == 0,
