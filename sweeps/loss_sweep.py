@@ -372,7 +372,7 @@ def _config(args: argparse.Namespace, data_dir: Path, storage: str, study: str) 
 
 def _spawn_workers(argv: Sequence[str], args: argparse.Namespace, storage: str, data_dir: Path, study: str) -> int:
     base = [sys.executable, "-m", "sweeps.loss_sweep", *argv]
-    base += ["--storage", storage, "--data", str(data_dir), "--study", study]
+    base += ["--storage", storage, "--data", str(data_dir), "--study", study, "--out", str(args.out)]
     root = Path(__file__).resolve().parents[1]  # so that ``-m sweeps.loss_sweep`` imports in the children
     procs = [subprocess.Popen([*base, "--worker-index", str(i)], cwd=root) for i in range(args.workers)]
     codes = [p.wait() for p in procs]

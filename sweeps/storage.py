@@ -8,7 +8,8 @@
 * any SQLAlchemy URL (``sqlite:///x.db``, ``postgresql://...``,
   ``mysql+pymysql://...``) — ``RDBStorage`` with Optuna's heartbeat
   (``heartbeat_interval`` s, ``grace_period`` s) and
-  ``RetryFailedTrialCallback``: a trial whose worker stops beating (any
+  ``RetryHeartbeatStaleTrialCallback`` (``RetryFailedTrialCallback`` before
+  Optuna 4.9): a trial whose worker stops beating (any
   machine) is marked FAIL and re-queued with the same parameters by the
   next worker that starts a trial.
 
@@ -53,12 +54,22 @@ def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180
         path = Path(url.removeprefix("journal:")).expanduser()
         path.parent.mkdir(parents=True, exist_ok=True)
         return JournalStorage(JournalFileBackend(str(path)))
-    return RDBStorage(
-        url,
-        heartbeat_interval=heartbeat_interval,
-        grace_period=grace_period,
-        failed_trial_callback=RetryFailedTrialCallback(max_retry=max_retry),
-    )
+    try:  # Optuna >= 4.9 names the stale-trial hook this way
+        from optuna.storages import RetryHeartbeatStaleTrialCallback
+
+        return RDBStorage(
+            url,
+            heartbeat_interval=heartbeat_interval,
+            grace_period=grace_period,
+            heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=max_retry),
+        )
+    except (ImportError, TypeError):
+        return RDBStorage(
+            url,
+            heartbeat_interval=heartbeat_interval,
+            grace_period=grace_period,
+            failed_trial_callback=RetryFailedTrialCallback(max_retry=max_retry),
+        )
 
 
 def _process_start_ticks(pid: int) -> int | None:

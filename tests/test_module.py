@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 import sys
 from pathlib import Path
 
@@ -192,6 +194,12 @@ def test_lfp_fit_on_tiny_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     assert restored.net.num_lanes == 12
     status = main(["validate", *common, "--trainer.limit_val_batches=1", f"--ckpt_path={checkpoints[-1]}"])
     assert status == 0
+    status = main(["test", *common, "--trainer.limit_test_batches=1", f"--ckpt_path={checkpoints[-1]}"])
+    assert status == 0
+    written = sorted(tmp_path.rglob("test_metrics.json"))
+    assert written, "lfp test wrote no metrics JSON"
+    metrics = json.loads(written[-1].read_text())["metrics"]
+    assert {"test_DS_proxy", "test_lane_l1", "test_loss"} <= set(metrics)
     assert main(["fit", "--config", str(CONFIGS / "tiny.yaml"), "--print_config"]) == 0
 
 
@@ -206,3 +214,35 @@ def test_lfp_fit_variant_configs(variant: str, tmp_path: Path, monkeypatch: pyte
     checkpoint = sorted(tmp_path.rglob("*.ckpt"))[-1]
     restored = LFPModule.load_from_checkpoint(checkpoint, weights_only=True)
     assert (restored.net.lidar_branch is None) == (variant == "C")
+
+
+def test_default_metrics_are_logged_per_split_and_match_a_separate_evaluation(tmp_path: Path) -> None:
+    """Epoch metrics logged by LFPModule equal default_metrics() run by hand over the same batches."""
+    from lfp_lightning.metrics import default_metrics
+
+    torch.manual_seed(0)
+    module = LFPModule(build("D", MICRO), lr=1e-3, warmup_steps=1)
+    trainer = _trainer(tmp_path, steps=2)
+    trainer.fit(module, datamodule=UserDataModule())
+    for split in ("train", "val"):
+        for key in ("DS_proxy", "lane_l1", "f1_plan", "speed_mae", "signal_acc"):
+            assert f"{split}_{key}" in trainer.logged_metrics, (split, key)
+    results = trainer.test(module, datamodule=_TestData(), verbose=False)[0]
+    reference = default_metrics()
+    module.eval()
+    with torch.no_grad():
+        for batch in _TestData().test_dataloader():
+            reference.update(module.net(batch.sensors), batch)
+    expected = reference.compute()
+    assert set(f"test_{k}" for k in expected) <= set(results)
+    for key, value in expected.items():
+        got = results[f"test_{key}"]
+        if math.isnan(float(value)):
+            assert math.isnan(got), key
+        else:
+            assert got == pytest.approx(float(value), rel=1e-5, abs=1e-6), key
+
+
+class _TestData(UserDataModule):
+    def test_dataloader(self) -> DataLoader[LFPBatch]:
+        return self.val_dataloader()

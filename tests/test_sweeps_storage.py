@@ -159,10 +159,8 @@ def test_killed_rdb_worker_is_failed_by_heartbeat_and_retried(tmp_path: Path) ->
     _wait_for(marker, victim)
     os.kill(victim.pid, signal.SIGKILL)
     victim.communicate(timeout=30)
-    # Optuna's heartbeat (RDBStorage) fails the stale trial and RetryFailedTrialCallback re-queues it
-    storage = optuna.storages.RDBStorage(
-        url, heartbeat_interval=1, grace_period=1, failed_trial_callback=optuna.storages.RetryFailedTrialCallback(2)
-    )
+    # Optuna's heartbeat (RDBStorage) fails the stale trial and the retry callback re-queues it
+    storage = open_storage(url, heartbeat_interval=1, grace_period=1)
     time.sleep(2.5)
     study = optuna.load_study(study_name="s", storage=storage)
     study.optimize(_objective, n_trials=2)

@@ -15,17 +15,29 @@ The data is any ``LightningDataModule`` given by ``data.class_path``
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 from lightning.pytorch import LightningDataModule
 from lightning.pytorch.cli import LightningCLI
 
+from lfp_lightning.metrics import report_metrics
 from lfp_lightning.module import LFPModule
 
 __all__ = ["LFPLightningCLI", "main"]
 
 
 class LFPLightningCLI(LightningCLI):
-    """LightningCLI with LFP defaults (configs overwrite their saved copy in the log folder)."""
+    """LightningCLI with LFP defaults (configs overwrite their saved copy in the log folder).
+
+    After ``lfp test`` the test metrics are printed as one table and written
+    to ``<log dir>/test_metrics.json`` (atomically).
+    """
+
+    def after_test(self) -> None:
+        trainer = self.trainer
+        results = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test_")}
+        folder = Path(trainer.log_dir or trainer.default_root_dir)
+        report_metrics(results, folder / "test_metrics.json", title="lfp test")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -28,6 +28,7 @@ from torch import Tensor
 from torchmetrics import MetricCollection
 
 from lfp_lightning.loss import LFPLoss, LFPLossTerms
+from lfp_lightning.metrics import default_metrics
 from lfp_lightning.model.net import LFPNet
 from lfp_lightning.model.recording import component_config
 from lfp_lightning.structures import LFPBatch, LFPOutput, SensorBatch
@@ -60,7 +61,9 @@ class LFPModule(LightningModule):
         max_steps: steps of the cosine schedule; None uses the trainer's
             ``estimated_stepping_batches``.
         min_lr_ratio: final learning rate as a share of ``lr``.
-        metrics: metrics updated with ``(output, batch)``, cloned per split.
+        metrics: metrics updated with ``(output, batch)``, cloned per split;
+            ``lfp_lightning.metrics.default_metrics()`` when None (pass an empty
+            ``MetricCollection({})`` for none).
     """
 
     def __init__(
@@ -85,9 +88,11 @@ class LFPModule(LightningModule):
         self.loss = loss if loss is not None else LFPLoss()
         self.lr, self.weight_decay, self.betas = lr, weight_decay, (float(betas[0]), float(betas[1]))
         self.warmup_steps, self.max_steps, self.min_lr_ratio = warmup_steps, max_steps, min_lr_ratio
-        self.train_metrics = metrics.clone(prefix="train_") if metrics is not None else None
-        self.val_metrics = metrics.clone(prefix="val_") if metrics is not None else None
-        self.test_metrics = metrics.clone(prefix="test_") if metrics is not None else None
+        if metrics is None:
+            metrics = default_metrics()
+        self.train_metrics = metrics.clone(prefix="train_")
+        self.val_metrics = metrics.clone(prefix="val_")
+        self.test_metrics = metrics.clone(prefix="test_")
         self._save_plain_hyperparameters()
 
     def _save_plain_hyperparameters(self) -> None:
@@ -100,7 +105,7 @@ class LFPModule(LightningModule):
             return
         self.hparams["net"] = component_config(self.net)
         self.hparams["loss"] = component_config(self.loss)
-        self.hparams["metrics"] = None  # metric objects are not rebuilt from a checkpoint
+        self.hparams["metrics"] = None  # a checkpoint gets default_metrics() back, not custom metric objects
         self.hparams["betas"] = list(self.betas)
         self.hparams["_instantiator"] = _INSTANTIATOR
         self._hparams_initial = copy.deepcopy(self._hparams)
@@ -116,9 +121,26 @@ class LFPModule(LightningModule):
         self.log(f"{split}_loss", terms.total, on_step=split == "train", prog_bar=True, **options)
         self.log_dict(logs, on_step=split == "train", **options)
         if metrics is not None:
-            metrics.update(output, batch)
-            self.log_dict(metrics, on_step=False, on_epoch=True, batch_size=batch.batch_size)
+            with torch.no_grad():
+                metrics.update(output, batch)
         return output, terms
+
+    def _log_epoch_metrics(self, metrics: MetricCollection | None) -> None:
+        """Log ``metrics.compute()`` (already synced across processes by torchmetrics) and reset."""
+        if metrics is None or not any(m.update_called for m in metrics.values()):
+            return
+        values = {name: torch.as_tensor(value, dtype=torch.float32) for name, value in metrics.compute().items()}
+        self.log_dict(values, on_step=False, on_epoch=True, sync_dist=False)
+        metrics.reset()
+
+    def on_train_epoch_end(self) -> None:
+        self._log_epoch_metrics(self.train_metrics)
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_epoch_metrics(self.val_metrics)
+
+    def on_test_epoch_end(self) -> None:
+        self._log_epoch_metrics(self.test_metrics)
 
     def training_step(self, batch: LFPBatch, batch_idx: int) -> Tensor:
         return self._step(batch, "train", self.train_metrics)[1].total

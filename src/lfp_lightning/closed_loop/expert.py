@@ -7,7 +7,8 @@ stop line and the footprints of other actors. It builds a ``PlannedPath`` —
 the route ahead in the ego frame (``horizon_m``); points flagged occupied
 where an actor's footprint, grown by ``occupancy_margin_m`` along the actor
 and by the ego's half width across it, covers them (a pedestrian standing on a
-sidewalk or walking area is ignored: SUMO's walking areas overlap the kerb corners of lanes); the signal RED only when a
+sidewalk or walking area only where the ego's body, ``body_half_width_m``, would touch it: SUMO's
+walking areas overlap the kerb corners of lanes, and waiting walkers there would block the ego forever); the signal RED only when a
 red stop line (or a yellow one it can still stop for) is within braking
 distance; a target speed limited by ``cruise_speed`` and the path curvature —
 and hands it to the same ``PIDController`` LFPAgent uses.
@@ -63,6 +64,7 @@ class RouteExpertAgent:
         horizon_m: float = 40.0,
         occupancy_margin_m: float = 1.0,
         ego_half_width_m: float = 1.05,
+        body_half_width_m: float = 0.95,
         comfortable_decel: float = 3.0,
         geo: GeoReference | None = None,
         rear_axle_x: float = -1.45,
@@ -71,6 +73,7 @@ class RouteExpertAgent:
         self.cruise_speed, self.max_lateral_accel = cruise_speed, max_lateral_accel
         self.horizon_m, self.margin, self.half_width = horizon_m, occupancy_margin_m, ego_half_width_m
         self.decel = comfortable_decel
+        self.body_half_width = body_half_width_m
         self.geo = geo or GeoReference()
         self.world: WorldView | None = None
         self.route = np.zeros((0, 2))
@@ -118,14 +121,13 @@ class RouteExpertAgent:
         assert self.world is not None
         offset = np.asarray(self.world.offset)
         for actor, actor_id in zip(self.world.actors, self.world.actor_ids, strict=True):
+            margin, half_width = self.margin, self.half_width
             if actor.kind == int(Agent.PEDESTRIAN) and not self.world.pedestrian_on_road(actor_id):
-                continue
+                margin, half_width = 0.0, self.body_half_width  # blocks only where the ego's body would touch
             rel = path_world - (actor.center[:2] - offset)
             c, sn = math.cos(actor.yaw), math.sin(actor.yaw)
             along, across = rel[:, 0] * c + rel[:, 1] * sn, -rel[:, 0] * sn + rel[:, 1] * c
-            occupied |= (np.abs(along) <= actor.size[0] / 2 + self.margin) & (
-                np.abs(across) <= actor.size[1] / 2 + self.half_width
-            )
+            occupied |= (np.abs(along) <= actor.size[0] / 2 + margin) & (np.abs(across) <= actor.size[1] / 2 + half_width)
         return occupied
 
     def _signal(self, speed: float) -> Signal:
