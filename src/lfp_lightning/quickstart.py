@@ -7,7 +7,9 @@
 3. Test it on the held-out town and print the metric table (written as JSON
    too, with the run's settings).
 
-Sized to finish in about ten minutes on two cores; the sizes are options.
+Sized to finish in about ten minutes on two cores: by default the cameras
+are 64×128 pixels (a quarter of the tiny config's 128×256, which
+``--width 256 --height 128`` restores); every size is an option.
 """
 
 from __future__ import annotations
@@ -29,7 +31,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", choices=("A", "B", "C", "D"), default="D", help="ablation variant (paper Table V)")
     p.add_argument("--routes", type=int, default=18, help="routes to generate (round-robin over the towns)")
     p.add_argument("--frames-per-route", type=int, default=10, help="frames per generated route (2 Hz)")
-    p.add_argument("--epochs", type=int, default=6, help="training epochs")
+    p.add_argument("--width", type=int, default=128, help="camera image width (pixels) of generated data")
+    p.add_argument("--height", type=int, default=64, help="camera image height (pixels) of generated data")
+    p.add_argument("--epochs", type=int, default=8, help="training epochs")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=5e-4)
     p.add_argument("--seed", type=int, default=0)
@@ -50,6 +54,8 @@ def _ensure_dataset(args: argparse.Namespace) -> None:
         frames_per_route=args.frames_per_route,
         seed=args.seed,
         workers=args.workers,
+        width=args.width,
+        height=args.height,
         progress=not args.no_progress,
     )
     started = time.perf_counter()
@@ -69,7 +75,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from lfp_lightning.module import LFPModule
     from lfp_lightning.variants import build
 
-    for name in ("routes", "frames_per_route", "epochs", "batch_size"):
+    for name in ("routes", "frames_per_route", "epochs", "batch_size", "width", "height"):
         if getattr(args, name) <= 0:
             raise ValueError(f"--{name.replace('_', '-')}: must be positive, got {getattr(args, name)}")
     _ensure_dataset(args)
@@ -102,7 +108,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "train_seconds": round(train_s, 1),
         "seed": args.seed,
     }
-    report_metrics(results, args.out / "test_metrics.json", title=f"LFP {args.variant} on the held-out town", extra=extra)
+    report_metrics(
+        results, args.out / "test_metrics.json", title=f"LFP {args.variant} on the held-out town", extra=extra
+    )
     print(f"metrics JSON: {args.out / 'test_metrics.json'}")
     print(json.dumps(extra))
     return dict(results)
