@@ -28,11 +28,11 @@ def tests(session: nox.Session) -> None:
 
 @nox.session
 def lint(session: nox.Session) -> None:
-    """ruff check, ruff format --check, mypy on src/."""
+    """ruff check, ruff format --check, mypy (files from pyproject: src, callbacks, sweeps)."""
     _install(session)
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
-    session.run("mypy", "src/")
+    session.run("mypy")
 
 
 @nox.session
@@ -40,3 +40,17 @@ def bench(session: nox.Session) -> None:
     """Efficiency benchmarks (issue 8): results/bench.json and bench.md; ``-- --quick`` for a smoke run."""
     _install(session)
     session.run("lfp", "bench", *session.posargs)
+
+
+@nox.session
+def ablations(session: nox.Session) -> None:
+    """Paper Table V: variants A-D x seeds -> results/ablations.{csv,md,png} (``-- --profile full --data DIR``)."""
+    _install(session, "dev,sweeps")
+    session.run("python", "-m", "sweeps.ablations", *session.posargs)
+
+
+@nox.session
+def sweep(session: nox.Session) -> None:
+    """Optuna study over the loss weights (``-- --trials N --workers W --storage URL --study NAME``)."""
+    _install(session, "dev,sweeps")
+    session.run("python", "-m", "sweeps.loss_sweep", *session.posargs)

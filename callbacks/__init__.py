@@ -2,7 +2,6 @@
 
 * ``LanePlotCallback`` — paper-style figure (cameras with projected predicted
   lanes, BEV of GT vs prediction) to disk and to image-taking loggers.
-* ``EvaluationMetricsCallback`` — ``default_metrics()`` on val/test, logged per epoch.
 * ``LatencyCallback`` — forward latency (ms) and frames per second.
 * ``LidarFeatureCountCallback`` — LiDAR pillars before/after lane-level sampling.
 * ``pruning_callback`` / ``StrictPruningCallback`` — Optuna pruning glue
@@ -13,13 +12,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from lfp_lightning.callbacks.eval_metrics import EvaluationMetricsCallback
 from lfp_lightning.callbacks.lane_plot import LanePlotCallback, lane_figure
 from lfp_lightning.callbacks.latency import LatencyCallback
 from lfp_lightning.callbacks.lidar_counts import LidarFeatureCountCallback
 
 __all__ = [
-    "EvaluationMetricsCallback",
     "LanePlotCallback",
     "LatencyCallback",
     "LidarFeatureCountCallback",

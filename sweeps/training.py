@@ -3,8 +3,8 @@
 ``train_and_evaluate(spec, callbacks, loggers)`` builds the network with
 ``lfp_lightning.variants.build``, the loss with ``LFPLoss(**weights)``, wraps
 them in ``LFPModule``, fits on the dataset's train split, and returns the
-epoch-level validation values (``val_*``: losses and ``default_metrics()``
-through ``EvaluationMetricsCallback``, evaluation splits only) of the last
+epoch-level validation values (``val_*``: losses and the module's
+``default_metrics()``) of the last
 epoch, plus ``test_*`` when asked. Runs are seeded
 (``seed_everything``); the data split does not depend on the seed, so every
 seed of an ablation is scored on the same frames. The test is run with the
@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lfp_lightning.callbacks import EvaluationMetricsCallback
 from lightning.pytorch import Callback, Trainer, seed_everything
 from lightning.pytorch.loggers import Logger
 
@@ -122,7 +121,7 @@ def train_and_evaluate(
     net = build(spec.variant, model_config_for(spec.profile, info), prior_seed=spec.seed)
     module = LFPModule(
         net,
-        loss=LFPLoss(**dict(spec.loss_weights)),
+        loss=LFPLoss(**dict(spec.loss_weights)),  # type: ignore[arg-type]  # the eight float weights only
         lr=spec.profile.lr,
         warmup_steps=spec.profile.warmup_steps,
     )
@@ -141,7 +140,7 @@ def train_and_evaluate(
     trainer = Trainer(
         default_root_dir=spec.run_dir,
         logger=list(loggers) if loggers else False,
-        callbacks=[EvaluationMetricsCallback(), *callbacks],
+        callbacks=list(callbacks),
         enable_checkpointing=False,
         enable_progress_bar=enable_progress_bar,
         enable_model_summary=False,

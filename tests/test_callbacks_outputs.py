@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 from lfp_lightning.callbacks import (
-    EvaluationMetricsCallback,
     LanePlotCallback,
     LatencyCallback,
     LidarFeatureCountCallback,
@@ -64,7 +63,6 @@ class _Run:
     plots: LanePlotCallback
     latency: LatencyCallback
     counts: LidarFeatureCountCallback
-    metrics: EvaluationMetricsCallback
     tensorboard_dir: Path
 
 
@@ -77,11 +75,10 @@ def run_d(data_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> _Run:
     tmp_path = tmp_path_factory.mktemp("run_d")
     plots = LanePlotCallback(every_n_batches=1, out_dir=tmp_path / "plots")
     latency, counts = LatencyCallback(warmup_batches=1), LidarFeatureCountCallback()
-    metrics = EvaluationMetricsCallback()
     tb = TensorBoardLogger(tmp_path / "tb", name="run", version=0)
-    callbacks = [plots, latency, counts, metrics]
+    callbacks = [plots, latency, counts]
     trainer = _fit(data_dir, tmp_path, callbacks, loggers=[CSVLogger(tmp_path / "logs"), tb])
-    return _Run(trainer, plots, latency, counts, metrics, Path(tb.log_dir))
+    return _Run(trainer, plots, latency, counts, Path(tb.log_dir))
 
 
 def test_lane_plot_writes_png_and_tensorboard_image(run_d: _Run) -> None:
@@ -222,7 +219,7 @@ def test_wandb_offline_run_gets_the_lane_plot(data_dir: Path, tmp_path: Path, mo
     assert len(media) == 2, sorted(os.listdir(runs[0] / "files"))
 
 
-def test_evaluation_metrics_equal_a_direct_pass_over_the_val_split(data_dir: Path, run_d: _Run) -> None:
+def test_module_val_metrics_equal_a_direct_pass_over_the_val_split(data_dir: Path, run_d: _Run) -> None:
     from lfp_lightning.metrics import default_metrics
 
     net = run_d.trainer.lightning_module.net.eval()
@@ -233,9 +230,7 @@ def test_evaluation_metrics_equal_a_direct_pass_over_the_val_split(data_dir: Pat
         for batch in datamodule.val_dataloader():
             reference.update(net(batch.sensors), batch)
     expected = {f"val_{k}": float(v) for k, v in reference.compute().items()}
-    assert set(expected) <= set(run_d.metrics.last)
     assert "val_DS_proxy" in expected and "val_lane_l1" in expected
     for key, value in expected.items():
-        assert run_d.metrics.last[key] == pytest.approx(value, rel=1e-5, nan_ok=True), key
         logged = float(run_d.trainer.callback_metrics[key])
         assert logged == pytest.approx(value, rel=1e-5, nan_ok=True), key

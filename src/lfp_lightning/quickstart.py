@@ -30,7 +30,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("results/quickstart"), help="logs, checkpoint and metrics JSON")
     p.add_argument("--variant", choices=("A", "B", "C", "D"), default="D", help="ablation variant (paper Table V)")
     p.add_argument("--routes", type=int, default=18, help="routes to generate (round-robin over the towns)")
-    p.add_argument("--frames-per-route", type=int, default=10, help="frames per generated route (2 Hz)")
+    p.add_argument("--frames-per-route", type=int, default=6, help="frames per generated route (2 Hz)")
     p.add_argument("--width", type=int, default=128, help="camera image width (pixels) of generated data")
     p.add_argument("--height", type=int, default=64, help="camera image height (pixels) of generated data")
     p.add_argument("--epochs", type=int, default=8, help="training epochs")

@@ -7,8 +7,9 @@ stop line and the footprints of other actors. It builds a ``PlannedPath`` —
 the route ahead in the ego frame (``horizon_m``); points flagged occupied
 where an actor's footprint, grown by ``occupancy_margin_m`` along the actor
 and by the ego's half width across it, covers them (a pedestrian standing on a
-sidewalk or walking area only where the ego's body, ``body_half_width_m``, would touch it: SUMO's
-walking areas overlap the kerb corners of lanes, and waiting walkers there would block the ego forever); the signal RED only when a
+sidewalk or walking area only where the ego's body, ``body_half_width_m``, would
+touch it: SUMO's walking areas overlap the kerb corners of lanes, and walkers
+waiting there would otherwise block the ego forever); the signal RED only when a
 red stop line (or a yellow one it can still stop for) is within braking
 distance; a target speed limited by ``cruise_speed`` and the path curvature —
 and hands it to the same ``PIDController`` LFPAgent uses.
@@ -123,11 +124,13 @@ class RouteExpertAgent:
         for actor, actor_id in zip(self.world.actors, self.world.actor_ids, strict=True):
             margin, half_width = self.margin, self.half_width
             if actor.kind == int(Agent.PEDESTRIAN) and not self.world.pedestrian_on_road(actor_id):
-                margin, half_width = 0.0, self.body_half_width  # blocks only where the ego's body would touch
+                # blocks only where the ego's body would touch it (0.5 m along: the path's point spacing)
+                margin, half_width = 0.5, self.body_half_width
             rel = path_world - (actor.center[:2] - offset)
             c, sn = math.cos(actor.yaw), math.sin(actor.yaw)
             along, across = rel[:, 0] * c + rel[:, 1] * sn, -rel[:, 0] * sn + rel[:, 1] * c
-            occupied |= (np.abs(along) <= actor.size[0] / 2 + margin) & (np.abs(across) <= actor.size[1] / 2 + half_width)
+            inside = (np.abs(along) <= actor.size[0] / 2 + margin) & (np.abs(across) <= actor.size[1] / 2 + half_width)
+            occupied |= inside
         return occupied
 
     def _signal(self, speed: float) -> Signal:
