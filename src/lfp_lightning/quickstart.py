@@ -33,7 +33,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--frames-per-route", type=int, default=6, help="frames per generated route (2 Hz)")
     p.add_argument("--width", type=int, default=128, help="camera image width (pixels) of generated data")
     p.add_argument("--height", type=int, default=64, help="camera image height (pixels) of generated data")
-    p.add_argument("--epochs", type=int, default=8, help="training epochs")
+    p.add_argument("--epochs", type=int, default=6, help="training epochs")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=5e-4)
     p.add_argument("--seed", type=int, default=0)
