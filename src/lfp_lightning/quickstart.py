@@ -7,9 +7,8 @@
 3. Test it on the held-out town and print the metric table (written as JSON
    too, with the run's settings).
 
-Sized to finish in about ten minutes on two cores: by default the cameras
-are 64×128 pixels (a quarter of the tiny config's 128×256, which
-``--width 256 --height 128`` restores); every size is an option.
+Sized to finish in a few minutes on two cores (tiny config: 4 cameras at
+128×256); every size is an option.
 """
 
 from __future__ import annotations
@@ -31,8 +30,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", choices=("A", "B", "C", "D"), default="D", help="ablation variant (paper Table V)")
     p.add_argument("--routes", type=int, default=18, help="routes to generate (round-robin over the towns)")
     p.add_argument("--frames-per-route", type=int, default=6, help="frames per generated route (2 Hz)")
-    p.add_argument("--width", type=int, default=128, help="camera image width (pixels) of generated data")
-    p.add_argument("--height", type=int, default=64, help="camera image height (pixels) of generated data")
+    p.add_argument("--width", type=int, default=256, help="camera image width (pixels) of generated data")
+    p.add_argument("--height", type=int, default=128, help="camera image height (pixels) of generated data")
     p.add_argument("--epochs", type=int, default=6, help="training epochs")
     p.add_argument("--batch-size", type=int, default=4)
     p.add_argument("--lr", type=float, default=5e-4)
