@@ -16,10 +16,11 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
+from lightning.pytorch import Callback, LightningModule, Trainer
 from torch import nn
 from torch.utils.hooks import RemovableHandle
 
-__all__ = ["ForwardWatcher", "network_of"]
+__all__ = ["EvalForwardCallback", "ForwardWatcher", "network_of"]
 
 ForwardHandler = Callable[[Any, Any, float], None]
 
@@ -72,3 +73,59 @@ class ForwardWatcher:
             handle.remove()
         self._handles = []
         self._start = None
+
+
+class EvalForwardCallback(Callback):
+    """Base of callbacks that watch the network's forwards in validation (and test) epochs.
+
+    A subclass implements ``_record(sensors, output, seconds)`` (one forward),
+    ``_reset()`` (start of an epoch) and ``_values(split)`` (the epoch's values
+    to log, or an empty dict when nothing was measured). The values are logged
+    per epoch (not during the sanity check) and kept in ``self.last``.
+    """
+
+    def __init__(self, log_test: bool = True) -> None:
+        self.log_test = log_test
+        self.last: dict[str, float] = {}
+        self._watcher = ForwardWatcher(self._record)
+
+    def _record(self, sensors: Any, output: Any, seconds: float) -> None:
+        raise NotImplementedError
+
+    def _reset(self) -> None:
+        raise NotImplementedError
+
+    def _values(self, split: str) -> dict[str, float]:
+        raise NotImplementedError
+
+    def _start(self, pl_module: LightningModule) -> None:
+        self._reset()
+        self._watcher.attach(pl_module)
+
+    def _finish(self, trainer: Trainer, pl_module: LightningModule, split: str) -> None:
+        self._watcher.detach()
+        if trainer.sanity_checking:
+            return
+        values = self._values(split)
+        if not values:
+            return
+        self.last = dict(values)
+        for name, value in values.items():
+            pl_module.log(name, value, on_step=False, on_epoch=True, batch_size=1)
+
+    def on_validation_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._start(pl_module)
+
+    def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._finish(trainer, pl_module, "val")
+
+    def on_test_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if self.log_test:
+            self._start(pl_module)
+
+    def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if self.log_test:
+            self._finish(trainer, pl_module, "test")
+
+    def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
+        self._watcher.detach()

@@ -22,8 +22,7 @@ from __future__ import annotations
 import statistics
 from typing import Any
 
-from lfp_lightning.callbacks.capture import ForwardWatcher
-from lightning.pytorch import Callback, LightningModule, Trainer
+from lfp_lightning.callbacks.capture import EvalForwardCallback
 
 __all__ = ["LatencyCallback"]
 
@@ -33,7 +32,7 @@ def _batch_size(sensors: Any) -> int:
     return int(size) if size is not None else 1
 
 
-class LatencyCallback(Callback):
+class LatencyCallback(EvalForwardCallback):
     """Median forward latency (ms) and throughput (frames/s) of the network, logged per epoch.
 
     Args:
@@ -44,51 +43,27 @@ class LatencyCallback(Callback):
     def __init__(self, warmup_batches: int = 1, log_test: bool = True) -> None:
         if warmup_batches < 0:
             raise ValueError(f"LatencyCallback: warmup_batches must be >= 0, got {warmup_batches}")
+        super().__init__(log_test)
         self.warmup_batches = warmup_batches
-        self.log_test = log_test
-        self.last: dict[str, float] = {}
         self._seconds: list[float] = []
         self._frames: list[int] = []
-        self._watcher = ForwardWatcher(self._record)
 
     def _record(self, sensors: Any, output: Any, seconds: float) -> None:
         self._seconds.append(seconds)
         self._frames.append(_batch_size(sensors))
 
-    def _start(self, pl_module: LightningModule) -> None:
+    def _reset(self) -> None:
         self._seconds, self._frames = [], []
-        self._watcher.attach(pl_module)
 
-    def _finish(self, trainer: Trainer, pl_module: LightningModule, split: str) -> None:
-        self._watcher.detach()
-        if trainer.sanity_checking or not self._seconds:
-            return
+    def _values(self, split: str) -> dict[str, float]:
+        if not self._seconds:
+            return {}
         drop = min(self.warmup_batches, len(self._seconds) - 1)
         seconds, frames = self._seconds[drop:], self._frames[drop:]
         median_s = statistics.median(seconds)
         per_frame = statistics.median(s / f for s, f in zip(seconds, frames, strict=True))
-        values = {
+        return {
             f"{split}_latency_ms": 1000.0 * median_s,
             f"{split}_latency_ms_per_frame": 1000.0 * per_frame,
             f"{split}_fps": sum(frames) / max(sum(seconds), 1e-12),
         }
-        self.last = dict(values)
-        for name, value in values.items():
-            pl_module.log(name, value, on_step=False, on_epoch=True, batch_size=1)
-
-    def on_validation_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        self._start(pl_module)
-
-    def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        self._finish(trainer, pl_module, "val")
-
-    def on_test_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        if self.log_test:
-            self._start(pl_module)
-
-    def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        if self.log_test:
-            self._finish(trainer, pl_module, "test")
-
-    def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
-        self._watcher.detach()

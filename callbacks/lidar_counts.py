@@ -22,8 +22,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from lfp_lightning.callbacks.capture import ForwardWatcher
-from lightning.pytorch import Callback, LightningModule, Trainer
+from lfp_lightning.callbacks.capture import EvalForwardCallback
 
 __all__ = ["AUX_KEYS", "LidarFeatureCountCallback"]
 
@@ -36,7 +35,7 @@ AUX_KEYS: dict[str, str] = {
 }
 
 
-class LidarFeatureCountCallback(Callback):
+class LidarFeatureCountCallback(EvalForwardCallback):
     """Mean per-frame pillar counts before/after lane-level sampling, logged per epoch.
 
     Args:
@@ -44,11 +43,9 @@ class LidarFeatureCountCallback(Callback):
     """
 
     def __init__(self, log_test: bool = True) -> None:
-        self.log_test = log_test
-        self.last: dict[str, float] = {}
+        super().__init__(log_test)
         self._sums: dict[str, float] = {}
         self._frames = 0
-        self._watcher = ForwardWatcher(self._record)
 
     def _record(self, sensors: Any, output: Any, seconds: float) -> None:
         aux = getattr(output, "aux", None) or {}
@@ -58,34 +55,13 @@ class LidarFeatureCountCallback(Callback):
         for key in AUX_KEYS:
             self._sums[key] = self._sums.get(key, 0.0) + float(aux[key].detach().float().sum())
 
-    def _start(self, pl_module: LightningModule) -> None:
+    def _reset(self) -> None:
         self._sums, self._frames = {}, 0
-        self._watcher.attach(pl_module)
 
-    def _finish(self, trainer: Trainer, pl_module: LightningModule, split: str) -> None:
-        self._watcher.detach()
-        if trainer.sanity_checking or self._frames == 0:
-            return
+    def _values(self, split: str) -> dict[str, float]:
+        if self._frames == 0:
+            return {}
         values = {f"{split}_{name}": self._sums[key] / self._frames for key, name in AUX_KEYS.items()}
         before = self._sums["lidar_pillars"]
         values[f"{split}_lidar_pillars_kept_ratio"] = self._sums["lidar_kept_pillars"] / before if before else 0.0
-        self.last = dict(values)
-        for name, value in values.items():
-            pl_module.log(name, value, on_step=False, on_epoch=True, batch_size=1)
-
-    def on_validation_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        self._start(pl_module)
-
-    def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        self._finish(trainer, pl_module, "val")
-
-    def on_test_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        if self.log_test:
-            self._start(pl_module)
-
-    def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        if self.log_test:
-            self._finish(trainer, pl_module, "test")
-
-    def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
-        self._watcher.detach()
+        return values

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.simtown.labels import via_chain
 from lfp_lightning.simtown.towns import LANE_STEP_M, Town
 
 __all__ = [
@@ -131,19 +132,6 @@ def _passenger_lanes(edge: Any) -> list[Any]:
     return [lane for lane in edge.getLanes() if lane.allows("passenger")]
 
 
-def _via_chain(town: Town, connection: Any) -> list[str]:
-    chain: list[str] = []
-    via = connection.getViaLaneID()
-    target = connection.getToLane().getID()
-    while via and via != target and via not in chain and len(chain) < 8:
-        chain.append(via)
-        outgoing = town.net.getLane(via).getOutgoing()
-        if not outgoing:
-            break
-        via = outgoing[0].getViaLaneID() or outgoing[0].getToLane().getID()
-    return [lane for lane in chain if lane in town.lanes]
-
-
 def _choose_connections(town: Town, edges: list[str], hints: dict[int, int]) -> list[Any]:
     """One connection per consecutive edge pair, minimising lane changes and hint mismatches (DP)."""
     net = town.net
@@ -234,7 +222,7 @@ def _lane_path(
         pieces.append((exit_, _blend(town, entry, exit_)))
         if conn.getTLSID():
             stops.append((len(pieces), conn.getTLSID(), int(conn.getTLLinkIndex())))
-        for via in _via_chain(town, conn):
+        for via in via_chain(town, conn):
             pieces.append((via, town.lanes[via].centre.copy()))
         entry = conn.getToLane().getID()
     pieces.append((entry, town.lanes[entry].centre.copy()))

@@ -43,7 +43,16 @@ from lfp_lightning.simtown.towns import LaneShape, Town
 from lfp_lightning.simtown.traffic import EGO_SIZE, EgoState
 from lfp_lightning.structures import Agent, Signal
 
-__all__ = ["FrameLabels", "LabelConfig", "LabelMaker", "PlanSpan", "plan_path", "plan_spans", "target_distance"]
+__all__ = [
+    "FrameLabels",
+    "LabelConfig",
+    "LabelMaker",
+    "PlanSpan",
+    "plan_path",
+    "plan_spans",
+    "target_distance",
+    "via_chain",
+]
 
 
 @dataclass(frozen=True)
@@ -100,7 +109,7 @@ def _lane_arc_of(lane: LaneShape, lane_pos: float) -> float:
     return float(np.clip(lane_pos * lane.arc[-1] / max(lane.sumo_length, 1e-6), 0.0, lane.arc[-1]))
 
 
-def _via_chain(town: Town, connection: Any) -> list[str]:
+def via_chain(town: Town, connection: Any) -> list[str]:
     """Internal lanes of a connection, in driving order."""
     chain: list[str] = []
     via = connection.getViaLaneID()
@@ -155,7 +164,7 @@ def plan_spans(town: Town, ego: EgoState, config: LabelConfig) -> list[PlanSpan]
         if links:
             link = next((c for c in links if c.getDirection() == "s"), links[0])
             push(lane.lane_id, s, lane.arc[-1])
-            for via in _via_chain(town, link):
+            for via in via_chain(town, link):
                 push(via, 0.0, town.lanes[via].arc[-1])
             to_id = link.getToLane().getID()
             if to_id not in town.lanes:
