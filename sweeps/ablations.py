@@ -29,10 +29,8 @@ import csv
 import io
 import json
 import math
-import os
 import statistics
 import sys
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -41,6 +39,7 @@ from typing import Any
 
 from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
 
+from lfp_lightning.atomic import atomic_write, atomic_write_text
 from lfp_lightning.variants import VARIANTS
 from sweeps.data import ensure_dataset
 from sweeps.loggers import finish_wandb, run_loggers
@@ -190,26 +189,7 @@ def plot_ablation(summary: Mapping[str, Mapping[str, tuple[float, float, int]]],
         ax.set_title(column.header, fontsize=9)
         ax.tick_params(labelsize=8)
     fig.tight_layout()
-    _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
-
-
-def _atomic_write(path: Path, write: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _write_text(path: Path, text: str) -> None:
-    def write(tmp: str) -> None:
-        Path(tmp).write_text(text, encoding="utf-8")
-
-    _atomic_write(path, write)
+    atomic_write(path, lambda handle: fig.savefig(handle, format="png"))
 
 
 def _csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -254,7 +234,7 @@ def run_one(
         "test": _json_numbers(result.test),
     }
     table_values(record["test"])  # fail here, not at the end, if a metric is missing
-    _write_text(result_file, json.dumps(record, indent=2) + "\n")
+    atomic_write_text(result_file, json.dumps(record, indent=2) + "\n")
     return record
 
 
@@ -298,15 +278,15 @@ def run_ablation(
         "markdown": out / "ablations.md",
         "plot": out / "ablations.png",
     }
-    _write_text(files["runs_csv"], _csv_text(run_rows))
-    _write_text(files["csv"], _csv_text(table_rows))
+    atomic_write_text(files["runs_csv"], _csv_text(run_rows))
+    atomic_write_text(files["csv"], _csv_text(table_rows))
     header = (
         f"# Ablation (paper Table V), profile `{profile.name}`, {seeds} seed(s), data `{data_dir}`\n\n"
         "Offline test-split proxies (mean ± sample std over seeds), not closed-loop scores. "
         "CLM ✗: random lane priors; CQF ✗: equal-weight fusion; LFE ✗: camera only. "
         "n/a: nothing to score (e.g. no predicted lane exists, so no lane pair for L1/F1)."
     )
-    _write_text(files["markdown"], render_markdown(summary, header))
+    atomic_write_text(files["markdown"], render_markdown(summary, header))
     plot_ablation(summary, files["plot"])
     return {"summary": summary, "files": files, "seconds": time.perf_counter() - start, "runs": runs}
 

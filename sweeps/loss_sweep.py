@@ -45,7 +45,6 @@ import math
 import os
 import subprocess
 import sys
-import tempfile
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -57,6 +56,7 @@ from optuna.samplers import BaseSampler, BruteForceSampler, TPESampler
 from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
+from lfp_lightning.atomic import atomic_write_text
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, PROFILES, VARIANTS, Profile, get_profile
 from sweeps.storage import claim_trial, fail_dead_trials, is_journal_url, open_storage
 
@@ -268,18 +268,6 @@ def run_worker(
     return len(started)
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _trial_row(trial: optuna.trial.FrozenTrial, names: Sequence[str]) -> dict[str, Any]:
     row: dict[str, Any] = {"number": trial.number, "state": trial.state.name}
     for i, name in enumerate(names):
@@ -304,7 +292,7 @@ def write_summary(study: optuna.Study, out_dir: Path) -> dict[str, Any]:
     writer = csv.DictWriter(buffer, fieldnames=columns or ["number"], restval="")
     writer.writeheader()
     writer.writerows(rows)
-    _atomic_text(out_dir / "trials.csv", buffer.getvalue())
+    atomic_write_text(out_dir / "trials.csv", buffer.getvalue())
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
     summary: dict[str, Any] = {
         "study": study.study_name,
@@ -313,14 +301,14 @@ def write_summary(study: optuna.Study, out_dir: Path) -> dict[str, Any]:
     if complete and len(study.directions) == 1:
         best = study.best_trial
         summary["best"] = {"number": best.number, names[0]: best.value, "params": best.params}
-        _atomic_text(out_dir / "best.json", json.dumps(summary["best"], indent=2) + "\n")
+        atomic_write_text(out_dir / "best.json", json.dumps(summary["best"], indent=2) + "\n")
     elif complete:
         front = [
             {"number": t.number, **dict(zip(names, t.values, strict=True)), "params": t.params}
             for t in study.best_trials
         ]
         summary["pareto_front"] = front
-        _atomic_text(out_dir / "pareto_front.json", json.dumps(front, indent=2) + "\n")
+        atomic_write_text(out_dir / "pareto_front.json", json.dumps(front, indent=2) + "\n")
     from sweeps.plots import save_study_plots
 
     written, skipped = save_study_plots(study, out_dir / "plots")

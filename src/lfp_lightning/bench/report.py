@@ -11,29 +11,16 @@ against the measured figures.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from lfp_lightning.atomic import atomic_write_text
 
 __all__ = ["goals", "merge_run", "render_markdown", "write_results"]
 
 FORMAT, VERSION = "lfp-bench", 1
 PAPER = {"latency_ms_D": 51.9, "latency_ms_camera_only": 44.3, "d_over_c": 51.9 / 44.3}
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600; results are meant to be read
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def merge_run(existing: dict[str, Any] | None, device: str, run: dict[str, Any]) -> dict[str, Any]:
@@ -67,8 +54,8 @@ def write_results(out_dir: str | Path, device: str, run: dict[str, Any]) -> tupl
         except (OSError, json.JSONDecodeError):
             existing = None  # an unreadable old file is replaced, not merged
     data = merge_run(existing, device, run)
-    _atomic_write_text(json_path, json.dumps(data, indent=2, sort_keys=False) + "\n")
-    _atomic_write_text(md_path, render_markdown(data))
+    atomic_write_text(json_path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+    atomic_write_text(md_path, render_markdown(data))
     return json_path, md_path
 
 

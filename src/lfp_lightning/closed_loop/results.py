@@ -21,11 +21,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from lfp_lightning.atomic import atomic_write_text
 from lfp_lightning.closed_loop.scoring import InfractionKind, RouteScore, RouteStatus
 
 __all__ = ["global_record", "results_document", "route_record", "summary", "write_results"]
@@ -150,13 +150,5 @@ def results_document(
 def write_results(path: str | os.PathLike[str], document: dict[str, Any]) -> Path:
     """Write ``document`` as JSON atomically (temp file in the same folder + ``os.replace``)."""
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    try:
-        with os.fdopen(handle, "w") as stream:
-            json.dump(document, stream, indent=2)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(out, json.dumps(document, indent=2))
     return out

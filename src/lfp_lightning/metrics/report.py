@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
 import torch
+
+from lfp_lightning.atomic import atomic_write_text
 
 __all__ = ["format_metric_table", "report_metrics", "write_metrics_json"]
 
@@ -48,18 +48,7 @@ def write_metrics_json(results: Mapping[str, Any], path: str | Path, extra: Mapp
     target = Path(path)
     metrics = {name: _as_float(name, value) for name, value in results.items()}
     payload = {"metrics": {k: (v if math.isfinite(v) else None) for k, v in metrics.items()}, **(extra or {})}
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(payload, handle, indent=2, allow_nan=False)
-            handle.write("\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(target, json.dumps(payload, indent=2, allow_nan=False) + "\n")
     return target
 
 
