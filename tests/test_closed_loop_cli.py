@@ -1,4 +1,4 @@
-"""``lfp evaluate`` end to end on one short route."""
+"""``lfp evaluate`` end to end on short routes: rows, results files, the table, workers."""
 
 from __future__ import annotations
 
@@ -7,22 +7,58 @@ import json
 from lfp_lightning.cli import main as lfp_main
 from lfp_lightning.closed_loop.cli import main
 
+SHORT = ["--suite", "short", "--traffic", "0"]
 
-def test_evaluate_expert_writes_a_leaderboard_results_file(tmp_path, capsys):
-    out = tmp_path / "results.json"
-    args = ["evaluate", "--agent", "expert", "--suite", "short", "--routes", "1", "--traffic", "0", "--out", str(out)]
-    rc = lfp_main(args)
-    assert rc == 0
-    doc = json.loads(out.read_text())
-    record = doc["_checkpoint"]["global_record"]
-    assert doc["_checkpoint"]["progress"] == [1, 1] and len(doc["_checkpoint"]["records"]) == 1
-    assert set(record["scores"]) == {"score_composed", "score_route", "score_penalty"}
-    assert doc["sensors"] == ["gps", "imu", "speed"]
-    assert "DS" in capsys.readouterr().out
+
+def test_evaluate_reference_rows_write_results_and_one_table(tmp_path, capsys):
+    out = tmp_path / "results"
+    args = ["evaluate", "--agent", "expert", "--agent", "brake", *SHORT, "--routes", "1", "--max-steps", "60"]
+    assert lfp_main([*args, "--out", str(out)]) == 0
+    for row in ("expert", "brake"):
+        doc = json.loads((out / f"{row}.json").read_text())
+        record = doc["_checkpoint"]["global_record"]
+        assert doc["_checkpoint"]["progress"] == [1, 1] and len(doc["_checkpoint"]["records"]) == 1
+        assert set(record["scores"]) == {"score_composed", "score_route", "score_penalty"}
+        assert doc["sensors"] == ["gps", "imu", "speed"]
+    summary = json.loads((out / "summary.json").read_text())
+    rows = {r["agent"]: r for r in summary["rows"]}
+    assert set(rows) == {"expert", "brake"}
+    assert rows["expert"]["RC"] > rows["brake"]["RC"] == 0.0  # 60 steps: the expert moved, the braker did not
+    table = (out / "table.md").read_text()
+    assert table.count("| expert |") == 1 and table.count("| brake |") == 1
+    assert "| expert |" in capsys.readouterr().out
+
+
+def test_two_workers_give_the_same_scores_as_one(tmp_path):
+    common = ["--agent", "expert", "--agent", "sumo", *SHORT, "--routes", "2", "--max-steps", "80"]
+    assert main([*common, "--out", str(tmp_path / "one")]) == 0
+    assert main([*common, "--workers", "2", "--out", str(tmp_path / "two")]) == 0
+    for row in ("expert", "sumo"):
+        one, two = (json.loads((tmp_path / d / f"{row}.json").read_text()) for d in ("one", "two"))
+        strip = [({k: v for k, v in r["meta"].items() if "duration_system" not in k and "per_second" not in k},
+                  r["scores"], r["infractions"]) for r in one["_checkpoint"]["records"]]  # fmt: skip
+        again = [({k: v for k, v in r["meta"].items() if "duration_system" not in k and "per_second" not in k},
+                  r["scores"], r["infractions"]) for r in two["_checkpoint"]["records"]]  # fmt: skip
+        assert strip == again
 
 
 def test_evaluate_rejects_bad_arguments(tmp_path, capsys):
-    assert main(["--suite", "medium", "--agent", "expert", "--out", str(tmp_path / "x.json")]) == 2
+    assert main(["--suite", "medium", "--agent", "expert", "--out", str(tmp_path / "x")]) == 2
     assert "--suite" in capsys.readouterr().err
-    assert main(["--suite", "short", "--out", str(tmp_path / "x.json")]) == 2  # lfp agent without a checkpoint
-    assert main(["--suite", "xml:routes.xml", "--agent", "expert", "--out", str(tmp_path / "x.json")]) == 2
+    assert main(["--suite", "short", "--out", str(tmp_path / "x")]) == 2  # no row
+    assert "no agent" in capsys.readouterr().err
+    assert main(["--suite", "short", "--agent", "lfp", "--out", str(tmp_path / "x")]) == 2  # lfp without a checkpoint
+    assert main(["--suite", "xml:routes.xml", "--agent", "expert", "--out", str(tmp_path / "x")]) == 2
+    assert main(["--suite", "short", "--ckpt", str(tmp_path / "missing.ckpt"), "--out", str(tmp_path / "x")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["--suite", "short", "--agent", "expert", "--workers", "0", "--out", str(tmp_path / "x")]) == 2
+    assert main(["--suite", "short", "--agent", "expert", "--out", str(tmp_path / "x.json")]) == 2
+    assert "results folder" in capsys.readouterr().err
+
+
+def test_an_untrained_lfp_row_drives_with_cameras_and_lidar(tmp_path):
+    out = tmp_path / "results"
+    assert main(["--untrained", "D", *SHORT, "--routes", "1", "--max-steps", "4", "--out", str(out)]) == 0
+    doc = json.loads((out / "untrained-D.json").read_text())
+    assert doc["_checkpoint"]["records"][0]["meta"]["steps"] == 4
+    assert {"rgb_front", "rgb_rear", "lidar", "gps"} <= set(doc["sensors"])

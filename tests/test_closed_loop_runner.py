@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lfp_lightning.closed_loop.expert import AlwaysBrakeAgent, RouteExpertAgent
+from lfp_lightning.closed_loop.ego_motion import SumoDriverMotion
+from lfp_lightning.closed_loop.expert import AlwaysBrakeAgent, RouteExpertAgent, SumoPassengerAgent
 from lfp_lightning.closed_loop.routes import generate_suite
 from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig, boxes_overlap
 from lfp_lightning.closed_loop.scoring import InfractionKind, RouteStatus
@@ -153,3 +154,12 @@ def test_driving_outside_the_route_lanes_scales_the_penalty(town, short_routes):
     assert score.outside_lanes_share > 0.5
     assert score.count(InfractionKind.OUTSIDE_ROUTE_LANES) == 1
     assert score.penalty == pytest.approx(1.0 - score.outside_lanes_share)
+
+
+def test_sumo_driver_completes_a_short_route_and_ignores_the_agents_controls(town, short_routes):
+    route = short_routes[0]
+    runner = ClosedLoopRunner(town, config=EMPTY)
+    score = runner.run_route(route, SumoPassengerAgent(), motion=SumoDriverMotion(runner.vehicle))
+    assert score.status == RouteStatus.COMPLETED, score.infractions  # the passenger always brakes: SUMO drove
+    assert score.driving_score >= 90.0
+    assert score.duration_s < 0.8 * route.length_m + 5.0

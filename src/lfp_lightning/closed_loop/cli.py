@@ -1,25 +1,35 @@
-"""``lfp evaluate``: closed-loop evaluation in SimTown with leaderboard-1.0 scoring.
+"""``lfp evaluate``: closed-loop evaluation in SimTown with leaderboard-1.0 scoring, one table row per agent.
 
 Examples::
 
-    lfp evaluate --checkpoint runs/lfp.ckpt --suite short --out results_short.json
-    lfp evaluate --agent expert --suite long --routes 3 --out expert_long.json
-    lfp evaluate --checkpoint lfp.ckpt --suite xml:routes_town05_long.xml --net Town05.net.xml --out t5.json
-    lfp evaluate --untrained D --suite short --routes 1 --max-steps 40 --out smoke.json   # speed check only
+    lfp evaluate --ckpt runs/lfp.ckpt --suite short --out results/short
+    lfp evaluate --ckpt A=a.ckpt --ckpt B=b.ckpt --ckpt C=c.ckpt --ckpt D=d.ckpt \\
+        --agent sumo --agent expert --suite short --workers 2 --out results/short
+    lfp evaluate --agent expert --suite long --routes 3 --record videos/ --out results/expert_long
+    lfp evaluate --ckpt lfp.ckpt --suite xml:routes_town05_long.xml --net Town05.net.xml --out results/t5
+    lfp evaluate --untrained D --suite short --routes 1 --max-steps 40 --out results/smoke   # speed only
 
+Rows: each ``--ckpt [NAME=]PATH`` (an ``LFPModule`` checkpoint), each
+``--untrained VARIANT`` (an untrained tiny model: speed checks only) and each
+reference ``--agent``: ``expert`` (privileged route follower driving the
+vehicle model), ``sumo`` (SUMO's own driver moves the ego) or ``brake``.
 ``--suite long|short`` generates the suite on the held-out town
-(``towns.EVAL_TOWN``); ``xml:PATH`` loads a leaderboard route file on the
-SUMO network given by ``--net`` (lights guessed with ``netconvert
---tls.guess`` when the network has none). The results file is written
-atomically after every route, shaped like the leaderboard's checkpoint.
+(``towns.EVAL_TOWN``); ``xml:PATH`` loads a leaderboard route file on the SUMO
+network given by ``--net`` (lights guessed with ``netconvert --tls.guess``
+when the network has none). ``--out DIR`` receives ``<row>.json`` per row
+(shaped like the leaderboard's checkpoint, rewritten atomically after every
+route), ``table.md`` and ``summary.json``; ``--record DIR`` one MP4 per row and
+route (front camera beside a bird's-eye view with the planned path).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +40,24 @@ __all__ = ["build_parser", "main"]
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lfp evaluate", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--checkpoint", "--ckpt", dest="checkpoint", help="LFPModule checkpoint (agent 'lfp')")
-    parser.add_argument("--agent", choices=("lfp", "expert", "brake"), default="lfp")
-    parser.add_argument("--untrained", metavar="VARIANT", help="untrained tiny model of VARIANT (speed checks)")
+    parser.add_argument(
+        "--ckpt", "--checkpoint", dest="checkpoints", action="append", default=[], metavar="[NAME=]PATH",
+        help="LFPModule checkpoint: one row each (repeatable)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--agent", dest="agents", action="append", default=[], choices=("lfp", "expert", "sumo", "brake"),
+        help="reference row (repeatable); 'lfp' only says the --ckpt rows are wanted",
+    )  # fmt: skip
+    parser.add_argument(
+        "--untrained", action="append", default=[], metavar="VARIANT", help="untrained tiny VARIANT (speed checks)"
+    )
     parser.add_argument("--suite", required=True, help="long | short | xml:ROUTES.xml (or ROUTES.xml)")
     parser.add_argument("--net", help="SUMO network for an xml: suite (e.g. CARLA's Town05.net.xml)")
     parser.add_argument("--routes", type=int, help="evaluate only the first N routes")
-    parser.add_argument("--out", required=True, help="results JSON (leaderboard format)")
+    parser.add_argument("--out", required=True, help="results folder: <row>.json, table.md, summary.json")
+    parser.add_argument("--workers", type=int, default=1, help="routes driven in parallel (one process each)")
+    parser.add_argument("--record", metavar="DIR", help="write DIR/<row>/<route>.mp4 (front camera + BEV)")
+    parser.add_argument("--rig", help="sensor rig: a dataset folder (its dataset.json) or a rig JSON file")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--weather", default="ClearNoon")
     parser.add_argument("--max-steps", type=int, help="stop each route after this many 20 Hz steps")
@@ -45,98 +66,96 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _routes(args: argparse.Namespace) -> tuple[Any, list[Any]]:
-    from lfp_lightning.closed_loop.routes import generate_suite, load_route_xml
-    from lfp_lightning.simtown.towns import EVAL_TOWN, load_network_town, load_town
+def _rows(args: argparse.Namespace) -> list[Any]:
+    from lfp_lightning.closed_loop.evaluation import AgentSpec
 
-    if args.suite in ("long", "short"):
-        town = load_town(EVAL_TOWN)
-        routes = generate_suite(town, args.suite)
-    elif args.suite.startswith("xml:") or args.suite.endswith(".xml"):
-        if not args.net:
-            raise ValueError("--suite xml:PATH needs --net NETWORK.net.xml")
-        town = load_network_town(args.net)
-        if not town.net.getTrafficLights():
-            town = load_network_town(args.net, guess_traffic_lights=True)
-        routes = load_route_xml(args.suite.removeprefix("xml:"), town)
-    else:
-        raise ValueError(f"--suite: expected long, short or xml:PATH, got {args.suite!r}")
-    if args.routes is not None:
-        routes = routes[: args.routes]
-    return town, routes
+    rows = [AgentSpec.from_checkpoint(text, device=args.device) for text in args.checkpoints]
+    rows += [AgentSpec(f"untrained-{v}", "lfp", variant=v, device=args.device, seed=args.seed) for v in args.untrained]
+    if "lfp" in args.agents and not rows:
+        raise ValueError("--agent lfp needs --ckpt CKPT (or --untrained VARIANT)")
+    rows += [AgentSpec(kind, kind) for kind in dict.fromkeys(args.agents) if kind != "lfp"]
+    if not rows:
+        raise ValueError("no agent to evaluate: give --ckpt CKPT, --untrained VARIANT or --agent expert|sumo|brake")
+    return rows
 
 
-def _agent_factory(args: argparse.Namespace) -> Callable[[], Any]:
-    """A fresh agent per route (as the leaderboard does); the network is loaded once."""
-    if args.agent == "expert":
-        from lfp_lightning.closed_loop.expert import RouteExpertAgent
+class _Bars:
+    """One tqdm bar per running route (a slot per worker)."""
 
-        return RouteExpertAgent
-    if args.agent == "brake":
-        from lfp_lightning.closed_loop.expert import AlwaysBrakeAgent
+    def __init__(self, labels: dict[tuple[str, int], str]) -> None:
+        self.labels = labels
+        self.bars: dict[tuple[str, int], Any] = {}
+        self.slots: dict[tuple[str, int], int] = {}
 
-        return AlwaysBrakeAgent
-    from lfp_lightning.agents.lfp_agent import LFPAgent, load_net
-
-    if args.untrained:
-        import torch
-
-        from lfp_lightning.variants import build
-
-        torch.manual_seed(args.seed)
-        net: Any = build(args.untrained, "tiny")
-    elif args.checkpoint:
-        net = load_net(args.checkpoint, map_location=args.device)
-    else:
-        raise ValueError("--agent lfp needs --checkpoint CKPT (or --untrained VARIANT)")
-    return lambda: LFPAgent(net=net, device=args.device)
-
-
-def _progress(bar: Any) -> Callable[[int, Any], None]:
-    def update(_step: int, _scorer: Any) -> None:
-        bar.update(1)
-
-    return update
+    def __call__(self, event: str, key: tuple[str, int], steps: int) -> None:
+        if event == "start":
+            slot = min(set(range(len(self.slots) + 1)) - set(self.slots.values()))
+            self.slots[key] = slot
+            self.bars[key] = tqdm(desc=self.labels[key], unit="step", leave=False, position=slot)
+        elif event == "steps" and key in self.bars:
+            bar = self.bars[key]
+            bar.update(steps - bar.n)
+        elif event == "end" and key in self.bars:
+            self.bars.pop(key).close()
+            self.slots.pop(key)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from lfp_lightning.closed_loop.results import results_document, summary, write_results
-    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+    from lfp_lightning.closed_loop.evaluation import EvaluationSetup, RouteSource, evaluate, load_rig, route_ids
+    from lfp_lightning.closed_loop.results import results_document, write_results
+    from lfp_lightning.closed_loop.runner import RunnerConfig
+    from lfp_lightning.closed_loop.table import markdown_table, table_rows
 
     try:
-        town, routes = _routes(args)
-        make_agent = _agent_factory(args)
+        rows = _rows(args)
+        setup = EvaluationSetup(
+            RouteSource(args.suite, args.net, args.routes),
+            RunnerConfig(
+                seed=args.seed, weather=args.weather, max_steps=args.max_steps, vehicles_per_lane_km=args.traffic
+            ),
+            rig=args.rig,
+            record_dir=args.record,
+        )
+        if args.workers < 1:
+            raise ValueError(f"--workers: expected at least 1, got {args.workers}")
+        ids = route_ids(setup)
+        rig = load_rig(args.rig)
     except ValueError as err:
         print(f"lfp evaluate: {err}", file=sys.stderr)
         return 2
-    config = RunnerConfig(
-        seed=args.seed, weather=args.weather, max_steps=args.max_steps, vehicles_per_lane_km=args.traffic
-    )
-    runner = ClosedLoopRunner(town, config=config)
-    scores = []
+    out = Path(args.out)
+    if out.suffix == ".json" or out.is_file():
+        print(f"lfp evaluate: --out is a results folder now, got the file name {out}", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    sensors = {row.name: [str(s.get("id")) for s in row.make_agent(rig).sensors()] for row in rows}
+    done: dict[str, dict[int, Any]] = {row.name: {} for row in rows}
+
+    def on_done(row: Any, index: int, score: Any) -> None:
+        done[row.name][index] = score
+        ordered = [done[row.name][i] for i in sorted(done[row.name])]
+        write_results(out / f"{row.name}.json", results_document(ordered, len(ids), sensors[row.name]))
+        tqdm.write(
+            f"{row.name} {ids[index]}: {score.status.value}  DS {score.driving_score:.1f}  "
+            f"RC {score.route_completion:.1f}  IS {score.penalty:.3f}  ({score.meta['steps']} steps, "
+            f"{score.meta['steps_per_second']:.1f} steps/s)"
+        )
+
+    labels = {(row.name, i): f"{row.name} {rid}" for row in rows for i, rid in enumerate(ids)}
     started = time.perf_counter()
-    sensors = [str(s.get("id")) for s in make_agent().sensors()]
-    try:
-        for index, route in enumerate(routes):
-            with tqdm(desc=route.route_id, unit="step", leave=False) as bar:
-                score = runner.run_route(route, make_agent(), index, on_step=_progress(bar))
-            if args.untrained:
-                score.meta["untrained_variant"] = args.untrained
-            scores.append(score)
-            write_results(Path(args.out), results_document(scores, len(routes), sensors))
-            print(
-                f"{route.route_id}: {score.status.value}  DS {score.driving_score:.1f}  RC {score.route_completion:.1f}"
-                f"  IS {score.penalty:.3f}  ({score.meta['steps']} steps, {score.meta['steps_per_second']:.1f} steps/s)"
-            )
-    finally:
-        runner.close()
-    means = summary(scores)
-    print(
-        f"{args.suite}: DS {means['DS']:.2f}  RC {means['RC']:.2f}  IS {means['IS']:.3f}  over {len(scores)} routes; "
-        f"{runner.steps_run / max(runner.wall_s, 1e-9):.1f} closed-loop steps/s, "
-        f"{time.perf_counter() - started:.1f} s wall in all -> {args.out}"
-    )
+    results = evaluate(setup, rows, len(ids), args.workers, on_done=on_done, on_progress=_Bars(labels))
+    wall = time.perf_counter() - started
+    table = table_rows(results, {row.name: row.description for row in rows})
+    from lfp_lightning.atomic import atomic_write_text
+
+    title = f"Closed loop, suite {args.suite} ({len(ids)} routes), seed {args.seed}, {args.weather}"
+    text = f"# {title}\n\n{markdown_table(table)}\nWall time {wall:.1f} s with {args.workers} worker(s).\n"
+    atomic_write_text(out / "table.md", text)
+    finite = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in table]
+    summary = {"suite": args.suite, "routes": ids, "workers": args.workers, "wall_s": wall, "rows": finite}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    print(text)
     return 0
 
 

@@ -31,7 +31,7 @@ from lfp_lightning.planning import PIDController, PlannedPath
 from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.structures import Agent, Signal
 
-__all__ = ["AlwaysBrakeAgent", "RouteExpertAgent"]
+__all__ = ["AlwaysBrakeAgent", "RouteExpertAgent", "SumoPassengerAgent"]
 
 _POSE0 = {"x": 0.0, "y": 0.0, "z": 0.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0}
 _GNSS_IMU_SPEED = [
@@ -52,6 +52,11 @@ class AlwaysBrakeAgent:
 
     def run_step(self, input_data: Mapping[str, Any], timestamp: float) -> Any:
         return make_control(0.0, 0.0, 1.0)
+
+
+class SumoPassengerAgent(AlwaysBrakeAgent):
+    """The agent of the SUMO-expert reference: run it with ``ego_motion.SumoDriverMotion``, which ignores its
+    (always-braking) controls and lets SUMO's driver move the ego. Reads only GNSS, IMU and speed."""
 
 
 class RouteExpertAgent:
@@ -78,6 +83,7 @@ class RouteExpertAgent:
         self.geo = geo or GeoReference()
         self.world: WorldView | None = None
         self.route = np.zeros((0, 2))
+        self.last_plan: PlannedPath | None = None  # the plan of the last step (for recordings)
 
     def sensors(self) -> list[dict[str, Any]]:
         return [dict(s) for s in _GNSS_IMU_SPEED]
@@ -98,6 +104,7 @@ class RouteExpertAgent:
         speed = float(input_data["speed"][1]["speed"])
         plan = self.plan(position, yaw, speed)
         control = self.controller.step(plan, speed)
+        self.last_plan = plan
         return make_control(control.steer, control.throttle, control.brake)
 
     def plan(self, position: np.ndarray, yaw: float, speed: float) -> PlannedPath:

@@ -6,14 +6,15 @@ step:
 1. the sensors the agent declared are produced in CARLA format from the
    current scene (``CarlaSensorSuite``; cameras and LiDAR only if asked for);
 2. ``agent.run_step(input_data, t)`` returns steer / throttle / brake;
-3. the ego's ``VehicleModel`` (kinematic bicycle with actuator limits)
-   advances one step;
-4. the ego is placed in SUMO with ``vehicle.moveToXY(..., keepRoute=2)`` (its
-   front bumper, SUMO's reference point), so SUMO maps it onto the nearest
-   lane and the background traffic (``simtown.traffic.TrafficSimulation``:
-   random trips and walks) follows, yields to and brakes for it; then SUMO
-   steps once;
-5. the world is checked for the scorer (``scoring.RouteScorer``): contacts of
+3. the ego moves one step (``ego_motion``): by default (``KinematicMotion``)
+   its ``VehicleModel`` (kinematic bicycle with actuator limits) advances under
+   the agent's controls and the ego is placed in SUMO with
+   ``vehicle.moveToXY(..., keepRoute=2)`` (its front bumper, SUMO's reference
+   point), so SUMO maps it onto the nearest lane and the background traffic
+   (``simtown.traffic.TrafficSimulation``: random trips and walks) follows,
+   yields to and brakes for it; with ``SumoDriverMotion`` SUMO's own driver
+   moves it instead (the SUMO-expert reference). Then SUMO steps once;
+4. the world is checked for the scorer (``scoring.RouteScorer``): contacts of
    the ego's footprint with vehicle and pedestrian footprints (separating-axis
    test on oriented rectangles), red lights (the ego's front bumper crosses a
    route stop line while SUMO shows red for that link), and whether the ego's
@@ -57,6 +58,7 @@ from scipy.spatial import cKDTree
 
 from lfp_lightning.agents.carla_io import GeoReference, flip_y
 from lfp_lightning.closed_loop.carla_sensors import CarlaSensorSuite, EgoKinematics
+from lfp_lightning.closed_loop.ego_motion import EgoMotion, KinematicMotion
 from lfp_lightning.closed_loop.routes import Route, net_offset, sumo_to_carla
 from lfp_lightning.closed_loop.scoring import CollisionKind, ContactEvent, RouteScore, RouteScorer, StepObservation
 from lfp_lightning.closed_loop.vehicle import CONTROL_DT_S, VehicleCommand, VehicleModel, VehicleState
@@ -231,13 +233,6 @@ class ClosedLoopRunner:
         centre = np.array([cx, cy, EGO_SIZE[2] / 2])
         return ActorBox(int(Agent.VEHICLE), centre, state.yaw, np.array(EGO_SIZE), (255, 255, 255))
 
-    def _place(self, api: Any, state: VehicleState) -> None:
-        cx, cy = self.vehicle.centre(state)
-        half = EGO_SIZE[0] / 2.0
-        fx, fy = cx + half * math.cos(state.yaw), cy + half * math.sin(state.yaw)
-        api.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, 90.0 - math.degrees(state.yaw), 2)
-        api.vehicle.setSpeed(EGO_ID, max(state.speed, 0.0))
-
     def _contacts(self, state: VehicleState, actors: list[ActorBox]) -> tuple[ContactEvent, ...]:
         ego = self._ego_box(state)
         corners = ego.footprint()
@@ -255,15 +250,10 @@ class ClosedLoopRunner:
         return tuple(found)
 
     def _actors(self, sim: TrafficSimulation) -> list[ActorBox]:
-        api = sim.raw()
-        actors = sim.actors()
-        vehicles = sorted(v for v in api.vehicle.getAllSubscriptionResults() if v != EGO_ID)
-        self._actor_ids = vehicles + sorted(api.person.getAllSubscriptionResults())
-        if len(self._actor_ids) != len(actors):
-            raise RuntimeError(f"actor ids ({len(self._actor_ids)}) do not match actor boxes ({len(actors)})")
+        self._actor_ids, actors = sim.actors_with_ids()
         return actors
 
-    def _insert_ego(self, sim: TrafficSimulation, route: Route, state: VehicleState) -> None:
+    def _insert_ego(self, sim: TrafficSimulation, route: Route, state: VehicleState, motion: EgoMotion) -> None:
         api = sim.raw()
         cx, cy = self.vehicle.centre(state)
         for vid in list(api.vehicle.getIDList()):
@@ -282,19 +272,28 @@ class ClosedLoopRunner:
             departPos=f"{max(route.start_pos_m, 0.0):.2f}",
             departSpeed="0",
         )
-        api.vehicle.setSpeedMode(EGO_ID, 0)
-        api.vehicle.setLaneChangeMode(EGO_ID, 0)
-        self._place(api, state)
+        motion.configure(sim, state)
         sim.advance(CONTROL_DT_S)
         if EGO_ID not in api.vehicle.getIDList():
             raise RuntimeError(f"route {route.route_id!r}: SUMO did not insert the ego vehicle")
 
     # ---------------------------------------------------------------- main loop
     def run_route(
-        self, route: Route, agent: Any, index: int = 0, on_step: Callable[[int, RouteScorer], None] | None = None
+        self,
+        route: Route,
+        agent: Any,
+        index: int = 0,
+        on_step: Callable[[int, RouteScorer], None] | None = None,
+        motion: EgoMotion | None = None,
     ) -> RouteScore:
-        """Drive ``route`` with ``agent`` until the scorer ends it (or ``config.max_steps``); return its score."""
+        """Drive ``route`` with ``agent`` until the scorer ends it (or ``config.max_steps``); return its score.
+
+        ``motion`` moves the ego (``ego_motion``): the agent's controls through the vehicle model by default,
+        or SUMO's own driver (``SumoDriverMotion``). ``index`` seeds the route's traffic
+        (``config.seed * 1000 + index``), so a route's run does not depend on which routes ran before it.
+        """
         cfg = self.config
+        motion = motion or KinematicMotion(self.vehicle)
         specs = list(agent.sensors())
         suite = self._sensor_suite(set(t for t in (s.get("type") for s in specs) if t))
         suite.check(specs)
@@ -317,7 +316,8 @@ class ClosedLoopRunner:
             if cfg.green_s is not None:
                 _retime_lights(sim.raw(), cfg.green_s, cfg.yellow_s)
             sim.advance(cfg.warmup_s)
-            self._insert_ego(sim, route, state)
+            self._insert_ego(sim, route, state, motion)
+            state = motion.after_step(sim, state)
             api = sim.raw()
             lanes = _RouteLanes(self.town, route, cfg.lane_tolerance_m)
             view = WorldView(route, api, self.offset, lane_kinds={k: v.kind for k, v in self.town.lanes.items()})
@@ -352,9 +352,9 @@ class ClosedLoopRunner:
                 command = VehicleCommand(float(control.steer), float(control.throttle), float(control.brake))
                 prev_yaw, prev_speed = state.yaw, state.speed
                 front_before = self._front_arc(route, state, arc)
-                state = self.vehicle.step(state, command)
-                self._place(api, state)
+                state = motion.before_step(sim, state, command)
                 sim.advance(CONTROL_DT_S)
+                state = motion.after_step(sim, state)
                 steps += 1
                 if cfg.stuck_removal_s is not None and steps % 20 == 0:
                     self._remove_stuck(api, cfg.stuck_removal_s)

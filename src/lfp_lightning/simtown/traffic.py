@@ -361,6 +361,11 @@ class TrafficSimulation:
 
         With ``around`` only actors within ``actor_radius_m`` of that point are returned.
         """
+        return self.actors_with_ids(around)[1]
+
+    def actors_with_ids(self, around: tuple[float, float] | None = None) -> tuple[list[str], list[ActorBox]]:
+        """``(SUMO ids, boxes)`` aligned one to one, in the order of ``actors``."""
+        ids: list[str] = []
         rows = []  # kind, x, y, z_sumo, yaw, size, color
         radius2 = self.config.actor_radius_m**2
         for kind, domain in ((Agent.VEHICLE, sumo_api.vehicle), (Agent.PEDESTRIAN, sumo_api.person)):
@@ -380,12 +385,13 @@ class TrafficSimulation:
                     x, y = x - half * math.cos(yaw), y - half * math.sin(yaw)
                 else:
                     color = PED_PALETTE[zlib.crc32(actor_id.encode()) % len(PED_PALETTE)]
+                ids.append(actor_id)
                 rows.append((int(kind), x, y, z, yaw, size, color))
         if not rows:
-            return []
+            return [], []
         xyz = np.array([(r[1], r[2], r[3]) for r in rows])
         ground = self.town.lift(xyz[:, 0], xyz[:, 1], xyz[:, 2])
-        return [
+        return ids, [
             ActorBox(r[0], np.array([r[1], r[2], g + r[5][2] / 2]), r[4], np.asarray(r[5], dtype=np.float64), r[6])
             for r, g in zip(rows, ground, strict=True)
         ]

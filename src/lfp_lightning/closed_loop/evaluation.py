@@ -1,0 +1,350 @@
+"""Closed-loop evaluation of several agents on one route suite, one table row per agent (``lfp evaluate``).
+
+A row is an ``AgentSpec``: an LFP checkpoint, an untrained tiny variant (speed
+checks only), or a reference agent — ``expert`` (privileged route follower,
+``expert.RouteExpertAgent``, driving through the vehicle model like LFP),
+``sumo`` (SUMO's own driver moves the ego: ``ego_motion.SumoDriverMotion``,
+the driver that produced SimTown's training labels) or ``brake`` (never moves).
+Every (row, route) pair is one job; ``evaluate`` runs the jobs in this process
+or in ``workers`` spawned processes (libsumo runs one simulation per process).
+A route's traffic is seeded by its index (``RunnerConfig.seed * 1000 +
+index``), so the scores do not depend on the number of workers or the order in
+which jobs finish.
+
+Specs are small frozen dataclasses so that they pickle to worker processes;
+each process keeps its own town, runner and loaded networks.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import queue
+import re
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lfp_lightning.closed_loop.ego_motion import EgoMotion, SumoDriverMotion
+from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+from lfp_lightning.closed_loop.scoring import RouteScore
+from lfp_lightning.closed_loop.vehicle import VehicleModel
+from lfp_lightning.data.rig import SensorRig
+
+__all__ = ["REFERENCE_AGENTS", "AgentSpec", "EvaluationSetup", "RouteSource", "evaluate", "load_rig", "run_job"]
+
+REFERENCE_AGENTS = {
+    "expert": "privileged route follower (PID, vehicle model)",
+    "sumo": "SUMO driver (Krauss car following, SUMO's own motion)",
+    "brake": "always brakes (sanity check)",
+}
+_KINDS = ("lfp", *REFERENCE_AGENTS)
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
+
+
+@dataclass(frozen=True)
+class RouteSource:
+    """Which routes: ``long`` / ``short`` on the held-out town, or a leaderboard XML file on network ``net``."""
+
+    suite: str
+    net: str | None = None
+    limit: int | None = None  # only the first ``limit`` routes
+
+    def __post_init__(self) -> None:
+        if self.suite not in ("long", "short") and not self.is_xml:
+            raise ValueError(f"--suite: expected long, short or xml:PATH, got {self.suite!r}")
+        if self.is_xml and not self.net:
+            raise ValueError("--suite xml:PATH needs --net NETWORK.net.xml")
+        if self.limit is not None and self.limit < 1:
+            raise ValueError(f"--routes: expected at least 1, got {self.limit}")
+
+    @property
+    def is_xml(self) -> bool:
+        return self.suite.startswith("xml:") or self.suite.endswith(".xml")
+
+    def load(self) -> tuple[Any, list[Any]]:
+        """``(Town, [Route])``, deterministic."""
+        from lfp_lightning.closed_loop.routes import generate_suite, load_route_xml
+        from lfp_lightning.simtown.towns import EVAL_TOWN, load_network_town, load_town
+
+        if self.is_xml:
+            assert self.net is not None
+            town = load_network_town(self.net)
+            if not town.net.getTrafficLights():
+                town = load_network_town(self.net, guess_traffic_lights=True)
+            routes = load_route_xml(self.suite.removeprefix("xml:"), town)
+        else:
+            town = load_town(EVAL_TOWN)
+            routes = generate_suite(town, self.suite)
+        return town, routes[: self.limit] if self.limit is not None else routes
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One table row (see module docstring). ``kind`` is ``lfp`` or a ``REFERENCE_AGENTS`` key."""
+
+    name: str
+    kind: str
+    checkpoint: str | None = None
+    variant: str | None = None  # untrained tiny model of this variant (``kind == "lfp"`` only)
+    device: str = "cpu"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KINDS:
+            raise ValueError(f"agent {self.name!r}: kind must be one of {list(_KINDS)}, got {self.kind!r}")
+        if not _NAME.match(self.name):
+            raise ValueError(f"agent name {self.name!r}: use letters, digits and . _ + - (it names files)")
+        if self.kind == "lfp" and (self.checkpoint is None) == (self.variant is None):
+            raise ValueError(f"agent {self.name!r}: an LFP row needs exactly one of a checkpoint or a variant")
+        if self.checkpoint is not None and not Path(self.checkpoint).is_file():
+            raise ValueError(f"agent {self.name!r}: checkpoint {self.checkpoint} does not exist")
+
+    @classmethod
+    def from_checkpoint(cls, text: str, device: str = "cpu") -> AgentSpec:
+        """``[NAME=]PATH`` → an LFP row (name defaults to ``lfp-<file stem>``)."""
+        name, sep, path = text.partition("=")
+        if not sep:
+            name, path = f"lfp-{Path(text).stem}", text
+        return cls(_safe_name(name), "lfp", checkpoint=path, device=device)
+
+    @property
+    def description(self) -> str:
+        if self.kind != "lfp":
+            return REFERENCE_AGENTS[self.kind]
+        return f"LFP {self.checkpoint}" if self.checkpoint else f"LFP untrained tiny {self.variant} (speed only)"
+
+    def make_agent(self, rig: SensorRig) -> Any:
+        """A fresh agent for one route (as the leaderboard does); networks are loaded once per process."""
+        from lfp_lightning.closed_loop.expert import AlwaysBrakeAgent, RouteExpertAgent, SumoPassengerAgent
+
+        if self.kind == "expert":
+            return RouteExpertAgent()
+        if self.kind == "sumo":
+            return SumoPassengerAgent()
+        if self.kind == "brake":
+            return AlwaysBrakeAgent()
+        from lfp_lightning.agents.lfp_agent import LFPAgent
+
+        return LFPAgent(net=_network(self), rig=rig, device=self.device)
+
+    def make_motion(self, vehicle: VehicleModel) -> EgoMotion | None:
+        """SUMO's driver for the ``sumo`` row; ``None`` (the runner's vehicle model) for the others."""
+        return SumoDriverMotion(vehicle) if self.kind == "sumo" else None
+
+
+def _safe_name(text: str) -> str:
+    cleaned = re.sub(r"[^A-Za-z0-9._+-]+", "-", text).strip("-.") or "lfp"
+    return cleaned if _NAME.match(cleaned) else f"lfp-{cleaned}"
+
+
+_NETWORKS: dict[AgentSpec, Any] = {}
+
+
+def _network(spec: AgentSpec) -> Any:
+    if spec not in _NETWORKS:
+        import torch
+
+        from lfp_lightning.agents.lfp_agent import load_net
+        from lfp_lightning.variants import build
+
+        if spec.checkpoint is not None:
+            _NETWORKS[spec] = load_net(spec.checkpoint, map_location=spec.device)
+        else:
+            torch.manual_seed(spec.seed)
+            _NETWORKS[spec] = build(str(spec.variant), "tiny")
+    return _NETWORKS[spec]
+
+
+def load_rig(source: str | None) -> SensorRig:
+    """The sensor rig of a dataset folder (its ``dataset.json``) or of a rig JSON file; SimTown's default if None."""
+    if source is None:
+        return SensorRig.default()
+    import json
+
+    from lfp_lightning.data.format import read_dataset_info
+
+    path = Path(source)
+    if path.is_dir():
+        return read_dataset_info(path).rig
+    try:
+        return SensorRig.from_json(json.loads(path.read_text()))
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--rig {source}: expected a dataset folder or a rig JSON file ({err})") from err
+
+
+@dataclass(frozen=True)
+class EvaluationSetup:
+    """Everything a job needs besides its row and route (pickled to workers)."""
+
+    routes: RouteSource
+    config: RunnerConfig = field(default_factory=RunnerConfig)
+    rig: str | None = None  # dataset folder or rig JSON (``load_rig``)
+    record_dir: str | None = None  # one video per (row, route): ``record_dir/<row>/<route>.mp4``
+
+
+class _ProcessState:
+    """Town, routes and runner of one setup, built once per process."""
+
+    def __init__(self, setup: EvaluationSetup) -> None:
+        self.town, self.routes = setup.routes.load()
+        self.rig = load_rig(setup.rig)
+        self.runner = ClosedLoopRunner(self.town, rig=self.rig, config=setup.config)
+
+
+_STATES: dict[EvaluationSetup, _ProcessState] = {}
+
+
+def _state(setup: EvaluationSetup) -> _ProcessState:
+    if setup not in _STATES:
+        _STATES[setup] = _ProcessState(setup)
+    return _STATES[setup]
+
+
+def route_ids(setup: EvaluationSetup) -> list[str]:
+    """The ids of the setup's routes (loads them in this process)."""
+    return [r.route_id for r in _state(setup).routes]
+
+
+def run_job(
+    setup: EvaluationSetup, spec: AgentSpec, index: int, on_step: Callable[[int], None] | None = None
+) -> RouteScore:
+    """Drive route ``index`` of ``setup`` with a fresh agent of row ``spec``; ``on_step(steps)`` after each step."""
+    state = _state(setup)
+    route = state.routes[index]
+    agent = spec.make_agent(state.rig)
+    recorder = None
+    if setup.record_dir is not None:
+        from lfp_lightning.closed_loop.recorder import RecordingAgent
+
+        path = Path(setup.record_dir) / spec.name / f"{route.route_id}.mp4"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        agent = recorder = RecordingAgent(agent, path, rig=state.rig, town=state.town)
+    progress = (lambda steps, _scorer: on_step(steps)) if on_step is not None else None
+    try:
+        score = state.runner.run_route(
+            route, agent, index, on_step=progress, motion=spec.make_motion(state.runner.vehicle)
+        )
+    except BaseException:
+        if recorder is not None:
+            recorder.abort()
+        raise
+    score.meta["agent"] = spec.name
+    if spec.variant is not None:
+        score.meta["untrained_variant"] = spec.variant
+    return score
+
+
+# ------------------------------------------------------------------ parallel execution
+_PROGRESS: Any = None  # the worker's progress queue
+
+
+def _init_worker(progress: Any, threads: int) -> None:
+    global _PROGRESS
+    _PROGRESS = progress
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _worker_job(setup: EvaluationSetup, spec: AgentSpec, index: int) -> RouteScore:
+    key = (spec.name, index)
+    _PROGRESS.put(("start", key, 0))
+
+    def report(steps: int) -> None:
+        if steps % 10 == 0:
+            _PROGRESS.put(("steps", key, steps))
+
+    try:
+        return run_job(setup, spec, index, report)
+    finally:
+        _PROGRESS.put(("end", key, 0))
+
+
+Done = Callable[[AgentSpec, int, RouteScore], None]
+Progress = Callable[[str, tuple[str, int], int], None]  # event ("start" | "steps" | "end"), (row, route index), steps
+
+
+def evaluate(
+    setup: EvaluationSetup,
+    specs: Sequence[AgentSpec],
+    route_count: int,
+    workers: int = 1,
+    on_done: Done | None = None,
+    on_progress: Progress | None = None,
+) -> dict[str, list[RouteScore]]:
+    """Scores per row name (routes in order); ``on_done`` as each job finishes, ``on_progress`` per step event."""
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"agent rows need distinct names, got {names}")
+    if workers < 1:
+        raise ValueError(f"--workers: expected at least 1, got {workers}")
+    jobs = [(spec, index) for spec in specs for index in range(route_count)]
+    results: dict[str, dict[int, RouteScore]] = {s.name: {} for s in specs}
+
+    def finish(spec: AgentSpec, index: int, score: RouteScore) -> None:
+        results[spec.name][index] = score
+        if on_done is not None:
+            on_done(spec, index, score)
+
+    if workers == 1:
+        for spec, index in jobs:
+            key = (spec.name, index)
+            if on_progress is not None:
+                on_progress("start", key, 0)
+            step_cb = (lambda steps, key=key: on_progress("steps", key, steps)) if on_progress is not None else None
+            try:
+                score = run_job(setup, spec, index, step_cb)
+            finally:
+                if on_progress is not None:
+                    on_progress("end", key, 0)
+            finish(spec, index, score)
+    else:
+        for spec, index, score in _run_in_workers(setup, jobs, workers, on_progress):
+            finish(spec, index, score)
+    return {name: [scores[i] for i in sorted(scores)] for name, scores in results.items()}
+
+
+def _run_in_workers(
+    setup: EvaluationSetup, jobs: list[tuple[AgentSpec, int]], workers: int, on_progress: Progress | None
+) -> Iterator[tuple[AgentSpec, int, RouteScore]]:
+    context = mp.get_context("spawn")  # torch and libsumo state must not be forked
+    manager = context.Manager()
+    progress = manager.Queue()
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    try:
+        with ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_init_worker, initargs=(progress, threads)
+        ) as pool:
+            pending: dict[Future[RouteScore], tuple[AgentSpec, int]] = {
+                pool.submit(_worker_job, setup, spec, index): (spec, index) for spec, index in jobs
+            }
+            while pending:
+                done, _ = wait(list(pending), timeout=0.2, return_when=FIRST_COMPLETED)
+                _drain(progress, on_progress)
+                for future in done:
+                    spec, index = pending.pop(future)
+                    yield spec, index, future.result()
+            _drain(progress, on_progress)
+    finally:
+        manager.shutdown()
+
+
+def _drain(progress: Any, on_progress: Progress | None) -> None:
+    while True:
+        try:
+            event, key, steps = progress.get_nowait()
+        except queue.Empty:
+            return
+        if on_progress is not None:
+            on_progress(event, tuple(key), int(steps))  # type: ignore[arg-type]
+
+
+def steps_per_second(scores: Sequence[RouteScore]) -> float:
+    """Closed-loop steps per second of loop wall time, pooled over routes (NaN without steps)."""
+    steps = sum(int(s.meta.get("steps", 0)) for s in scores)
+    seconds = sum(float(s.meta["steps"]) / float(s.meta["steps_per_second"]) for s in scores if s.meta.get("steps"))
+    return steps / seconds if seconds > 0 else math.nan
