@@ -25,15 +25,10 @@ route (front camera beside a bird's-eye view with the planned path).
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
-
-from tqdm import tqdm
 
 __all__ = ["build_parser", "main"]
 
@@ -79,33 +74,11 @@ def _rows(args: argparse.Namespace) -> list[Any]:
     return rows
 
 
-class _Bars:
-    """One tqdm bar per running route (a slot per worker)."""
-
-    def __init__(self, labels: dict[tuple[str, int], str]) -> None:
-        self.labels = labels
-        self.bars: dict[tuple[str, int], Any] = {}
-        self.slots: dict[tuple[str, int], int] = {}
-
-    def __call__(self, event: str, key: tuple[str, int], steps: int) -> None:
-        if event == "start":
-            slot = min(set(range(len(self.slots) + 1)) - set(self.slots.values()))
-            self.slots[key] = slot
-            self.bars[key] = tqdm(desc=self.labels[key], unit="step", leave=False, position=slot)
-        elif event == "steps" and key in self.bars:
-            bar = self.bars[key]
-            bar.update(steps - bar.n)
-        elif event == "end" and key in self.bars:
-            self.bars.pop(key).close()
-            self.slots.pop(key)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from lfp_lightning.closed_loop.evaluation import EvaluationSetup, RouteSource, evaluate, load_rig, route_ids
-    from lfp_lightning.closed_loop.results import results_document, write_results
+    from lfp_lightning.closed_loop.evaluation import EvaluationSetup, RouteSource, load_rig, route_ids
+    from lfp_lightning.closed_loop.report import run_and_report
     from lfp_lightning.closed_loop.runner import RunnerConfig
-    from lfp_lightning.closed_loop.table import markdown_table, table_rows
 
     try:
         rows = _rows(args)
@@ -126,36 +99,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     out = Path(args.out)
     if out.suffix == ".json" or out.is_file():
-        print(f"lfp evaluate: --out is a results folder now, got the file name {out}", file=sys.stderr)
-        return 2
-    out.mkdir(parents=True, exist_ok=True)
-    sensors = {row.name: [str(s.get("id")) for s in row.make_agent(rig).sensors()] for row in rows}
-    done: dict[str, dict[int, Any]] = {row.name: {} for row in rows}
-
-    def on_done(row: Any, index: int, score: Any) -> None:
-        done[row.name][index] = score
-        ordered = [done[row.name][i] for i in sorted(done[row.name])]
-        write_results(out / f"{row.name}.json", results_document(ordered, len(ids), sensors[row.name]))
-        tqdm.write(
-            f"{row.name} {ids[index]}: {score.status.value}  DS {score.driving_score:.1f}  "
-            f"RC {score.route_completion:.1f}  IS {score.penalty:.3f}  ({score.meta['steps']} steps, "
-            f"{score.meta['steps_per_second']:.1f} steps/s)"
+        print(
+            f"lfp evaluate: --out must be a results folder (<row>.json, table.md, summary.json), got the file {out}",
+            file=sys.stderr,
         )
-
-    labels = {(row.name, i): f"{row.name} {rid}" for row in rows for i, rid in enumerate(ids)}
-    started = time.perf_counter()
-    results = evaluate(setup, rows, len(ids), args.workers, on_done=on_done, on_progress=_Bars(labels))
-    wall = time.perf_counter() - started
-    table = table_rows(results, {row.name: row.description for row in rows})
-    from lfp_lightning.atomic import atomic_write_text
-
+        return 2
     title = f"Closed loop, suite {args.suite} ({len(ids)} routes), seed {args.seed}, {args.weather}"
-    text = f"# {title}\n\n{markdown_table(table)}\nWall time {wall:.1f} s with {args.workers} worker(s).\n"
-    atomic_write_text(out / "table.md", text)
-    finite = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in table]
-    summary = {"suite": args.suite, "routes": ids, "workers": args.workers, "wall_s": wall, "rows": finite}
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
-    print(text)
+    report = run_and_report(setup, rows, out, args.workers, title, rig)
+    print(report["text"])
     return 0
 
 

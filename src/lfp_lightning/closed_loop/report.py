@@ -1,0 +1,82 @@
+"""Run the rows of a closed-loop table and write what ``lfp evaluate`` (and ``sweeps.closed_loop``) report.
+
+Under ``out``: ``<row>.json`` per row (the leaderboard-shaped results file,
+rewritten atomically after each of its routes, so an interrupted run keeps
+what it scored), ``table.md`` (``table.markdown_table``) and ``summary.json``
+(the table rows, the route ids, workers and wall time). Progress: one tqdm bar
+per running route, one line per finished route.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from lfp_lightning.atomic import atomic_write_text
+from lfp_lightning.closed_loop.evaluation import AgentSpec, EvaluationSetup, evaluate, route_ids
+from lfp_lightning.closed_loop.results import results_document, write_results
+from lfp_lightning.closed_loop.scoring import RouteScore
+from lfp_lightning.closed_loop.table import markdown_table, table_rows
+from lfp_lightning.data.rig import SensorRig
+
+__all__ = ["ProgressBars", "run_and_report"]
+
+
+class ProgressBars:
+    """One tqdm bar per running route (a screen line per worker); ``evaluate``'s ``on_progress``."""
+
+    def __init__(self, labels: dict[tuple[str, int], str]) -> None:
+        self.labels = labels
+        self.bars: dict[tuple[str, int], Any] = {}
+        self.slots: dict[tuple[str, int], int] = {}
+
+    def __call__(self, event: str, key: tuple[str, int], steps: int) -> None:
+        if event == "start":
+            slot = min(set(range(len(self.slots) + 1)) - set(self.slots.values()))
+            self.slots[key] = slot
+            self.bars[key] = tqdm(desc=self.labels[key], unit="step", leave=False, position=slot)
+        elif event == "steps" and key in self.bars:
+            bar = self.bars[key]
+            bar.update(steps - bar.n)
+        elif event == "end" and key in self.bars:
+            self.bars.pop(key).close()
+            self.slots.pop(key)
+
+
+def run_and_report(
+    setup: EvaluationSetup, rows: Sequence[AgentSpec], out: Path, workers: int, title: str, rig: SensorRig
+) -> dict[str, Any]:
+    """Evaluate ``rows`` on ``setup``'s routes with ``workers`` processes; write the files; return the summary
+    (``rows``, ``routes``, ``workers``, ``wall_s``) plus ``text``, the Markdown printed and written."""
+    ids = route_ids(setup)
+    out.mkdir(parents=True, exist_ok=True)
+    sensors = {row.name: [str(s.get("id")) for s in row.make_agent(rig).sensors()] for row in rows}
+    done: dict[str, dict[int, RouteScore]] = {row.name: {} for row in rows}
+
+    def on_done(row: AgentSpec, index: int, score: RouteScore) -> None:
+        done[row.name][index] = score
+        ordered = [done[row.name][i] for i in sorted(done[row.name])]
+        write_results(out / f"{row.name}.json", results_document(ordered, len(ids), sensors[row.name]))
+        tqdm.write(
+            f"{row.name} {ids[index]}: {score.status.value}  DS {score.driving_score:.1f}  "
+            f"RC {score.route_completion:.1f}  IS {score.penalty:.3f}  ({score.meta['steps']} steps, "
+            f"{score.meta['steps_per_second']:.1f} steps/s)"
+        )
+
+    labels = {(row.name, i): f"{row.name} {rid}" for row in rows for i, rid in enumerate(ids)}
+    started = time.perf_counter()
+    results = evaluate(setup, rows, len(ids), workers, on_done=on_done, on_progress=ProgressBars(labels))
+    wall = time.perf_counter() - started
+    table = table_rows(results, {row.name: row.description for row in rows})
+    text = f"# {title}\n\n{markdown_table(table)}\nWall time {wall:.1f} s with {workers} worker(s).\n"
+    atomic_write_text(out / "table.md", text)
+    finite = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in table]
+    summary: dict[str, Any] = {"title": title, "routes": ids, "workers": workers, "wall_s": wall, "rows": finite}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    return {**summary, "text": text}
