@@ -55,6 +55,8 @@ __all__ = [
     "plot_ablation",
     "render_markdown",
     "run_ablation",
+    "run_dir_of",
+    "run_one",
     "table_values",
 ]
 
@@ -203,15 +205,32 @@ def _csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
     return buffer.getvalue()
 
 
+def run_dir_of(out: Path, profile: Profile, variant: str, seed: int) -> Path:
+    """Where run (variant, seed) of ``profile`` keeps its logs, ``result.json`` and ``model.ckpt``."""
+    return out / "ablation_runs" / profile.name / f"{variant}_seed{seed}"
+
+
 def run_one(
-    variant: str, seed: int, profile: Profile, data_dir: Path, out: Path, use_wandb: bool, force: bool
+    variant: str,
+    seed: int,
+    profile: Profile,
+    data_dir: Path,
+    out: Path,
+    use_wandb: bool,
+    force: bool,
+    save_checkpoint: bool = False,
 ) -> dict[str, Any]:
-    """Train + test one (variant, seed), or load its earlier ``result.json``."""
-    run_dir = out / "ablation_runs" / profile.name / f"{variant}_seed{seed}"
+    """Train + test one (variant, seed), or load its earlier ``result.json``.
+
+    With ``save_checkpoint`` the trained module is kept as ``model.ckpt`` in the run folder (written before
+    ``result.json``); an earlier run without one is trained again.
+    """
+    run_dir = run_dir_of(out, profile, variant, seed)
     result_file = run_dir / "result.json"
-    if result_file.is_file() and not force:
+    checkpoint = run_dir / "model.ckpt"
+    if result_file.is_file() and not force and (checkpoint.is_file() or not save_checkpoint):
         return dict(json.loads(result_file.read_text()))
-    spec = RunSpec(variant, profile, data_dir, run_dir, seed)
+    spec = RunSpec(variant, profile, data_dir, run_dir, seed, checkpoint=checkpoint if save_checkpoint else None)
     name = f"{variant}-seed{seed}"
     loggers = run_loggers(
         run_dir, group=f"ablations-{profile.name}", name=name, config=spec.config(), use_wandb=use_wandb
@@ -246,6 +265,7 @@ def run_ablation(
     variants: Sequence[str] = VARIANTS,
     use_wandb: bool = True,
     force: bool = False,
+    save_checkpoints: bool = False,
 ) -> dict[str, Any]:
     """All runs, then the CSVs, Markdown table and bar plot; returns the summary and file paths."""
     unknown = [v for v in variants if v not in VARIANTS]
@@ -255,7 +275,7 @@ def run_ablation(
     runs = []
     for variant in variants:
         for seed in range(seeds):
-            record = run_one(variant, seed, profile, data_dir, out, use_wandb, force)
+            record = run_one(variant, seed, profile, data_dir, out, use_wandb, force, save_checkpoints)
             print(
                 f"ablations: {variant} seed {seed}: {table_values(record['test'])} ({record['seconds']} s)", flush=True
             )
@@ -300,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS, help="variants to run")
     parser.add_argument("--no-wandb", action="store_true", help="CSV logging only")
     parser.add_argument("--force", action="store_true", help="redo runs that already have a result.json")
+    parser.add_argument("--save-checkpoints", action="store_true", help="keep each run's model.ckpt (closed loop)")
     return parser
 
 
@@ -308,7 +329,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     profile = get_profile(args.profile)
     data_dir = ensure_dataset(args.data, profile)
     seeds = args.seeds if args.seeds is not None else profile.seeds
-    report = run_ablation(profile, data_dir, args.out, seeds, args.variants, not args.no_wandb, args.force)
+    report = run_ablation(
+        profile, data_dir, args.out, seeds, args.variants, not args.no_wandb, args.force, args.save_checkpoints
+    )
     print((args.out / "ablations.md").read_text())
     print(f"ablations: wrote {', '.join(str(p) for p in report['files'].values())} in {report['seconds']:.0f} s")
     return 0

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -35,7 +36,15 @@ from lfp_lightning.module import LFPModule
 from lfp_lightning.variants import ModelConfig, build, resolve_config
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, Profile
 
-__all__ = ["PAPER_LOSS_WEIGHTS", "RunResult", "RunSpec", "dataset_splits", "model_config_for", "train_and_evaluate"]
+__all__ = [
+    "PAPER_LOSS_WEIGHTS",
+    "RunResult",
+    "RunSpec",
+    "dataset_splits",
+    "model_config_for",
+    "save_checkpoint",
+    "train_and_evaluate",
+]
 
 
 @dataclass
@@ -48,6 +57,7 @@ class RunSpec:
     run_dir: Path
     seed: int = 0
     loss_weights: Mapping[str, float] = field(default_factory=lambda: dict(PAPER_LOSS_WEIGHTS))
+    checkpoint: Path | None = None  # save the trained LFPModule here (atomically), e.g. for closed-loop driving
 
     def config(self) -> dict[str, Any]:
         """Plain-data description (for loggers and trial attributes)."""
@@ -129,7 +139,7 @@ def train_and_evaluate(
     if test and not splits["test"]:
         raise ValueError(f"dataset {info.root}: the 'test' split is empty (splits: {splits})")
     datamodule = LFPDataModule(
-        spec.data_dir,
+        str(spec.data_dir),  # plain data in the checkpoint (weights_only loading)
         batch_size=spec.profile.batch_size,
         num_workers=spec.profile.num_workers,
         pin_memory=spec.profile.accelerator != "cpu",
@@ -147,12 +157,23 @@ def train_and_evaluate(
         **spec.profile.trainer_kwargs(),
     )
     trainer.fit(module, datamodule=datamodule)
+    if spec.checkpoint is not None:
+        save_checkpoint(trainer, spec.checkpoint)
     val = _scalars(trainer.callback_metrics, "val_")
     test_values: dict[str, float] = {}
     if test:
         trainer.test(module, datamodule=datamodule, verbose=False)
         test_values = _scalars(trainer.callback_metrics, "test_")
     return RunResult(val=val, test=test_values, seconds=time.perf_counter() - start, run_dir=spec.run_dir)
+
+
+def save_checkpoint(trainer: Trainer, path: Path) -> Path:
+    """``trainer.save_checkpoint`` to a temporary name in the same folder, then ``os.replace`` (atomic)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.partial")
+    trainer.save_checkpoint(partial)
+    os.replace(partial, path)
+    return path
 
 
 def finite(values: Mapping[str, float]) -> dict[str, float]:

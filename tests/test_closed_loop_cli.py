@@ -62,3 +62,20 @@ def test_an_untrained_lfp_row_drives_with_cameras_and_lidar(tmp_path):
     doc = json.loads((out / "untrained-D.json").read_text())
     assert doc["_checkpoint"]["records"][0]["meta"]["steps"] == 4
     assert {"rgb_front", "rgb_rear", "lidar", "gps"} <= set(doc["sensors"])
+
+
+def test_record_writes_one_video_per_row_and_route(tmp_path):
+    import av
+
+    videos = tmp_path / "videos"
+    args = ["--agent", "expert", *SHORT, "--routes", "1", "--max-steps", "12", "--record", str(videos)]
+    assert main([*args, "--out", str(tmp_path / "results")]) == 0
+    files = sorted(videos.rglob("*"))
+    assert [f.relative_to(videos).parts[0] for f in files if f.is_file()] == ["expert"]
+    (video,) = [f for f in files if f.is_file()]
+    assert video.suffix == ".mp4" and not video.name.startswith(".")
+    with av.open(str(video)) as container:
+        frames = [frame.to_ndarray(format="rgb24") for frame in container.decode(video=0)]
+    assert len(frames) == 12
+    height, width, _ = frames[0].shape
+    assert width > height  # front camera beside the square BEV

@@ -193,6 +193,15 @@ class _ProcessState:
         self.town, self.routes = setup.routes.load()
         self.rig = load_rig(setup.rig)
         self.runner = ClosedLoopRunner(self.town, rig=self.rig, config=setup.config)
+        self._lanes: Any = None
+
+    def lanes(self) -> Any:
+        """The town's ``bev.LaneIndex`` for recordings (built on first use)."""
+        if self._lanes is None:
+            from lfp_lightning.closed_loop.bev import LaneIndex
+
+            self._lanes = LaneIndex(self.town)
+        return self._lanes
 
 
 _STATES: dict[EvaluationSetup, _ProcessState] = {}
@@ -222,7 +231,7 @@ def run_job(
 
         path = Path(setup.record_dir) / spec.name / f"{route.route_id}.mp4"
         path.parent.mkdir(parents=True, exist_ok=True)
-        agent = recorder = RecordingAgent(agent, path, rig=state.rig, town=state.town)
+        agent = recorder = RecordingAgent(agent, path, rig=state.rig, lanes=state.lanes())
     progress = (lambda steps, _scorer: on_step(steps)) if on_step is not None else None
     try:
         score = state.runner.run_route(

@@ -1,0 +1,41 @@
+"""The closed-loop sweep: variants trained, saved, then driven beside the reference agents in one table."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sweeps.closed_loop import main  # noqa: E402
+
+from synthetic import tiny_rig, write_dataset  # noqa: E402
+
+
+def test_variants_are_trained_saved_and_driven_beside_the_sumo_expert(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
+    write_dataset(data, frames=2, rig=tiny_rig(128, 64), n_lanes=4, n_points=8, splits=splits)
+    out = tmp_path / "results"
+    args = ["--profile", "test", "--data", str(data), "--out", str(out), "--variants", "C", "D"]  # C: camera only, D: full
+    args += ["--references", "sumo", "--routes", "1", "--max-steps", "40", "--traffic", "0", "--no-wandb"]
+    assert main(args) == 0
+    for variant in ("C", "D"):
+        assert (out / "ablation_runs" / "test" / f"{variant}_seed0" / "model.ckpt").is_file()
+    table_dir = out / "closed_loop" / "test_short"
+    summary = json.loads((table_dir / "summary.json").read_text())
+    assert [r["agent"] for r in summary["rows"]] == ["C", "D", "sumo"]
+    doc = json.loads((table_dir / "D.json").read_text())
+    assert doc["_checkpoint"]["records"][0]["meta"]["steps"] == 40
+    assert "rgb_front" in doc["sensors"] and "lidar" in doc["sensors"]
+    sumo = json.loads((table_dir / "sumo.json").read_text())["_checkpoint"]["records"][0]
+    assert sumo["scores"]["score_route"] > 0.0  # SUMO's driver moved within 2 s
+
+    start = time.perf_counter()
+    assert main(args) == 0  # the saved runs are reused, not retrained
+    again = json.loads((table_dir / "summary.json").read_text())
+    assert time.perf_counter() - start < summary["wall_s"] + 15.0
+    assert [r["DS"] for r in again["rows"]] == [r["DS"] for r in summary["rows"]]
