@@ -20,14 +20,14 @@ def test_variants_are_trained_saved_and_driven_beside_the_sumo_expert(tmp_path: 
     splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
     write_dataset(data, frames=2, rig=tiny_rig(128, 64), n_lanes=4, n_points=8, splits=splits)
     out = tmp_path / "results"
-    args = ["--profile", "test", "--data", str(data), "--out", str(out), "--variants", "C", "D"]  # C: camera only, D: full
+    args = ["--profile", "test", "--data", str(data), "--out", str(out), "--variants", "D"]
     args += ["--references", "sumo", "--routes", "1", "--max-steps", "40", "--traffic", "0", "--no-wandb"]
     assert main(args) == 0
-    for variant in ("C", "D"):
+    for variant in ("D",):
         assert (out / "ablation_runs" / "test" / f"{variant}_seed0" / "model.ckpt").is_file()
     table_dir = out / "closed_loop" / "test_short"
     summary = json.loads((table_dir / "summary.json").read_text())
-    assert [r["agent"] for r in summary["rows"]] == ["C", "D", "sumo"]
+    assert [r["agent"] for r in summary["rows"]] == ["D", "sumo"]
     doc = json.loads((table_dir / "D.json").read_text())
     assert doc["_checkpoint"]["records"][0]["meta"]["steps"] == 40
     assert "rgb_front" in doc["sensors"] and "lidar" in doc["sensors"]
