@@ -49,6 +49,13 @@ def ablations(session: nox.Session) -> None:
     session.run("python", "-m", "sweeps.ablations", *session.posargs)
 
 
+@nox.session(name="closed_loop")
+def closed_loop(session: nox.Session) -> None:
+    """Variants A-D trained and driven in SimTown beside the SUMO and route experts (``-- --routes 4 --workers 2``)."""
+    _install(session, "dev,sweeps")
+    session.run("python", "-m", "sweeps.closed_loop", *session.posargs)
+
+
 @nox.session
 def sweep(session: nox.Session) -> None:
     """Optuna study over the loss weights (``-- --trials N --workers W --storage URL --study NAME``)."""

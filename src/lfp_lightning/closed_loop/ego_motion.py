@@ -49,13 +49,14 @@ class EgoMotion(Protocol):
         """The ego state after SUMO stepped (``state`` is what ``before_step`` returned)."""
 
 
-def place_ego(api: Any, vehicle: VehicleModel, state: VehicleState) -> None:
-    """Put the ego's front bumper (SUMO's reference point) where ``state`` says, mapped onto the nearest lane."""
+def place_ego(api: Any, vehicle: VehicleModel, state: VehicleState, keep_route: int = 2) -> None:
+    """Put the ego's front bumper (SUMO's reference point) where ``state`` says with ``moveToXY``: mapped onto the
+    nearest lane (``keep_route=2``) or onto the nearest edge of its route (``1``). This also forces the insertion of
+    a vehicle SUMO has not inserted yet."""
     cx, cy = vehicle.centre(state)
     half = EGO_SIZE[0] / 2.0
     fx, fy = cx + half * math.cos(state.yaw), cy + half * math.sin(state.yaw)
-    api.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, 90.0 - math.degrees(state.yaw), 2)
-    api.vehicle.setSpeed(EGO_ID, max(state.speed, 0.0))
+    api.vehicle.moveToXY(EGO_ID, "", -1, fx, fy, 90.0 - math.degrees(state.yaw), keep_route)
 
 
 class KinematicMotion:
@@ -69,10 +70,13 @@ class KinematicMotion:
         api.vehicle.setSpeedMode(EGO_ID, 0)
         api.vehicle.setLaneChangeMode(EGO_ID, 0)
         place_ego(api, self.vehicle, state)
+        api.vehicle.setSpeed(EGO_ID, max(state.speed, 0.0))
 
     def before_step(self, sim: TrafficSimulation, state: VehicleState, command: VehicleCommand) -> VehicleState:
         new_state = self.vehicle.step(state, command)
-        place_ego(sim.raw(), self.vehicle, new_state)
+        api = sim.raw()
+        place_ego(api, self.vehicle, new_state)
+        api.vehicle.setSpeed(EGO_ID, max(new_state.speed, 0.0))
         return new_state
 
     def after_step(self, sim: TrafficSimulation, state: VehicleState) -> VehicleState:
@@ -89,6 +93,8 @@ class SumoDriverMotion:
         api = sim.raw()
         api.vehicle.setSpeedMode(EGO_ID, _SUMO_DEFAULT_SPEED_MODE)
         api.vehicle.setLaneChangeMode(EGO_ID, _SUMO_DEFAULT_LANE_CHANGE_MODE)
+        # SUMO delays an insertion whose safe gaps are not free; the route start is where the ego must be
+        place_ego(api, self.vehicle, state, keep_route=1)
 
     def before_step(self, sim: TrafficSimulation, state: VehicleState, command: VehicleCommand) -> VehicleState:
         return state
