@@ -43,7 +43,15 @@ from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController, PlannedPath, VehicleControl
 from lfp_lightning.structures import LFPOutput, SensorBatch
 
-__all__ = ["LFPAgent", "get_entry_point", "make_control", "sensor_batch_from_carla"]
+__all__ = [
+    "LFPAgent",
+    "ego_pose_from_carla",
+    "get_entry_point",
+    "make_control",
+    "sensor_batch_from_carla",
+    "sensor_reading",
+    "speed_from_carla",
+]
 
 
 def get_entry_point() -> str:
@@ -60,17 +68,27 @@ def make_control(steer: float, throttle: float, brake: float) -> Any:
     return carla.VehicleControl(steer=float(steer), throttle=float(throttle), brake=float(brake))
 
 
-def _reading(input_data: Mapping[str, Any], key: str) -> Any:
+def sensor_reading(input_data: Mapping[str, Any], key: str) -> Any:
+    """The data of reading ``key`` (``input_data`` values are ``(frame, data)`` as the leaderboard delivers them)."""
     if key not in input_data:
         raise ValueError(f"input_data: missing sensor {key!r}; got {sorted(input_data)}")
     value = input_data[key]
     return value[1] if isinstance(value, tuple) and len(value) == 2 else value
 
 
+def speed_from_carla(input_data: Mapping[str, Any]) -> float:
+    """The speedometer's ``{"speed": m/s}`` (or a bare number) as a finite float."""
+    reading = sensor_reading(input_data, "speed")
+    speed = float(reading["speed"] if isinstance(reading, Mapping) else reading)
+    if not math.isfinite(speed):
+        raise ValueError(f"input_data['speed']: expected a finite speed, got {speed}")
+    return speed
+
+
 def ego_pose_from_carla(input_data: Mapping[str, Any], geo: GeoReference) -> tuple[np.ndarray, float]:
     """``(position [2] right-handed world metres, yaw rad)`` from the ``gps`` and ``imu`` readings."""
-    gps = np.asarray(_reading(input_data, "gps"), dtype=np.float64).reshape(-1)
-    imu = np.asarray(_reading(input_data, "imu"), dtype=np.float64).reshape(-1)
+    gps = np.asarray(sensor_reading(input_data, "gps"), dtype=np.float64).reshape(-1)
+    imu = np.asarray(sensor_reading(input_data, "imu"), dtype=np.float64).reshape(-1)
     if gps.shape[0] < 2 or imu.shape[0] < 7:
         raise ValueError(f"input_data: gps needs [lat, lon, alt] and imu 7 values, got {gps.shape} / {imu.shape}")
     x, y = geo.to_location(float(gps[0]), float(gps[1]))
@@ -84,11 +102,11 @@ def sensor_batch_from_carla(
     images = []
     for camera in rig.cameras:
         key = f"rgb_{camera.name}"
-        image = bgra_to_rgb_chw(np.asarray(_reading(input_data, key)), key)
+        image = bgra_to_rgb_chw(np.asarray(sensor_reading(input_data, key)), key)
         if image.shape[1:] != (camera.height, camera.width):
             raise ValueError(f"{key}: expected {camera.height}x{camera.width} pixels, got {list(image.shape[1:])}")
         images.append(image)
-    points = carla_lidar_to_ego(np.asarray(_reading(input_data, "lidar")), rig.lidar)
+    points = carla_lidar_to_ego(np.asarray(sensor_reading(input_data, "lidar")), rig.lidar)
     n = max(points.shape[0], 1)
     lidar = np.zeros((1, n, 4), np.float32)
     lidar[0, : points.shape[0]] = points
@@ -192,10 +210,7 @@ class LFPAgent:
         if not self._plan_set:
             raise RuntimeError("LFPAgent.run_step: call set_global_plan first")
         position, yaw = ego_pose_from_carla(input_data, self.geo)
-        speed_reading = _reading(input_data, "speed")
-        speed = float(speed_reading["speed"] if isinstance(speed_reading, Mapping) else speed_reading)
-        if not math.isfinite(speed):
-            raise ValueError(f"input_data['speed']: expected a finite speed, got {speed}")
+        speed = speed_from_carla(input_data)
         target_world = self.planner.run_step(position)
         target_ego = world_to_ego(target_world, position, yaw)
         sensors = sensor_batch_from_carla(input_data, self.rig, target_ego, speed).to(self.device)

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from lfp_lightning.agents.carla_io import GeoReference, flip_y
-from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, make_control
+from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, make_control, speed_from_carla
 from lfp_lightning.closed_loop.runner import WorldView
 from lfp_lightning.planning import PIDController, PlannedPath
 from lfp_lightning.planning.polyline import project_to_polyline
@@ -101,7 +101,7 @@ class RouteExpertAgent:
         if self.world is None or len(self.route) < 2:
             raise RuntimeError("RouteExpertAgent: needs attach_world() and set_global_plan() first")
         position, yaw = ego_pose_from_carla(input_data, self.geo)
-        speed = float(input_data["speed"][1]["speed"])
+        speed = speed_from_carla(input_data)
         plan = self.plan(position, yaw, speed)
         control = self.controller.step(plan, speed)
         self.last_plan = plan

@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 from PIL import Image, ImageDraw, ImageFont
 
 from lfp_lightning.agents.carla_io import GeoReference, carla_sensor_specs, flip_y
-from lfp_lightning.agents.lfp_agent import ego_pose_from_carla
+from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, sensor_reading, speed_from_carla
 from lfp_lightning.closed_loop.bev import LaneIndex, render_bev
 from lfp_lightning.closed_loop.vehicle import CONTROL_DT_S
 from lfp_lightning.data.rig import SensorRig
@@ -179,13 +179,6 @@ class VideoWriter:
             self.close()
         else:
             self.abort()
-
-
-def _reading(input_data: Mapping[str, Any], key: str) -> Any:
-    if key not in input_data:
-        raise ValueError(f"RecordingAgent: input_data has no {key!r} reading; got {sorted(input_data)}")
-    value = input_data[key]
-    return value[1] if isinstance(value, tuple) and len(value) == 2 else value
 
 
 _FONTS: dict[int, Any] = {}
@@ -335,7 +328,7 @@ class RecordingAgent:
 
     def compose(self, input_data: Mapping[str, Any], timestamp: float, control: Any) -> NDArray[np.uint8]:
         """One video frame ``[bev_px, W_cam + bev_px, 3]`` uint8: camera | BEV, with the text overlay."""
-        bgra = np.asarray(_reading(input_data, CAMERA_ID))
+        bgra = np.asarray(sensor_reading(input_data, CAMERA_ID))
         if bgra.ndim != 3 or bgra.shape[2] not in (3, 4) or bgra.dtype != np.uint8:
             raise ValueError(f"RecordingAgent: {CAMERA_ID} must be uint8 [H, W, 4] BGRA, got {bgra.dtype} {bgra.shape}")
         camera = Image.fromarray(np.ascontiguousarray(bgra[..., 2::-1]))
@@ -344,8 +337,7 @@ class RecordingAgent:
         camera = camera.resize((width, height), Image.Resampling.BILINEAR)
 
         position, yaw = ego_pose_from_carla(input_data, self.geo)
-        speed_reading = _reading(input_data, "speed")
-        speed = float(speed_reading["speed"] if isinstance(speed_reading, Mapping) else speed_reading)
+        speed = speed_from_carla(input_data)
         plan = getattr(self.inner, "last_plan", None)
         view = self.world
         bev = render_bev(
