@@ -56,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--record", default=None, help="videos: DIR/<row>/<route>.mp4")
     parser.add_argument("--no-wandb", action="store_true", help="CSV logging only while training")
     parser.add_argument("--force", action="store_true", help="retrain runs that already have a checkpoint")
+    parser.add_argument("--resume", action="store_true", help="keep the routes already driven by the same rows")
     return parser
 
 
@@ -90,7 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"Closed loop (profile {profile.name}, data {data_dir}), suite {args.suite}"
         f"{'' if args.routes is None else f' (first {args.routes} routes)'}, seed {args.seed}"
     )
-    report = run_and_report(setup, rows, out, args.workers, title, load_rig(str(data_dir)))
+    report = run_and_report(setup, rows, out, args.workers, title, load_rig(str(data_dir)), resume=args.resume)
     print(report["text"])
     print(f"closed_loop: wrote {out}/table.md, summary.json and one results file per row")
     return 0

@@ -79,3 +79,17 @@ def test_record_writes_one_video_per_row_and_route(tmp_path):
     assert len(frames) == 12
     height, width, _ = frames[0].shape
     assert width > height  # front camera beside the square BEV
+
+
+def test_resume_keeps_scored_routes_and_drives_the_rest(tmp_path, capsys):
+    out = tmp_path / "results"
+    common = ["--agent", "expert", *SHORT, "--max-steps", "30", "--out", str(out)]
+    assert main([*common, "--routes", "1"]) == 0
+    first = json.loads((out / "expert.json").read_text())["_checkpoint"]["records"]
+    capsys.readouterr()
+    assert main([*common, "--routes", "2", "--resume"]) == 0
+    assert "resuming: 1 route(s)" in capsys.readouterr().out
+    records = json.loads((out / "expert.json").read_text())["_checkpoint"]["records"]
+    assert [r["route_id"] for r in records] == ["short_00", "short_01"]
+    assert records[0] == first[0]  # kept as it was (its wall time too), not driven again
+    assert main([*common, "--routes", "2", "--resume", "--traffic", "5"]) == 2  # another setup: refused

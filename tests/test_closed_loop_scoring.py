@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from lfp_lightning.closed_loop.results import results_document, summary, write_results
+from lfp_lightning.closed_loop.results import read_results, results_document, summary, write_results
 from lfp_lightning.closed_loop.scoring import (
     CollisionKind,
     ContactEvent,
@@ -203,6 +203,17 @@ def test_results_document_and_global_means(tmp_path):
     km = 0.1 + 0.05  # RC × length driven, in km
     assert record["infractions"]["red_light"] == pytest.approx(1 / km)
     assert not list((tmp_path / "out").glob("*.tmp"))
+
+    again = read_results(path)  # what --resume reads back
+    assert [(s.route_id, s.status, s.route_completion, s.penalty, s.driving_score) for s in again] == [
+        (s.route_id, s.status, s.route_completion, s.penalty, s.driving_score) for s in scores
+    ]
+    for old, new in zip(scores, again, strict=True):
+        assert [(i.kind, i.message) for i in new.infractions] == [(i.kind, i.message) for i in old.infractions]
+        assert [i.time_s for i in new.infractions] == pytest.approx([i.time_s for i in old.infractions], abs=0.01)
+    assert results_document(again, 2, ["gps"]) == doc
+    with pytest.raises(ValueError, match="not a leaderboard results file"):
+        read_results(tmp_path / "missing.json")
 
 
 def test_bad_inputs_raise():

@@ -18,7 +18,8 @@ vehicle model), ``sumo`` (SUMO's own driver moves the ego) or ``brake``.
 network given by ``--net`` (lights guessed with ``netconvert --tls.guess``
 when the network has none). ``--out DIR`` receives ``<row>.json`` per row
 (shaped like the leaderboard's checkpoint, rewritten atomically after every
-route), ``table.md`` and ``summary.json``; ``--record DIR`` one MP4 per row and
+route), ``table.md``, ``summary.json`` and ``setup.json`` (``--resume`` keeps the
+routes already scored there by the same setup and rows); ``--record DIR`` one MP4 per row and
 route (front camera beside a bird's-eye view with the planned path).
 """
 
@@ -52,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="results folder: <row>.json, table.md, summary.json")
     parser.add_argument("--workers", type=int, default=1, help="routes driven in parallel (one process each)")
     parser.add_argument("--record", metavar="DIR", help="write DIR/<row>/<route>.mp4 (front camera + BEV)")
+    parser.add_argument("--resume", action="store_true", help="keep the routes already scored in --out")
     parser.add_argument("--rig", help="sensor rig: a dataset folder (its dataset.json) or a rig JSON file")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--weather", default="ClearNoon")
@@ -105,7 +107,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     title = f"Closed loop, suite {args.suite} ({len(ids)} routes), seed {args.seed}, {args.weather}"
-    report = run_and_report(setup, rows, out, args.workers, title, rig)
+    try:
+        report = run_and_report(setup, rows, out, args.workers, title, rig, resume=args.resume)
+    except ValueError as err:  # a --resume folder of another setup, a corrupt results file
+        print(f"lfp evaluate: {err}", file=sys.stderr)
+        return 2
     print(report["text"])
     return 0
 

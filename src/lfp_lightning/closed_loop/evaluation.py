@@ -284,15 +284,19 @@ def evaluate(
     workers: int = 1,
     on_done: Done | None = None,
     on_progress: Progress | None = None,
+    finished: dict[str, dict[int, RouteScore]] | None = None,
 ) -> dict[str, list[RouteScore]]:
-    """Scores per row name (routes in order); ``on_done`` as each job finishes, ``on_progress`` per step event."""
+    """Scores per row name (routes in order); ``on_done`` as each job finishes, ``on_progress`` per step event.
+
+    ``finished`` holds scores of an earlier, interrupted evaluation (row name → route index → score): those jobs
+    are not run again."""
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ValueError(f"agent rows need distinct names, got {names}")
     if workers < 1:
         raise ValueError(f"--workers: expected at least 1, got {workers}")
-    jobs = [(spec, index) for spec in specs for index in range(route_count)]
-    results: dict[str, dict[int, RouteScore]] = {s.name: {} for s in specs}
+    results: dict[str, dict[int, RouteScore]] = {s.name: dict((finished or {}).get(s.name, {})) for s in specs}
+    jobs = [(spec, index) for spec in specs for index in range(route_count) if index not in results[spec.name]]
 
     def finish(spec: AgentSpec, index: int, score: RouteScore) -> None:
         results[spec.name][index] = score

@@ -3,12 +3,14 @@
 Under ``out``: ``<row>.json`` per row (the leaderboard-shaped results file,
 rewritten atomically after each of its routes, so an interrupted run keeps
 what it scored), ``table.md`` (``table.markdown_table``) and ``summary.json``
-(the table rows, the route ids, workers and wall time). Progress: one tqdm bar
+(the table rows, the route ids, workers and wall time), and ``setup.json`` (the routes, the runner configuration,
+the rig and the rows, so that ``--resume`` only keeps results of the same setup). Progress: one tqdm bar
 per running route, one line per finished route.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -20,7 +22,7 @@ from tqdm import tqdm
 
 from lfp_lightning.atomic import atomic_write_text
 from lfp_lightning.closed_loop.evaluation import AgentSpec, EvaluationSetup, evaluate, route_ids
-from lfp_lightning.closed_loop.results import results_document, write_results
+from lfp_lightning.closed_loop.results import read_results, results_document, write_results
 from lfp_lightning.closed_loop.scoring import RouteScore
 from lfp_lightning.closed_loop.table import markdown_table, table_rows
 from lfp_lightning.data.rig import SensorRig
@@ -49,15 +51,56 @@ class ProgressBars:
             self.slots.pop(key)
 
 
+def _setup_record(setup: EvaluationSetup, rows: Sequence[AgentSpec]) -> dict[str, Any]:
+    """``{"setup": ..., "rows": {name: spec}}`` as plain JSON data: what decides a route's score (so not the
+    videos folder, nor how many routes of the suite are asked for: routes are matched by id)."""
+    fields = dataclasses.asdict(setup)
+    fields.pop("record_dir")
+    fields["routes"].pop("limit")
+    record = {"setup": fields, "rows": {r.name: dataclasses.asdict(r) for r in rows}}
+    return dict(json.loads(json.dumps(record)))
+
+
+def _resume(
+    out: Path, setup: EvaluationSetup, rows: Sequence[AgentSpec], ids: list[str]
+) -> tuple[dict[str, Any], dict[str, dict[int, RouteScore]]]:
+    """The merged ``setup.json`` record and the scores in ``out`` of the same setup and rows, by route index."""
+    current = _setup_record(setup, rows)
+    path = out / "setup.json"
+    if not path.is_file():
+        return current, {}
+    earlier = json.loads(path.read_text())
+    if earlier.get("setup") != current["setup"]:
+        raise ValueError(f"--resume: {out} holds results of another setup ({earlier.get('setup')}); use another --out")
+    scores: dict[str, dict[int, RouteScore]] = {}
+    for row in rows:
+        results = out / f"{row.name}.json"
+        if results.is_file() and earlier["rows"].get(row.name) == current["rows"][row.name]:
+            for score in read_results(results):
+                if score.route_id in ids:
+                    scores.setdefault(row.name, {})[ids.index(score.route_id)] = score
+    return {"setup": current["setup"], "rows": {**earlier["rows"], **current["rows"]}}, scores
+
+
 def run_and_report(
-    setup: EvaluationSetup, rows: Sequence[AgentSpec], out: Path, workers: int, title: str, rig: SensorRig
+    setup: EvaluationSetup,
+    rows: Sequence[AgentSpec],
+    out: Path,
+    workers: int,
+    title: str,
+    rig: SensorRig,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Evaluate ``rows`` on ``setup``'s routes with ``workers`` processes; write the files; return the summary
-    (``rows``, ``routes``, ``workers``, ``wall_s``) plus ``text``, the Markdown printed and written."""
+    (``rows``, ``routes``, ``workers``, ``wall_s``) plus ``text``, the Markdown printed and written.
+
+    With ``resume``, routes already scored in ``out`` by the same setup and row are kept, not driven again."""
     ids = route_ids(setup)
     out.mkdir(parents=True, exist_ok=True)
+    record, kept = _resume(out, setup, rows, ids) if resume else (_setup_record(setup, rows), {})
+    atomic_write_text(out / "setup.json", json.dumps(record, indent=2))
+    done: dict[str, dict[int, RouteScore]] = {row.name: dict(kept.get(row.name, {})) for row in rows}
     sensors = {row.name: [str(s.get("id")) for s in row.make_agent(rig).sensors()] for row in rows}
-    done: dict[str, dict[int, RouteScore]] = {row.name: {} for row in rows}
 
     def on_done(row: AgentSpec, index: int, score: RouteScore) -> None:
         done[row.name][index] = score
@@ -71,7 +114,9 @@ def run_and_report(
 
     labels = {(row.name, i): f"{row.name} {rid}" for row in rows for i, rid in enumerate(ids)}
     started = time.perf_counter()
-    results = evaluate(setup, rows, len(ids), workers, on_done=on_done, on_progress=ProgressBars(labels))
+    if any(kept.values()):
+        tqdm.write(f"resuming: {sum(len(v) for v in kept.values())} route(s) already scored in {out}")
+    results = evaluate(setup, rows, len(ids), workers, on_done=on_done, on_progress=ProgressBars(labels), finished=kept)
     wall = time.perf_counter() - started
     table = table_rows(results, {row.name: row.description for row in rows})
     text = f"# {title}\n\n{markdown_table(table)}\nWall time {wall:.1f} s with {workers} worker(s).\n"

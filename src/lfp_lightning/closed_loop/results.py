@@ -21,14 +21,23 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from lfp_lightning.atomic import atomic_write_text
-from lfp_lightning.closed_loop.scoring import InfractionKind, RouteScore, RouteStatus
+from lfp_lightning.closed_loop.scoring import Infraction, InfractionKind, RouteScore, RouteStatus
 
-__all__ = ["global_record", "results_document", "route_record", "summary", "write_results"]
+__all__ = [
+    "global_record",
+    "read_results",
+    "results_document",
+    "route_record",
+    "score_from_record",
+    "summary",
+    "write_results",
+]
 
 LABELS = [
     "Avg. driving score",
@@ -62,7 +71,12 @@ def route_record(index: int, score: RouteScore) -> dict[str, Any]:
     infractions: dict[str, list[str]] = {kind.value: [] for kind in InfractionKind}
     for infraction in score.infractions:
         infractions[infraction.kind.value].append(infraction.message)
-    meta = {"route_length": score.route_length_m, "duration_game": score.duration_s, **score.meta}
+    meta = {
+        "route_length": score.route_length_m,
+        "duration_game": score.duration_s,
+        "outside_lanes_share": score.outside_lanes_share,
+        **score.meta,
+    }
     return {
         "index": index,
         "route_id": score.route_id,
@@ -75,6 +89,50 @@ def route_record(index: int, score: RouteScore) -> dict[str, Any]:
         },
         "meta": meta,
     }
+
+
+_WHERE = re.compile(r"at \(x=(?P<x>[-0-9.eE+]+), y=(?P<y>[-0-9.eE+]+)\), time=(?P<t>[-0-9.eE+]+)")
+
+
+def score_from_record(record: dict[str, Any]) -> RouteScore:
+    """The ``RouteScore`` of a route record written by ``route_record`` (to resume an interrupted evaluation).
+
+    Scores, status, counts and messages come back exactly; an infraction's time and position are parsed from its
+    message (NaN where a message carries none)."""
+    try:
+        infractions = []
+        for key, messages in record["infractions"].items():
+            kind = InfractionKind(key)
+            for message in messages:
+                where = _WHERE.search(message)
+                x, y, t = (float(where[k]) for k in ("x", "y", "t")) if where else (math.nan,) * 3
+                infractions.append(Infraction(kind, t, message, (x, y)))
+        meta = dict(record["meta"])
+        length, duration = float(meta.pop("route_length")), float(meta.pop("duration_game"))
+        share = float(meta.pop("outside_lanes_share", 0.0))
+        return RouteScore(
+            route_id=str(record["route_id"]),
+            status=RouteStatus(record["status"]),
+            route_completion=float(record["scores"]["score_route"]),
+            penalty=float(record["scores"]["score_penalty"]),
+            route_length_m=length,
+            duration_s=duration,
+            infractions=sorted(infractions, key=lambda i: i.time_s if math.isfinite(i.time_s) else math.inf),
+            outside_lanes_share=share,
+            meta=meta,
+        )
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"route record {record.get('route_id', '?')!r}: not a results record ({err})") from err
+
+
+def read_results(path: str | os.PathLike[str]) -> list[RouteScore]:
+    """The route scores of a results file (``results_document``), in record order."""
+    try:
+        document = json.loads(Path(path).read_text())
+        records = document["_checkpoint"]["records"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{path}: not a leaderboard results file ({err})") from err
+    return [score_from_record(r) for r in records]
 
 
 def summary(scores: Sequence[RouteScore]) -> dict[str, float]:
