@@ -37,10 +37,14 @@ def test_boxes_overlap_separating_axes():
 
 def test_expert_completes_a_short_route(town, short_routes):
     route = short_routes[0]
-    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, RouteExpertAgent())
+    runner = ClosedLoopRunner(town, config=EMPTY)
+    score = runner.run_route(route, RouteExpertAgent())
     assert score.status == RouteStatus.COMPLETED, score.infractions
     assert score.route_completion > 90.0 and score.driving_score >= 90.0
     assert score.duration_s < 0.8 * route.length_m + 5.0
+    assert runner.work_dir.is_dir() and not (runner.work_dir / route.route_id).exists()  # SUMO files removed
+    runner.close()
+    assert not runner.work_dir.exists()
 
 
 def test_always_braking_gets_no_completion_and_times_out(town, short_routes):

@@ -112,6 +112,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     )
     print(f"metrics JSON: {args.out / 'test_metrics.json'}")
     print(json.dumps(extra))
+    checkpoint = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""  # type: ignore[attr-defined]
+    if checkpoint:
+        print(f"checkpoint: {checkpoint}")
+        print(f"closed loop: lfp evaluate --ckpt {checkpoint} --suite short --out results/closed_loop")
     return dict(results)
 
 

@@ -45,6 +45,7 @@ Agents: anything with ``sensors()``, ``set_global_plan(gps, world)``,
 from __future__ import annotations
 
 import math
+import shutil
 import tempfile
 import time
 from collections.abc import Callable
@@ -183,7 +184,9 @@ class ClosedLoopRunner:
         self.rig = rig or SensorRig.default()
         self.vehicle = vehicle or VehicleModel()
         self.config = config or RunnerConfig()
-        self.work_dir = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="lfp-closed-loop-"))
+        # a temporary folder is removed with the runner (and each route's files after its route); a given one is kept
+        self._temp = tempfile.TemporaryDirectory(prefix="lfp-closed-loop-") if work_dir is None else None
+        self.work_dir = Path(work_dir) if work_dir is not None else Path(self._temp.name)  # type: ignore[union-attr]
         self.offset = net_offset(town)
         self.geo = GeoReference()
         self._mounts: list[LightMount] = traffic_light_mounts(town)
@@ -214,9 +217,13 @@ class ClosedLoopRunner:
         )
 
     def close(self) -> None:
+        """Release the renderer (and the temporary SUMO folder, if the runner made it)."""
         if self._cameras is not None:
             self._cameras.close()
             self._cameras = None
+        if self._temp is not None:
+            self._temp.cleanup()
+            self._temp = None
 
     # ---------------------------------------------------------------- helpers
     def global_plan(self, route: Route) -> tuple[list[tuple[dict[str, float], int]], list[tuple[NDArray, int]]]:
@@ -376,6 +383,8 @@ class ClosedLoopRunner:
                 if ended or (cfg.max_steps is not None and steps >= cfg.max_steps):
                     break
             loop_s = time.perf_counter() - loop_started
+        if self._temp is not None:
+            shutil.rmtree(self.work_dir / route.route_id, ignore_errors=True)
         if hasattr(agent, "destroy"):
             agent.destroy()
         wall = time.perf_counter() - started
