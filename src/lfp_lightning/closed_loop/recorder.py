@@ -35,7 +35,7 @@ import tempfile
 from collections.abc import Mapping, Sequence
 from fractions import Fraction
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import av
 import numpy as np
@@ -59,7 +59,29 @@ CAMERA_ID = "rgb_front"
 _POSE_IDS = ("gps", "imu", "speed")
 
 
-class VideoWriter:
+_Self = TypeVar("_Self", bound="_FinalisedOnExit")
+
+
+class _FinalisedOnExit:
+    """Context manager: ``close()`` when the block ends normally, ``abort()`` when it raises."""
+
+    def close(self) -> Any:
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self: _Self) -> _Self:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class VideoWriter(_FinalisedOnExit):
     """H.264 MP4 writer of ``[H, W, 3]`` uint8 RGB frames, finalised atomically (see module docstring).
 
     Args:
@@ -171,15 +193,6 @@ class VideoWriter:
             self._tmp = None
         self.aborted = True
 
-    def __enter__(self) -> VideoWriter:
-        return self
-
-    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-
 
 _FONTS: dict[int, Any] = {}
 
@@ -193,7 +206,7 @@ def _font(size: int) -> Any:
     return _FONTS[size]
 
 
-class RecordingAgent:
+class RecordingAgent(_FinalisedOnExit):
     """Wrap ``agent`` and record its route to ``path`` (see module docstring).
 
     The wrapper always has ``attach_world`` so that the runner hands it the ``WorldView``; it uses the
@@ -316,15 +329,6 @@ class RecordingAgent:
     def abort(self) -> None:
         """Drop the video: nothing appears under ``path`` (an already finalised video is kept)."""
         self.writer.abort()
-
-    def __enter__(self) -> RecordingAgent:
-        return self
-
-    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     def compose(self, input_data: Mapping[str, Any], timestamp: float, control: Any) -> NDArray[np.uint8]:
         """One video frame ``[bev_px, W_cam + bev_px, 3]`` uint8: camera | BEV, with the text overlay."""
