@@ -139,7 +139,7 @@ def train_and_evaluate(
     if test and not splits["test"]:
         raise ValueError(f"dataset {info.root}: the 'test' split is empty (splits: {splits})")
     datamodule = LFPDataModule(
-        str(spec.data_dir),  # plain data in the checkpoint (weights_only loading)
+        spec.data_dir,
         batch_size=spec.profile.batch_size,
         num_workers=spec.profile.num_workers,
         pin_memory=spec.profile.accelerator != "cpu",

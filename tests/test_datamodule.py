@@ -108,3 +108,11 @@ def test_user_dataset_drop_in(dataset_dir: Path) -> None:
     assert batch.batch_size == 3
     with pytest.raises(ValueError, match="needs data_dir or at least one"):
         LFPDataModule()
+
+
+def test_checkpointed_hyper_parameters_are_plain_data(dataset_dir: Path, tmp_path: Path) -> None:
+    datamodule = LFPDataModule(Path(dataset_dir), batch_size=1)
+    assert datamodule.hparams["data_dir"] == str(dataset_dir)
+    torch.save({"datamodule_hyper_parameters": dict(datamodule.hparams)}, tmp_path / "h.pt")
+    loaded = torch.load(tmp_path / "h.pt", weights_only=True)  # what LFPModule checkpoints are opened with
+    assert loaded["datamodule_hyper_parameters"]["data_dir"] == str(dataset_dir)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from pathlib import Path
+from pathlib import Path, PosixPath, PurePosixPath, WindowsPath
 from typing import Any
 
 import numpy as np
@@ -128,7 +128,9 @@ def load_net(checkpoint: str | Path, map_location: str = "cpu") -> nn.Module:
     path = Path(checkpoint)
     if not path.is_file():
         raise ValueError(f"checkpoint: {path} does not exist")
-    module = LFPModule.load_from_checkpoint(str(path), map_location=map_location)
+    # checkpoints written before datamodules stored their folder as a string hold pathlib paths (plain data)
+    with torch.serialization.safe_globals([PosixPath, WindowsPath, PurePosixPath]):
+        module = LFPModule.load_from_checkpoint(str(path), map_location=map_location)
     return module.net
 
 

@@ -115,6 +115,8 @@ class LFPDataModule(LightningDataModule):
         if data_dir is None and all(d is None for d in given.values()):
             raise ValueError("LFPDataModule needs data_dir or at least one of train/val/test_dataset")
         self.save_hyperparameters(ignore=["train_dataset", "val_dataset", "test_dataset"])
+        if data_dir is not None:  # plain data in checkpoints, which then open with torch.load(weights_only=True)
+            self.hparams["data_dir"] = os.fspath(data_dir)
         self.data_dir = data_dir
         self.batch_size, self.num_workers, self.pin_memory, self.seed = batch_size, num_workers, pin_memory, seed
         self.splits, self.val_fraction, self.test_fraction = splits, val_fraction, test_fraction
