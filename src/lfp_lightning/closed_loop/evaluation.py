@@ -17,7 +17,6 @@ each process keeps its own town, runner and loaded networks.
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import os
 import queue
@@ -354,10 +353,3 @@ def _drain(progress: Any, on_progress: Progress | None) -> None:
             return
         if on_progress is not None:
             on_progress(event, tuple(key), int(steps))  # type: ignore[arg-type]
-
-
-def steps_per_second(scores: Sequence[RouteScore]) -> float:
-    """Closed-loop steps per second of loop wall time, pooled over routes (NaN without steps)."""
-    steps = sum(int(s.meta.get("steps", 0)) for s in scores)
-    seconds = sum(float(s.meta["steps"]) / float(s.meta["steps_per_second"]) for s in scores if s.meta.get("steps"))
-    return steps / seconds if seconds > 0 else math.nan

@@ -16,7 +16,7 @@ from typing import Any
 from lfp_lightning.closed_loop.results import global_record
 from lfp_lightning.closed_loop.scoring import InfractionKind, RouteScore
 
-__all__ = ["markdown_table", "table_rows"]
+__all__ = ["markdown_table", "steps_per_second", "table_rows"]
 
 _INFRACTION_COLUMNS = {
     "Ped/km": InfractionKind.COLLISION_PEDESTRIAN,
@@ -32,8 +32,6 @@ _INFRACTION_COLUMNS = {
 def table_rows(results: Mapping[str, Sequence[RouteScore]], descriptions: Mapping[str, str]) -> list[dict[str, Any]]:
     """One dict per agent with ``agent``, ``description``, ``DS``, ``DS_std``, ``RC``, ``IS``, infraction rates,
     ``routes`` and ``steps_per_second`` (rows without scores are left out)."""
-    from lfp_lightning.closed_loop.evaluation import steps_per_second
-
     rows = []
     for name, scores in results.items():
         if not scores:
@@ -53,6 +51,13 @@ def table_rows(results: Mapping[str, Sequence[RouteScore]], descriptions: Mappin
         row["steps_per_second"] = steps_per_second(scores)
         rows.append(row)
     return rows
+
+
+def steps_per_second(scores: Sequence[RouteScore]) -> float:
+    """Closed-loop steps per second of loop wall time, pooled over routes (NaN without steps)."""
+    steps = sum(int(s.meta.get("steps", 0)) for s in scores)
+    seconds = sum(float(s.meta["steps"]) / float(s.meta["steps_per_second"]) for s in scores if s.meta.get("steps"))
+    return steps / seconds if seconds > 0 else math.nan
 
 
 def _number(value: float, digits: int) -> str:
