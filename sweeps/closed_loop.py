@@ -7,7 +7,7 @@
    (``sweeps.data.ensure_dataset``).
 2. Each variant is trained (seed ``--seed``) exactly as ``sweeps.ablations``
    trains it, into the same run folder
-   (``<out>/ablation_runs/<profile>/<variant>_seed<k>/``), which now also keeps
+   (``<out>/ablation_runs/<profile>/<variant>_seed<k>/``), which also keeps
    ``model.ckpt``; a run that already has both ``result.json`` and
    ``model.ckpt`` is reused, so the ablation and this table share their runs.
 3. ``lfp evaluate``'s machinery drives every variant and the reference agents
