@@ -115,3 +115,25 @@ def test_town05_long_xml_waypoints_lie_on_lanes():
     assert np.median(off) < 0.1
     assert (off < 3.6).mean() > 0.9
     assert off.max() < 7.5
+
+
+def test_xml_routes_off_the_network_are_skipped_with_a_reason(eval_town, tmp_path):
+    from lfp_lightning.closed_loop.evaluation import RouteSource
+    from lfp_lightning.closed_loop.routes import net_offset
+
+    offset = net_offset(eval_town)
+    good = sumo_to_carla(generate_suite(eval_town, "short")[0].points[[0, -1]], offset)
+    far = good + 5000.0  # kilometres outside the town
+
+    def route_xml(route_id, points):
+        waypoints = "".join(f'<waypoint x="{x}" y="{y}" z="{z}"/>' for x, y, z in points)
+        return f'<route id="{route_id}" town="town_eval">{waypoints}</route>'
+
+    path = tmp_path / "routes.xml"
+    path.write_text(f"<routes>{route_xml('7', good)}{route_xml('8', far)}</routes>")
+    town, routes, skipped = RouteSource(f"xml:{path}", str(eval_town.net_file)).load()
+    assert [r.route_id for r in routes] == ["xml_7"] and list(skipped) == ["8"]
+    assert "not within 12 m of a lane" in skipped["8"]
+    path.write_text(f"<routes>{route_xml('8', far)}</routes>")
+    with pytest.raises(ValueError, match="no route fits"):
+        RouteSource(f"xml:{path}", str(eval_town.net_file)).load()

@@ -21,6 +21,7 @@ import multiprocessing as mp
 import os
 import queue
 import re
+import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -33,7 +34,17 @@ from lfp_lightning.closed_loop.scoring import RouteScore
 from lfp_lightning.closed_loop.vehicle import VehicleModel
 from lfp_lightning.data.rig import SensorRig
 
-__all__ = ["REFERENCE_AGENTS", "AgentSpec", "EvaluationSetup", "RouteSource", "evaluate", "load_rig", "run_job"]
+__all__ = [
+    "REFERENCE_AGENTS",
+    "AgentSpec",
+    "EvaluationSetup",
+    "RouteSource",
+    "evaluate",
+    "load_rig",
+    "route_ids",
+    "run_job",
+    "skipped_routes",
+]
 
 REFERENCE_AGENTS = {
     "expert": "privileged route follower (PID, vehicle model)",
@@ -64,21 +75,33 @@ class RouteSource:
     def is_xml(self) -> bool:
         return self.suite.startswith("xml:") or self.suite.endswith(".xml")
 
-    def load(self) -> tuple[Any, list[Any]]:
-        """``(Town, [Route])``, deterministic."""
-        from lfp_lightning.closed_loop.routes import generate_suite, load_route_xml
+    def load(self) -> tuple[Any, list[Any], dict[str, str]]:
+        """``(Town, [Route], {skipped XML route id: reason})``, deterministic.
+
+        An XML route whose waypoints the network does not cover (CARLA maps have parts their SUMO networks leave
+        out) is skipped, with the reason, instead of ending the evaluation; if none fits, ``ValueError``."""
+        from lfp_lightning.closed_loop.routes import generate_suite, load_route_xml, xml_waypoints
         from lfp_lightning.simtown.towns import EVAL_TOWN, load_network_town, load_town
 
+        skipped: dict[str, str] = {}
         if self.is_xml:
             assert self.net is not None
+            path = self.suite.removeprefix("xml:")
             town = load_network_town(self.net)
             if not town.net.getTrafficLights():
                 town = load_network_town(self.net, guess_traffic_lights=True)
-            routes = load_route_xml(self.suite.removeprefix("xml:"), town)
+            routes = []
+            for route_id in xml_waypoints(path, town):
+                try:
+                    routes += load_route_xml(path, town, [route_id])
+                except ValueError as err:
+                    skipped[route_id] = str(err)
+            if not routes:
+                raise ValueError(f"--suite {self.suite}: no route fits the network {self.net}: {skipped}")
         else:
             town = load_town(EVAL_TOWN)
             routes = generate_suite(town, self.suite)
-        return town, routes[: self.limit] if self.limit is not None else routes
+        return town, routes[: self.limit] if self.limit is not None else routes, skipped
 
 
 @dataclass(frozen=True)
@@ -189,7 +212,7 @@ class _ProcessState:
     """Town, routes and runner of one setup, built once per process."""
 
     def __init__(self, setup: EvaluationSetup) -> None:
-        self.town, self.routes = setup.routes.load()
+        self.town, self.routes, self.skipped = setup.routes.load()
         self.rig = load_rig(setup.rig)
         self.runner = ClosedLoopRunner(self.town, rig=self.rig, config=setup.config)
         self._lanes: Any = None
@@ -215,6 +238,11 @@ def _state(setup: EvaluationSetup) -> _ProcessState:
 def route_ids(setup: EvaluationSetup) -> list[str]:
     """The ids of the setup's routes (loads them in this process)."""
     return [r.route_id for r in _state(setup).routes]
+
+
+def skipped_routes(setup: EvaluationSetup) -> dict[str, str]:
+    """XML routes of the setup left out because the network does not cover them (id → reason)."""
+    return dict(_state(setup).skipped)
 
 
 def run_job(
@@ -268,6 +296,9 @@ def _worker_job(setup: EvaluationSetup, spec: AgentSpec, index: int) -> RouteSco
 
     try:
         return run_job(setup, spec, index, report)
+    except BaseException as err:  # SUMO's exceptions do not pickle: send back their type, message and traceback
+        trace = "".join(traceback.format_exception(err))
+        raise RuntimeError(f"row {spec.name!r}, route {index}: {type(err).__name__}: {err}\n{trace}") from None
     finally:
         _PROGRESS.put(("end", key, 0))
 

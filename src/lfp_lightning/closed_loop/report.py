@@ -21,7 +21,7 @@ from typing import Any
 from tqdm import tqdm
 
 from lfp_lightning.atomic import atomic_write_text
-from lfp_lightning.closed_loop.evaluation import AgentSpec, EvaluationSetup, evaluate, route_ids
+from lfp_lightning.closed_loop.evaluation import AgentSpec, EvaluationSetup, evaluate, route_ids, skipped_routes
 from lfp_lightning.closed_loop.results import read_results, results_document, write_results
 from lfp_lightning.closed_loop.scoring import RouteScore
 from lfp_lightning.closed_loop.table import markdown_table, table_rows
@@ -96,6 +96,9 @@ def run_and_report(
 
     With ``resume``, routes already scored in ``out`` by the same setup and row are kept, not driven again."""
     ids = route_ids(setup)
+    skipped = skipped_routes(setup)
+    for route_id, reason in skipped.items():
+        tqdm.write(f"skipped route {route_id}: {reason}")
     out.mkdir(parents=True, exist_ok=True)
     record, kept = _resume(out, setup, rows, ids) if resume else (_setup_record(setup, rows), {})
     atomic_write_text(out / "setup.json", json.dumps(record, indent=2))
@@ -120,8 +123,17 @@ def run_and_report(
     wall = time.perf_counter() - started
     table = table_rows(results, {row.name: row.description for row in rows})
     text = f"# {title}\n\n{markdown_table(table)}\nWall time {wall:.1f} s with {workers} worker(s).\n"
+    if skipped:
+        text += f"Skipped {len(skipped)} route(s) the network does not cover: {', '.join(skipped)}.\n"
     atomic_write_text(out / "table.md", text)
     finite = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in table]
-    summary: dict[str, Any] = {"title": title, "routes": ids, "workers": workers, "wall_s": wall, "rows": finite}
+    summary: dict[str, Any] = {
+        "title": title,
+        "routes": ids,
+        "skipped_routes": skipped,
+        "workers": workers,
+        "wall_s": wall,
+        "rows": finite,
+    }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return {**summary, "text": text}

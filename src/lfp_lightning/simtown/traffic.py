@@ -16,6 +16,7 @@ Positions are lifted onto the terrain (``Town.lift``) when turned into a
 
 from __future__ import annotations
 
+import contextlib
 import math
 import zlib
 from dataclasses import dataclass, field
@@ -303,7 +304,9 @@ class TrafficSimulation:
             return
         extension = self._random_route(route[-1], self.config.min_route_ahead_m)
         if extension is not None:
-            sumo_api.vehicle.setRoute(EGO_ID, route[index:] + extension[1:])
+            # SUMO refuses while the ego is on a junction lane leading elsewhere: it is tried again next step
+            with contextlib.suppress(sumo_api.TraCIException):
+                sumo_api.vehicle.setRoute(EGO_ID, route[index:] + extension[1:])
 
     def ego_state(self) -> EgoState:
         """The ego's pose, speed, lane and route (raises ``RuntimeError`` if it left the simulation)."""
