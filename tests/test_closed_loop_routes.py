@@ -131,7 +131,7 @@ def test_xml_routes_off_the_network_are_skipped_with_a_reason(eval_town, tmp_pat
 
     path = tmp_path / "routes.xml"
     path.write_text(f"<routes>{route_xml('7', good)}{route_xml('8', far)}</routes>")
-    town, routes, skipped = RouteSource(f"xml:{path}", str(eval_town.net_file)).load()
+    _town, routes, skipped = RouteSource(f"xml:{path}", str(eval_town.net_file)).load()
     assert [r.route_id for r in routes] == ["xml_7"] and list(skipped) == ["8"]
     assert "not within 12 m of a lane" in skipped["8"]
     path.write_text(f"<routes>{route_xml('8', far)}</routes>")
