@@ -137,3 +137,22 @@ def test_xml_routes_off_the_network_are_skipped_with_a_reason(eval_town, tmp_pat
     path.write_text(f"<routes>{route_xml('8', far)}</routes>")
     with pytest.raises(ValueError, match="no route fits"):
         RouteSource(f"xml:{path}", str(eval_town.net_file)).load()
+
+
+def test_xml_waypoint_nearer_the_opposite_lane_still_follows_the_route(eval_town, tmp_path):
+    from lfp_lightning.closed_loop.routes import net_offset
+
+    route = generate_suite(eval_town, "short")[0]
+    start, end = route.points[0, :2], route.points[-1, :2]
+    heading = route.points[1, :2] - route.points[0, :2]
+    left = np.array([-heading[1], heading[0]]) / np.linalg.norm(heading)
+    lane = eval_town.lanes[route.segments[0].lane_id]
+    shifted = start + 0.8 * lane.width * left  # nearer the lane of the other direction than its own
+    points = np.array([[*shifted, 0.0], [*end, 0.0]])
+    carla = sumo_to_carla(points, net_offset(eval_town))
+    waypoints = "".join(f'<waypoint x="{x}" y="{y}" z="{z}"/>' for x, y, z in carla)
+    path = tmp_path / "routes.xml"
+    path.write_text(f'<routes><route id="0" town="town_eval">{waypoints}</route></routes>')
+    (rebuilt,) = load_route_xml(path, eval_town)
+    assert rebuilt.edges[0] == route.edges[0] and rebuilt.edges[-1] == route.edges[-1]
+    assert rebuilt.length_m == pytest.approx(route.length_m, abs=5.0)

@@ -382,26 +382,35 @@ class _LaneIndex:
         self.owner = np.concatenate([np.full(len(lane.centre), k) for k, lane in enumerate(lanes)])
         self.tree = cKDTree(np.concatenate([lane.centre[:, :2] for lane in lanes]))
 
+    def candidates(self, xy: NDArray[np.float64], radius: float) -> list[tuple[str, float, float]]:
+        """``(lane id, planar distance m, arc m along the lane)`` of every lane within ``radius``, nearest first."""
+        owners = sorted({int(self.owner[i]) for i in self.tree.query_ball_point(xy, radius + LANE_STEP_M)})
+        found = []
+        for k in owners:
+            distances, arcs = project_to_polyline(xy[None], self.lanes[k].centre)
+            if float(distances[0]) <= radius:
+                found.append((self.lanes[k].lane_id, float(distances[0]), float(arcs[0])))
+        return sorted(found, key=lambda c: c[1])
+
     def nearest(self, xy: NDArray[np.float64], radius: float) -> tuple[str, float] | None:
-        candidates = sorted({int(self.owner[i]) for i in self.tree.query_ball_point(xy, radius + LANE_STEP_M)})
-        best: tuple[str, float] | None = None
-        for k in candidates:
-            distance = float(project_to_polyline(xy[None], self.lanes[k].centre)[0][0])
-            if distance <= radius and (best is None or distance < best[1]):
-                best = (self.lanes[k].lane_id, distance)
-        return best
+        found = self.candidates(xy, radius)
+        return (found[0][0], found[0][1]) if found else None
 
 
 _LANE_INDEX: dict[int, tuple[Town, _LaneIndex]] = {}
 
 
-def _nearest_lane(town: Town, xy: NDArray[np.float64], radius: float = 12.0) -> tuple[str, float] | None:
-    """``(lane id, planar distance m)`` of the passenger lane nearest ``xy`` within ``radius``, else ``None``."""
+def _lane_index(town: Town) -> _LaneIndex:
     cached = _LANE_INDEX.get(id(town))
     if cached is None or cached[0] is not town:
         cached = (town, _LaneIndex(town))
         _LANE_INDEX[id(town)] = cached
-    return cached[1].nearest(np.asarray(xy, dtype=np.float64)[:2], radius)
+    return cached[1]
+
+
+def _nearest_lane(town: Town, xy: NDArray[np.float64], radius: float = 12.0) -> tuple[str, float] | None:
+    """``(lane id, planar distance m)`` of the passenger lane nearest ``xy`` within ``radius``, else ``None``."""
+    return _lane_index(town).nearest(np.asarray(xy, dtype=np.float64)[:2], radius)
 
 
 def load_route_xml(path: str | os.PathLike[str], town: Town, route_ids: list[str] | None = None) -> list[Route]:
@@ -442,26 +451,85 @@ def xml_waypoints(path: str | os.PathLike[str], town: Town) -> dict[str, NDArray
     return out
 
 
+_MAX_CANDIDATES = 6  # lanes (one per edge) considered per waypoint
+_OFF_LANE_WEIGHT = 4.0  # metres of driving worth one metre between a waypoint and its lane
+
+
+def _shortest_path(net: Any, start: Any, goal: Any) -> tuple[list[Any], float]:
+    """sumolib shortest path ``start`` → ``goal`` (both edges counted whole in the cost); from an edge to itself,
+    the shortest loop back to it (a waypoint behind the previous one on the same edge)."""
+    if start is not goal:
+        found, cost = net.getShortestPath(start, goal, vClass="passenger")
+        return (list(found), float(cost)) if found else ([], math.inf)
+    loops = []
+    for out in start.getOutgoing():
+        found, cost = net.getShortestPath(out, goal, vClass="passenger")
+        if found:
+            loops.append((float(cost) + start.getLength(), [start, *found]))
+    if not loops:
+        return [], math.inf
+    cost, path = min(loops, key=lambda loop: loop[0])
+    return path, cost
+
+
 def _route_through(town: Town, route_id: str, waypoints: NDArray[np.float64]) -> Route:
+    """The route joining ``waypoints [W, 3]`` (SUMO frame) along the network.
+
+    Each waypoint may lie on any lane within 12 m (leaderboard files put some in junction centres, where the
+    nearest lane is often the wrong road); the lanes are chosen jointly (Viterbi over the candidates, nearest per
+    edge) to minimise the driven length between consecutive waypoints plus ``_OFF_LANE_WEIGHT`` × the waypoints'
+    distances to their lanes, then joined by shortest paths."""
     net = town.net
-    located = []
+    index = _lane_index(town)
+    options: list[list[tuple[str, float, float]]] = []  # per waypoint: (lane id, distance m, SUMO lane position m)
     for k, wp in enumerate(waypoints):
-        near = _nearest_lane(town, wp[:2])
-        if near is None:
+        per_edge: dict[str, tuple[str, float, float]] = {}
+        for lane_id, distance, along in index.candidates(wp[:2], 12.0):
+            lane = town.lanes[lane_id]
+            per_edge.setdefault(lane.edge_id, (lane_id, distance, along / max(lane.arc[-1], 1e-9) * lane.sumo_length))
+        if not per_edge:
             raise ValueError(f"route {route_id!r}: waypoint {k} at SUMO {wp[:2].tolist()} is not within 12 m of a lane")
-        located.append(near)
-    edges: list[str] = []
-    hints: dict[int, int] = {}
-    for k, (lane_id, _dist) in enumerate(located):
-        edge = net.getLane(lane_id).getEdge()
-        if not edges:
-            edges.append(edge.getID())
-        elif edge.getID() != edges[-1]:
-            found, _cost = net.getShortestPath(net.getEdge(edges[-1]), edge, vClass="passenger")
-            if not found:
-                raise ValueError(f"route {route_id!r}: no path from {edges[-1]!r} to waypoint {k} on {edge.getID()!r}")
-            edges.extend(e.getID() for e in found[1:])
-        hints[len(edges) - 1] = net.getLane(lane_id).getIndex()
+        options.append(list(per_edge.values())[:_MAX_CANDIDATES])
+    paths: dict[tuple[str, str], tuple[list[str], float]] = {}
+
+    def joining(a: tuple[str, float, float], b: tuple[str, float, float]) -> tuple[list[str], float]:
+        """Edges from lane ``a``'s edge to lane ``b``'s (inclusive) and the length driven from ``a`` to ``b``."""
+        ea, eb = net.getLane(a[0]).getEdge(), net.getLane(b[0]).getEdge()
+        if ea is eb and b[2] >= a[2]:
+            return [ea.getID()], b[2] - a[2]
+        key = (ea.getID(), eb.getID())
+        if key not in paths:
+            found, cost = _shortest_path(net, ea, eb)
+            paths[key] = ([e.getID() for e in found], cost) if found else ([], math.inf)
+        edges, cost = paths[key]
+        return edges, cost - a[2] - (eb.getLength() - b[2])  # sumolib's cost counts both end edges whole
+
+    # Viterbi: best[k][j] = (cost, previous option) of reaching option j of waypoint k
+    best: list[list[tuple[float, int]]] = [[(_OFF_LANE_WEIGHT * o[1], -1) for o in options[0]]]
+    for k in range(1, len(options)):
+        row = []
+        for b in options[k]:
+            row.append(
+                min(
+                    (best[k - 1][i][0] + joining(a, b)[1] + _OFF_LANE_WEIGHT * b[1], i)
+                    for i, a in enumerate(options[k - 1])
+                )
+            )
+        best.append(row)
+    j = int(np.argmin([c for c, _ in best[-1]]))
+    if not math.isfinite(best[-1][j][0]):
+        raise ValueError(f"route {route_id!r}: no path through its waypoints on this network")
+    chosen = [j]
+    for k in range(len(options) - 1, 0, -1):
+        chosen.append(best[k][chosen[-1]][1])
+    chosen.reverse()
+    located = [options[k][i] for k, i in enumerate(chosen)]
+    edges = [net.getLane(located[0][0]).getEdge().getID()]
+    hints: dict[int, int] = {0: net.getLane(located[0][0]).getIndex()}
+    for a, b in itertools.pairwise(located):
+        path, _length = joining(a, b)
+        edges.extend(path[1:])
+        hints[len(edges) - 1] = net.getLane(b[0]).getIndex()
     points, segments, stops = _lane_path(town, edges, hints)
     arc = _arc(points)
     start = _project_arc(points, arc, waypoints[0, :2], 0.0, float(segments[0].end_m) + 1.0)
@@ -469,7 +537,17 @@ def _route_through(town: Town, route_id: str, waypoints: NDArray[np.float64]) ->
     for k in range(1, waypoints.shape[0]):
         gap = float(np.linalg.norm(waypoints[k, :2] - waypoints[k - 1, :2]))
         end = _project_arc(points, arc, waypoints[k, :2], end - 1.0, end + 2.0 * gap + 60.0)
-    return _trim(town, route_id, edges, points, segments, stops, start, max(end, start + 2.5 * POINT_SPACING_M))
+    route = _trim(town, route_id, edges, points, segments, stops, start, max(end, start + 2.5 * POINT_SPACING_M))
+    chord = float(np.linalg.norm(np.diff(waypoints[:, :2], axis=0), axis=1).sum())
+    misses, _ = project_to_polyline(waypoints[:, :2], route.points[:, :2])
+    last_miss = float(np.linalg.norm(route.points[-1, :2] - waypoints[-1, :2]))
+    if not route.edges or route.length_m < 0.5 * chord or misses.max() > 12.0 or last_miss > 12.0:
+        raise ValueError(
+            f"route {route_id!r}: the network's lanes do not join its waypoints ({route.length_m:.1f} m of lane "
+            f"path for {chord:.1f} m between waypoints, farthest waypoint {misses.max():.1f} m off the path, "
+            f"end {last_miss:.1f} m from the last waypoint; edges {list(route.edges)})"
+        )
+    return route
 
 
 def _project_arc(
