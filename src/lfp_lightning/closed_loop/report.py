@@ -124,7 +124,7 @@ def run_and_report(
     table = table_rows(results, {row.name: row.description for row in rows})
     text = f"# {title}\n\n{markdown_table(table)}\nWall time {wall:.1f} s with {workers} worker(s).\n"
     if skipped:
-        text += f"Skipped {len(skipped)} route(s) the network does not cover: {', '.join(skipped)}.\n"
+        text += f"Skipped {len(skipped)} route(s) this network cannot rebuild: {', '.join(skipped)}.\n"
     atomic_write_text(out / "table.md", text)
     finite = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in table]
     summary: dict[str, Any] = {
