@@ -22,6 +22,7 @@ the ego's footprint; the controller is told that the rear axle sits
 from __future__ import annotations
 
 import math
+import pickle
 from collections.abc import Mapping, Sequence
 from pathlib import Path, PosixPath, PurePosixPath, WindowsPath
 from typing import Any
@@ -129,8 +130,13 @@ def load_net(checkpoint: str | Path, map_location: str = "cpu") -> nn.Module:
     if not path.is_file():
         raise ValueError(f"checkpoint: {path} does not exist")
     # checkpoints written before datamodules stored their folder as a string hold pathlib paths (plain data)
-    with torch.serialization.safe_globals([PosixPath, WindowsPath, PurePosixPath]):
-        module = LFPModule.load_from_checkpoint(str(path), map_location=map_location)
+    try:
+        with torch.serialization.safe_globals([PosixPath, WindowsPath, PurePosixPath]):
+            module = LFPModule.load_from_checkpoint(str(path), map_location=map_location)
+    except (pickle.UnpicklingError, RuntimeError, KeyError, TypeError, EOFError) as err:
+        first_line = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise ValueError(f"checkpoint {path}: not a readable LFPModule checkpoint ({type(err).__name__}: "
+                         f"{first_line})") from err  # fmt: skip
     return module.net
 
 
