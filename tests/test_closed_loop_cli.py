@@ -49,6 +49,7 @@ def test_evaluate_rejects_bad_arguments(tmp_path, capsys):
     assert "no agent" in capsys.readouterr().err
     assert main(["--suite", "short", "--agent", "lfp", "--out", str(tmp_path / "x")]) == 2  # lfp without a checkpoint
     assert main(["--suite", "xml:routes.xml", "--agent", "expert", "--out", str(tmp_path / "x")]) == 2
+    assert "needs --net" in capsys.readouterr().err
     assert main(["--suite", "short", "--ckpt", str(tmp_path / "missing.ckpt"), "--out", str(tmp_path / "x")]) == 2
     assert "does not exist" in capsys.readouterr().err
     corrupt = tmp_path / "corrupt.ckpt"
@@ -56,6 +57,7 @@ def test_evaluate_rejects_bad_arguments(tmp_path, capsys):
     assert main(["--suite", "short", "--ckpt", str(corrupt), "--out", str(tmp_path / "x")]) == 2
     assert "not a readable LFPModule checkpoint" in capsys.readouterr().err
     assert main(["--suite", "short", "--agent", "expert", "--workers", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "--workers" in capsys.readouterr().err
     assert main(["--suite", "short", "--agent", "expert", "--out", str(tmp_path / "x.json")]) == 2
     assert "results folder" in capsys.readouterr().err
 

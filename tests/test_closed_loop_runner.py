@@ -167,3 +167,12 @@ def test_sumo_driver_completes_a_short_route_and_ignores_the_agents_controls(tow
     assert score.status == RouteStatus.COMPLETED, score.infractions  # the passenger always brakes: SUMO drove
     assert score.driving_score >= 90.0
     assert score.duration_s < 0.8 * route.length_m + 5.0
+
+
+def test_expert_rejects_bad_settings_and_plans():
+    with pytest.raises(ValueError, match="comfortable_decel must be > 0"):
+        RouteExpertAgent(comfortable_decel=0.0)
+    with pytest.raises(ValueError, match="max_lateral_accel must be > 0"):
+        RouteExpertAgent(max_lateral_accel=-1.0)
+    with pytest.raises(ValueError, match="need >= 2 world route points, got 0"):
+        RouteExpertAgent().set_global_plan([], [])

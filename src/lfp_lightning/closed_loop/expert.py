@@ -28,7 +28,7 @@ from lfp_lightning.agents.carla_io import GeoReference, flip_y
 from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, make_control, speed_from_carla
 from lfp_lightning.closed_loop.runner import WorldView
 from lfp_lightning.planning import PIDController, PlannedPath
-from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.structures import Agent, Signal
 
 __all__ = ["AlwaysBrakeAgent", "RouteExpertAgent", "SumoPassengerAgent"]
@@ -75,6 +75,15 @@ class RouteExpertAgent:
         geo: GeoReference | None = None,
         rear_axle_x: float = -1.45,
     ) -> None:
+        positive = {
+            "cruise_speed": cruise_speed,
+            "max_lateral_accel": max_lateral_accel,
+            "horizon_m": horizon_m,
+            "comfortable_decel": comfortable_decel,
+        }
+        for name, value in positive.items():
+            if not value > 0:
+                raise ValueError(f"RouteExpertAgent: {name} must be > 0, got {value}")
         self.controller = controller or PIDController(rear_axle_x=rear_axle_x)
         self.cruise_speed, self.max_lateral_accel = cruise_speed, max_lateral_accel
         self.horizon_m, self.margin, self.half_width = horizon_m, occupancy_margin_m, ego_half_width_m
@@ -93,6 +102,10 @@ class RouteExpertAgent:
 
     def set_global_plan(self, global_plan_gps: Sequence[Any], global_plan_world_coord: Sequence[Any]) -> None:
         """Keeps the dense world route (CARLA world points → right-handed)."""
+        if len(global_plan_world_coord) < 2:
+            raise ValueError(
+                f"RouteExpertAgent.set_global_plan: need >= 2 world route points, got {len(global_plan_world_coord)}"
+            )
         points = np.array([np.asarray(p, dtype=np.float64)[:2] for p, _ in global_plan_world_coord])
         self.route = flip_y(points)
         self.controller.reset()
@@ -109,9 +122,9 @@ class RouteExpertAgent:
 
     def plan(self, position: np.ndarray, yaw: float, speed: float) -> PlannedPath:
         """The expert's ``PlannedPath`` for an ego at ``position`` (agent world) with heading ``yaw``."""
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.route, axis=0), axis=1))])
         _, s = project_to_polyline(position[None], self.route)
         ego_arc = float(s[0])
+        arc = cumulative_length(self.route)
         keep = (arc >= ego_arc - 3.0) & (arc <= ego_arc + self.horizon_m)
         path_world = self.route[keep]
         c, sn = math.cos(yaw), math.sin(yaw)

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.simtown.labels import via_chain
 from lfp_lightning.simtown.towns import LANE_STEP_M, Town
 
@@ -189,12 +189,8 @@ def _blend(town: Town, entry: str, exit_: str) -> NDArray[np.float64]:
     return (1 - w) * pa + w * pb
 
 
-def _arc(points: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points[:, :2], axis=0), axis=1))])
-
-
 def _resample(points: NDArray[np.float64], start: float, end: float) -> NDArray[np.float64]:
-    arc = _arc(points)
+    arc = cumulative_length(points)
     n = max(2, math.ceil((end - start) / POINT_SPACING_M) + 1)
     s = np.linspace(start, end, n)
     return np.stack([np.interp(s, arc, points[:, k]) for k in range(3)], axis=1)
@@ -213,7 +209,7 @@ def _lane_path(
         index = (hints or {}).get(0, lanes[0].getIndex())
         lane = next((ln for ln in lanes if ln.getIndex() == index), lanes[0])
         pts = town.lanes[lane.getID()].centre.copy()
-        return pts, [RouteSegment(lane.getID(), 0.0, float(_arc(pts)[-1]))], []
+        return pts, [RouteSegment(lane.getID(), 0.0, float(cumulative_length(pts)[-1]))], []
     pieces: list[tuple[str, NDArray[np.float64]]] = []
     stops: list[tuple[int, str, int]] = []
     entry = conns[0].getFromLane().getID()
@@ -235,7 +231,7 @@ def _lane_path(
             pts = pts[1:]
         if k > 0 and parts:
             offset += float(np.linalg.norm(parts[-1][-1, :2] - pts[0, :2]))
-        length = float(_arc(pts)[-1]) if len(pts) > 1 else 0.0
+        length = float(cumulative_length(pts)[-1]) if len(pts) > 1 else 0.0
         piece_start.append(offset)
         segments.append(RouteSegment(lane_id, offset, offset + length))
         offset += length
@@ -255,7 +251,7 @@ def _trim(
     start: float,
     end: float,
 ) -> Route:
-    total = float(_arc(points)[-1])
+    total = float(cumulative_length(points)[-1])
     start, end = max(0.0, start), min(total, end)
     if end - start < 2 * POINT_SPACING_M:
         raise ValueError(f"route {route_id!r}: trimmed length {end - start:.2f} m is too short")
@@ -284,7 +280,7 @@ def route_from_edges(
 ) -> Route:
     """Route along ``edges`` from arc ``start_m`` (metres from the first lane's start) for ``length_m`` metres."""
     points, segments, stops = _lane_path(town, list(edges))
-    end = float(_arc(points)[-1]) if length_m is None else start_m + length_m
+    end = float(cumulative_length(points)[-1]) if length_m is None else start_m + length_m
     return _trim(town, route_id, list(edges), points, segments, stops, start_m, end)
 
 
@@ -342,7 +338,7 @@ def generate_suite(town: Town, suite: str, count: int | None = None, seed: int |
             points, segments, stops = _lane_path(town, path)
         except ValueError:
             continue
-        total = float(_arc(points)[-1])
+        total = float(cumulative_length(points)[-1])
         if suite == "short":
             junctions = [
                 s.start_m
@@ -362,15 +358,8 @@ def generate_suite(town: Town, suite: str, count: int | None = None, seed: int |
 
 
 # ------------------------------------------------------------------------------------------ XML
-@dataclass(frozen=True)
-class _Waypoint:
-    xyz: NDArray[np.float64]  # SUMO frame
-    lane_id: str
-    distance: float
-
-
 class _LaneIndex:
-    """KD-tree over the centre points of a town's non-internal passenger lanes (nearest-lane queries)."""
+    """KD-tree over the centre points of a town's non-internal passenger lanes (lanes near a point)."""
 
     def __init__(self, town: Town) -> None:
         lanes = [
@@ -392,10 +381,6 @@ class _LaneIndex:
                 found.append((self.lanes[k].lane_id, float(distances[0]), float(arcs[0])))
         return sorted(found, key=lambda c: c[1])
 
-    def nearest(self, xy: NDArray[np.float64], radius: float) -> tuple[str, float] | None:
-        found = self.candidates(xy, radius)
-        return (found[0][0], found[0][1]) if found else None
-
 
 _LANE_INDEX: dict[int, tuple[Town, _LaneIndex]] = {}
 
@@ -406,11 +391,6 @@ def _lane_index(town: Town) -> _LaneIndex:
         cached = (town, _LaneIndex(town))
         _LANE_INDEX[id(town)] = cached
     return cached[1]
-
-
-def _nearest_lane(town: Town, xy: NDArray[np.float64], radius: float = 12.0) -> tuple[str, float] | None:
-    """``(lane id, planar distance m)`` of the passenger lane nearest ``xy`` within ``radius``, else ``None``."""
-    return _lane_index(town).nearest(np.asarray(xy, dtype=np.float64)[:2], radius)
 
 
 def load_route_xml(path: str | os.PathLike[str], town: Town, route_ids: list[str] | None = None) -> list[Route]:
@@ -531,7 +511,7 @@ def _route_through(town: Town, route_id: str, waypoints: NDArray[np.float64]) ->
         edges.extend(path[1:])
         hints[len(edges) - 1] = net.getLane(b[0]).getIndex()
     points, segments, stops = _lane_path(town, edges, hints)
-    arc = _arc(points)
+    arc = cumulative_length(points)
     start = _project_arc(points, arc, waypoints[0, :2], 0.0, float(segments[0].end_m) + 1.0)
     end = start
     for k in range(1, waypoints.shape[0]):

@@ -64,7 +64,7 @@ from lfp_lightning.closed_loop.routes import Route, net_offset, sumo_to_carla
 from lfp_lightning.closed_loop.scoring import CollisionKind, ContactEvent, RouteScore, RouteScorer, StepObservation
 from lfp_lightning.closed_loop.vehicle import CONTROL_DT_S, VehicleCommand, VehicleModel, VehicleState
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot
 from lfp_lightning.simtown.towns import Town
 from lfp_lightning.simtown.traffic import EGO_ID, EGO_SIZE, EgoState, TrafficConfig, TrafficSimulation
@@ -192,8 +192,6 @@ class ClosedLoopRunner:
         self._mounts: list[LightMount] = traffic_light_mounts(town)
         self._cameras: Any = None
         self._lidar: Any = None
-        self.steps_run = 0
-        self.wall_s = 0.0
 
     # ---------------------------------------------------------------- sensors
     def _sensor_suite(self, types: set[str]) -> CarlaSensorSuite:
@@ -240,7 +238,7 @@ class ClosedLoopRunner:
         centre = np.array([cx, cy, EGO_SIZE[2] / 2])
         return ActorBox(int(Agent.VEHICLE), centre, state.yaw, np.array(EGO_SIZE), (255, 255, 255))
 
-    def _contacts(self, state: VehicleState, actors: list[ActorBox]) -> tuple[ContactEvent, ...]:
+    def _contacts(self, state: VehicleState, actors: list[ActorBox], actor_ids: list[str]) -> tuple[ContactEvent, ...]:
         ego = self._ego_box(state)
         corners = ego.footprint()
         found: list[ContactEvent] = []
@@ -253,12 +251,8 @@ class ClosedLoopRunner:
             actor = actors[int(k)]
             if boxes_overlap(corners, actor.footprint()):
                 kind = CollisionKind.PEDESTRIAN if actor.kind == int(Agent.PEDESTRIAN) else CollisionKind.VEHICLE
-                found.append(ContactEvent(self._actor_ids[int(k)], kind))
+                found.append(ContactEvent(actor_ids[int(k)], kind))
         return tuple(found)
-
-    def _actors(self, sim: TrafficSimulation) -> list[ActorBox]:
-        self._actor_ids, actors = sim.actors_with_ids()
-        return actors
 
     def _insert_ego(self, sim: TrafficSimulation, route: Route, state: VehicleState, motion: EgoMotion) -> None:
         api = sim.raw()
@@ -303,7 +297,8 @@ class ClosedLoopRunner:
         motion = motion or KinematicMotion(self.vehicle)
         specs = list(agent.sensors())
         suite = self._sensor_suite(set(t for t in (s.get("type") for s in specs) if t))
-        suite.check(specs)
+        needs_scene = bool(suite.check(specs) & {"sensor.camera.rgb", "sensor.lidar.ray_cast"})
+        route_arc = cumulative_length(route.points)
         scorer = RouteScorer(route.route_id, route.points)
         traffic = TrafficConfig(
             step_s=CONTROL_DT_S,
@@ -332,18 +327,15 @@ class ClosedLoopRunner:
                 agent.attach_world(view)
             agent.set_global_plan(gps_plan, world_plan)
             t0 = sim.time_s
-            arc = 0.0
             prev_yaw, prev_speed = state.yaw, state.speed
-            actors = self._actors(sim)
+            actor_ids, actors = sim.actors_with_ids()
+            centre = self.vehicle.centre(state)
+            arc = _ego_arc(route, route_arc, centre, 0.0)
             loop_started = time.perf_counter()
             while True:
-                centre = self.vehicle.centre(state)
-                arc = self._arc(route, centre, arc)
-                view.actors, view.actor_ids, view.ego_arc_m = actors, list(self._actor_ids), arc
-                snapshot = None
-                if {"sensor.camera.rgb", "sensor.lidar.ray_cast"} & {s.get("type") for s in specs}:
-                    snapshot = self._snapshot(sim, state, route)
-                z = float(np.interp(arc, _arc(route.points), route.points[:, 2]))
+                view.actors, view.actor_ids, view.ego_arc_m = actors, actor_ids, arc
+                snapshot = self._snapshot(sim, state, route) if needs_scene else None
+                z = float(np.interp(arc, route_arc, route.points[:, 2]))
                 rh = flip_y(sumo_to_carla([centre[0], centre[1]], self.offset))
                 kin = EgoKinematics(
                     float(rh[0]),
@@ -358,22 +350,22 @@ class ClosedLoopRunner:
                 control = agent.run_step(input_data, sim.time_s - t0)
                 command = VehicleCommand(float(control.steer), float(control.throttle), float(control.brake))
                 prev_yaw, prev_speed = state.yaw, state.speed
-                front_before = self._front_arc(route, state, arc)
+                front_before = arc + EGO_SIZE[0] / 2.0
                 state = motion.before_step(sim, state, command)
                 sim.advance(CONTROL_DT_S)
                 state = motion.after_step(sim, state)
                 steps += 1
                 if cfg.stuck_removal_s is not None and steps % 20 == 0:
                     self._remove_stuck(api, cfg.stuck_removal_s)
-                actors = self._actors(sim)
+                actor_ids, actors = sim.actors_with_ids()
                 centre = self.vehicle.centre(state)
-                new_arc = self._arc(route, centre, arc)
-                red = self._red_lights(api, route, front_before, self._front_arc(route, state, new_arc), centre)
+                arc = _ego_arc(route, route_arc, centre, arc)
+                red = self._red_lights(api, route, front_before, arc + EGO_SIZE[0] / 2.0)
                 observation = StepObservation(
                     time_s=sim.time_s - t0,
                     position=(float(centre[0]), float(centre[1])),
                     speed=state.speed,
-                    contacts=self._contacts(state, actors),
+                    contacts=self._contacts(state, actors, actor_ids),
                     red_lights=red,
                     off_route_lanes=not lanes.contains(np.asarray(centre)),
                 )
@@ -388,8 +380,6 @@ class ClosedLoopRunner:
         if hasattr(agent, "destroy"):
             agent.destroy()
         wall = time.perf_counter() - started
-        self.steps_run += steps
-        self.wall_s += loop_s
         score = scorer.finish()
         score.meta.update(
             {
@@ -422,23 +412,8 @@ class ClosedLoopRunner:
         return sim.snapshot(ego, self._mounts)
 
     @staticmethod
-    def _arc(route: Route, xy: tuple[float, float], previous: float) -> float:
-        """Arc length of the ego's projection on the route, searched near the previous one."""
-        arc = _arc(route.points)
-        window = (arc >= previous - 10.0) & (arc <= previous + 30.0)
-        idx = np.flatnonzero(window)
-        lo, hi = max(int(idx[0]) if idx.size else 0, 0), min(int(idx[-1]) + 2 if idx.size else len(arc), len(arc))
-        if hi - lo < 2:
-            lo, hi = max(0, len(arc) - 2), len(arc)
-        _, s = project_to_polyline(np.asarray([xy]), route.points[lo:hi])
-        return float(arc[lo] + s[0])
-
-    def _front_arc(self, route: Route, state: VehicleState, centre_arc: float) -> float:
-        return centre_arc + EGO_SIZE[0] / 2.0
-
-    def _red_lights(
-        self, api: Any, route: Route, before: float, after: float, centre: tuple[float, float]
-    ) -> tuple[str, ...]:
+    def _red_lights(api: Any, route: Route, before: float, after: float) -> tuple[str, ...]:
+        """Route stop lines the ego's front bumper crossed (arc ``before`` → ``after``) while SUMO showed red."""
         crossed = []
         for stop in route.stop_lines:
             if before < stop.arc_m <= after:
@@ -470,8 +445,17 @@ def _remove_vehicle(api: Any, vid: str) -> None:
     api.vehicle.remove(vid)
 
 
-def _arc(points: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points[:, :2], axis=0), axis=1))])
+def _ego_arc(route: Route, route_arc: NDArray[np.float64], xy: tuple[float, float], previous: float) -> float:
+    """Arc length (m) of the ego's projection on the route (``route_arc``: its cumulative length), searched from
+    10 m behind to 30 m ahead of the ``previous`` one."""
+    window = (route_arc >= previous - 10.0) & (route_arc <= previous + 30.0)
+    idx = np.flatnonzero(window)
+    n = len(route_arc)
+    lo, hi = max(int(idx[0]) if idx.size else 0, 0), min(int(idx[-1]) + 2 if idx.size else n, n)
+    if hi - lo < 2:
+        lo, hi = max(0, n - 2), n
+    _, s = project_to_polyline(np.asarray([xy]), route.points[lo:hi])
+    return float(route_arc[lo] + s[0])
 
 
 def _wrap(angle: float) -> float:
