@@ -1,7 +1,8 @@
 """The dataset a sweep trains on: the user's, or SimTown data generated for the profile.
 
 ``ensure_dataset(data_dir, profile)`` returns a folder holding a format-v1
-``dataset.json``. A folder that has one is used as it is. Otherwise SimTown
+``dataset.json``. A folder whose ``dataset.json`` indexes routes is used as it
+is (one that indexes none is an interrupted generation). Otherwise SimTown
 writes one there with the profile's ``lfp generate`` options (default
 folder ``data/simtown-<profile>``); ``lfp generate`` keeps finished routes,
 so an interrupted generation resumes.
@@ -12,6 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from lfp_lightning.data.format import read_dataset_info
 from sweeps.profiles import Profile
 
 __all__ = ["default_data_dir", "ensure_dataset", "generate_arguments"]
@@ -33,11 +35,11 @@ def generate_arguments(out: Path, profile: Profile, workers: int) -> list[str]:
 def ensure_dataset(data_dir: str | os.PathLike[str] | None, profile: Profile, workers: int | None = None) -> Path:
     """A dataset folder for ``profile``: ``data_dir`` if it holds one, else SimTown data generated there."""
     folder = Path(data_dir) if data_dir is not None else default_data_dir(profile)
-    if (folder / "dataset.json").is_file():
-        return folder
+    if (folder / "dataset.json").is_file() and read_dataset_info(folder).routes:
+        return folder  # an interrupted generation has a dataset.json that indexes no route yet: it is resumed
     if not profile.generate:
         raise ValueError(
-            f"--data: {folder} has no dataset.json and profile {profile.name!r} does not generate data; "
+            f"--data: {folder} has no finished dataset.json and profile {profile.name!r} does not generate data; "
             "pass a format-v1 dataset folder"
         )
     from lfp_lightning.simtown.cli import generate_main

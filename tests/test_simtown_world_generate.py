@@ -71,6 +71,8 @@ def test_resume_with_other_arguments_is_refused(tiny_dataset: Path, tmp_path: Pa
         (["--towns", "town_grid", "--routes", "0"], "--routes: must be a positive number"),
         (["--towns", "town_grid", "--weathers", "Monsoon"], "unknown weather 'Monsoon'"),
         (["--towns", "missing/Town99.net.xml"], "does not exist"),
+        (["--towns", "town_grid", "--workers", "2", "--n-points", "2"], "--n-lanes/--n-points"),
+        (["--towns", "town_grid", "--n-lanes", "0"], "--n-lanes/--n-points"),
     ],
 )
 def test_bad_arguments_give_a_clear_error(tmp_path: Path, capsys, args: list[str], message: str) -> None:

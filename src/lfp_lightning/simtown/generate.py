@@ -246,6 +246,11 @@ class GenerateConfig:
                 raise ValueError(f"{label}: must be a positive number, got {value}")
         if self.workers <= 0:
             raise ValueError(f"--workers: must be >= 1, got {self.workers}")
+        if self.n_lanes <= 0 or self.n_points < 4 or self.n_points % 2:
+            raise ValueError(
+                f"--n-lanes/--n-points: need n_lanes > 0 and an even n_points >= 4 (two edges of at least two "
+                f"points), got {self.n_lanes} / {self.n_points}"
+            )
         if self.width < 16 or self.height < 16:
             raise ValueError(f"--width/--height: images must be at least 16x16 pixels, got {self.width}x{self.height}")
         return self
