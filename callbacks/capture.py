@@ -45,10 +45,6 @@ class ForwardWatcher:
         self._handles: list[RemovableHandle] = []
         self._start: float | None = None
 
-    @property
-    def attached(self) -> bool:
-        return bool(self._handles)
-
     def attach(self, pl_module: nn.Module) -> None:
         """Hook ``network_of(pl_module)``; attaching twice is a no-op."""
         if self._handles:

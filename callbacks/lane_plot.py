@@ -21,7 +21,6 @@ other logger with a ``log_image(key, images, step)`` method.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
+from lfp_lightning.atomic import atomic_write
 from lfp_lightning.structures import LFPBatch, LFPOutput
 
 __all__ = ["LanePlotCallback", "figure_to_array", "lane_figure", "project_to_camera"]
@@ -156,15 +156,7 @@ def figure_to_array(fig: Figure) -> NDArray[np.uint8]:
 def _write_png_atomically(image: NDArray[np.uint8], path: Path) -> None:
     from PIL import Image
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            Image.fromarray(image).save(handle, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda handle: Image.fromarray(image).save(handle, format="PNG"))
 
 
 def log_image_to_loggers(trainer: Trainer, key: str, image: NDArray[np.uint8]) -> list[str]:

@@ -17,7 +17,6 @@ silently. Files are written atomically.
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -31,6 +30,8 @@ import optuna
 from optuna.trial import TrialState
 from optuna.visualization import matplotlib as optuna_plots
 
+from lfp_lightning.atomic import atomic_write
+
 __all__ = ["save_study_plots"]
 
 
@@ -38,15 +39,8 @@ def _save(ax: Any, path: Path) -> None:
     figure = ax.figure if hasattr(ax, "figure") else ax.flat[0].figure
     figure.set_size_inches(9, 6)
     figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        figure.savefig(tmp, dpi=100, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        atomic_write(path, lambda handle: figure.savefig(handle, dpi=100, format="png"))
     finally:
         import matplotlib.pyplot as plt
 

@@ -30,11 +30,9 @@ __all__ = [
     "SOLID_PARTS",
     "VEHICLE_LAMPS",
     "Part",
-    "actor_parts",
     "box_corners",
     "light_head_boxes",
     "part_boxes",
-    "pose_of",
 ]
 
 Part = tuple[tuple[float, float, float], tuple[float, float, float]]  # (offset, size), metres
@@ -81,15 +79,6 @@ BOX_FACES = np.array(
 )  # fmt: skip
 
 
-def pose_of(center: NDArray[np.floating] | Sequence[float], yaw: float) -> NDArray[np.float64]:
-    """``[4, 4]`` local-to-world transform: rotation ``yaw`` (radians) about z, translation ``center``."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose = np.eye(4)
-    pose[:2, :2] = [[c, -s], [s, c]]
-    pose[:3, 3] = np.asarray(center, dtype=np.float64)
-    return pose
-
-
 def box_corners(
     centers: NDArray[np.floating],
     yaws: NDArray[np.floating],
@@ -103,17 +92,6 @@ def box_corners(
     x, y = local[..., 0], local[..., 1]
     rotated = np.stack([c * x - s * y, s * x + c * y, local[..., 2]], axis=-1)
     return rotated + np.asarray(centers, np.float64)[:, None]
-
-
-def actor_parts(actor: ActorBox) -> dict[str, Part]:
-    """Solid parts of one vehicle (``body``, ``cabin``) or pedestrian (``body``, ``head``), metres."""
-    if actor.kind not in SOLID_PARTS:
-        raise ValueError(f"ActorBox.kind: expected Agent.VEHICLE (1) or Agent.PEDESTRIAN (2), got {actor.kind}")
-    size = np.asarray(actor.size, np.float64)
-    return {
-        name: (tuple((np.array(offset) * size).tolist()), tuple((np.array(fraction) * size).tolist()))  # type: ignore[misc]
-        for name, offset, fraction in SOLID_PARTS[actor.kind]
-    }
 
 
 def part_boxes(actors: Sequence[ActorBox], table: PartTable) -> tuple[NDArray[np.float64], NDArray[np.int64]]:

@@ -20,7 +20,6 @@ other route is ``val``.
 from __future__ import annotations
 
 import multiprocessing
-import os
 import shutil
 import tempfile
 from collections.abc import Callable, Sequence
@@ -336,7 +335,3 @@ def _progress(config: GenerateConfig, total: int, initial: int) -> Any:
 
     update.close = bar.close  # type: ignore[attr-defined]
     return update
-
-
-def default_workers() -> int:
-    return max(1, min(8, (os.cpu_count() or 1)))

@@ -339,10 +339,6 @@ class TrafficSimulation:
             break
         return Signal.NONE, "", -1, math.inf
 
-    def light_state(self, tls_id: str, link_index: int) -> str:
-        """SUMO's state character of one signal link."""
-        return str(sumo_api.trafficlight.getRedYellowGreenState(tls_id)[link_index])
-
     # ---------------------------------------------------------------- snapshot
     def _box(self, kind: int, x: float, y: float, z_sumo: float, yaw: float, size: tuple, color: tuple) -> ActorBox:
         ground = float(self.town.lift(x, y, z_sumo))
