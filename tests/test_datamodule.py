@@ -116,3 +116,9 @@ def test_checkpointed_hyper_parameters_are_plain_data(dataset_dir: Path, tmp_pat
     torch.save({"datamodule_hyper_parameters": dict(datamodule.hparams)}, tmp_path / "h.pt")
     loaded = torch.load(tmp_path / "h.pt", weights_only=True)  # what LFPModule checkpoints are opened with
     assert loaded["datamodule_hyper_parameters"]["data_dir"] == str(dataset_dir)
+
+
+@pytest.mark.parametrize(("val", "test"), [(-0.1, 0.1), (0.6, 0.5)])
+def test_bad_split_fractions_are_rejected(dataset_dir: Path, val: float, test: float) -> None:
+    with pytest.raises(ValueError, match="val_fraction / test_fraction"):
+        LFPDataModule(dataset_dir, val_fraction=val, test_fraction=test)

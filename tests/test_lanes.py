@@ -67,3 +67,8 @@ def test_varying_width_is_interpolated() -> None:
 def test_bad_centre_lines_rejected(centre: np.ndarray, width: float, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         centerline_to_edges(centre, width, 5)
+
+
+def test_edges_need_at_least_one_station() -> None:
+    with pytest.raises(ValueError, match="num must be >= 1"):
+        centerline_to_edges([[0.0, 0.0], [10.0, 0.0]], 3.5, 0)

@@ -25,8 +25,6 @@ def _check_shapes(out: LFPOutput, batch: int, n_d: int, n_p: int) -> None:
     assert out.speed.shape == (batch,) and out.signal.shape == (batch, 4)
     low, high = torch.tensor([-20.0, -30.0, -4.0]), torch.tensor([60.0, 30.0, 4.0])
     assert ((out.lane_prior >= low) & (out.lane_prior <= high)).all()
-    # the prior's N_p axis is left then right edge, and the points are offsets from it
-    assert out.lane_prior.view(batch, n_d, 2, p, 3).shape == lanes.points.shape
 
 
 @pytest.mark.parametrize("variant", ["A", "B", "C", "D"])

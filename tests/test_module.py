@@ -174,13 +174,7 @@ def _tiny_dataset(root: Path) -> Path:
 
 
 def test_lfp_fit_on_tiny_config(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    sys.path.insert(0, str(Path(__file__).parent))
-    from lfp_lightning.cli import main
-    from synthetic import tiny_rig, write_dataset
-
-    data = tmp_path / "data"
-    splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
-    write_dataset(data, rig=tiny_rig(width=128, height=64), n_lanes=12, n_points=20, frames=2, splits=splits)
+    data = _tiny_dataset(tmp_path)
     monkeypatch.setattr(sys, "argv", ["lfp"])
     common = ["--config", str(CONFIGS / "tiny.yaml"), f"--data.init_args.data_dir={data}"]
     common += [f"--trainer.default_root_dir={tmp_path}", "--trainer.enable_progress_bar=false"]

@@ -72,10 +72,10 @@ def test_pillarize_matches_per_point_reference(grid: PillarGrid) -> None:
             assert pillars.lower[s, slot, :2].tolist() == pytest.approx(lower, abs=1e-5)
             assert float(pillars.lower[s, slot, 2]) == pytest.approx(min(ref["z"]), abs=1e-6)
             assert float(pillars.upper[s, slot, 2]) == pytest.approx(max(ref["z"]), abs=1e-6)
+        assert not pillars.valid[s, int(pillars.count[s]) :].any()
     assert int(pillars.count[2]) == 0
     if grid is SMALL_GRID:
         assert int(pillars.num_points.max()) > cap  # the cap was exercised
-    assert not pillars.valid[s, int(pillars.count[s]) :].any()
 
 
 def test_pillarize_empty_and_out_of_range() -> None:

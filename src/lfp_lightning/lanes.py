@@ -86,6 +86,8 @@ def centerline_to_edges(
     (interpolated along the arc). For constant curvature the edge points are
     also at equal arc length along each edge.
     """
+    if num < 1:
+        raise ValueError(f"centerline_to_edges: num must be >= 1, got {num}")
     line = _as_polyline(centerline, "centerline_to_edges")
     if line.shape[1] == 2:
         line = np.concatenate([line, np.zeros((line.shape[0], 1))], axis=1)

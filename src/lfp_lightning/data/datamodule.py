@@ -27,6 +27,13 @@ __all__ = ["SPLITS", "LFPDataModule", "resolve_splits"]
 SPLITS = ("train", "val", "test")
 
 
+def _check_fractions(val_fraction: float, test_fraction: float) -> None:
+    if not (val_fraction >= 0.0 and test_fraction >= 0.0 and val_fraction + test_fraction <= 1.0):
+        raise ValueError(
+            f"val_fraction / test_fraction: need two shares >= 0 that sum to <= 1, got {val_fraction} / {test_fraction}"
+        )
+
+
 def resolve_splits(
     info: DatasetInfo,
     splits: Mapping[str, Sequence[str]] | None = None,
@@ -40,6 +47,7 @@ def resolve_splits(
     split lists only ``val``/``test``. Raises ``ValueError`` for unknown names
     or a route in two splits.
     """
+    _check_fractions(val_fraction, test_fraction)
     routes = [r["name"] for r in info.routes]
     towns = {r["name"]: r.get("town") for r in info.routes}
     chosen = splits if splits is not None else info.splits
@@ -109,6 +117,7 @@ class LFPDataModule(LightningDataModule):
         super().__init__()
         if batch_size <= 0 or num_workers < 0:
             raise ValueError(f"batch_size must be > 0 and num_workers >= 0, got {batch_size}, {num_workers}")
+        _check_fractions(val_fraction, test_fraction)
         if predict_split not in SPLITS:
             raise ValueError(f"predict_split must be one of {SPLITS}, got {predict_split!r}")
         given = {"train": train_dataset, "val": val_dataset, "test": test_dataset}

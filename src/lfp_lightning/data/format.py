@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
 
-from lfp_lightning.atomic import atomic_write
+from lfp_lightning.atomic import atomic_write, atomic_write_text
 from lfp_lightning.data.rig import SensorRig
 
 __all__ = [
@@ -46,7 +46,6 @@ __all__ = [
     "DatasetWriter",
     "FrameRecord",
     "RouteWriter",
-    "atomic_write",
     "read_dataset_info",
     "read_frame",
     "read_route_meta",
@@ -118,7 +117,7 @@ class FrameRecord:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    atomic_write(path, lambda f: f.write((json.dumps(data, indent=2, sort_keys=True) + "\n").encode()))
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def _read_json(path: Path) -> Any:

@@ -48,11 +48,10 @@ class LanePillars:
 
     def unique_count(self) -> Tensor:
         """``[B]`` number of distinct pillars kept per sample."""
-        counts = []
-        for b in range(self.index.shape[0]):
-            kept = self.index[b][self.found[b]]
-            counts.append(torch.unique(kept).numel())
-        return torch.tensor(counts, dtype=torch.long, device=self.index.device)
+        keys = torch.where(self.found, self.index, torch.full_like(self.index, -1)).sort(dim=1).values
+        first = torch.ones_like(keys, dtype=torch.bool)
+        first[:, 1:] = keys[:, 1:] != keys[:, :-1]
+        return (first & (keys >= 0)).sum(dim=1)
 
 
 def box_distance_sq(query: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
