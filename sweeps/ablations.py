@@ -327,8 +327,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     profile = get_profile(args.profile)
-    data_dir = ensure_dataset(args.data, profile)
     seeds = args.seeds if args.seeds is not None else profile.seeds
+    if seeds < 1:  # before any data is generated
+        print(f"sweeps.ablations: --seeds: expected >= 1, got {seeds}", file=sys.stderr)
+        return 2
+    data_dir = ensure_dataset(args.data, profile)
     report = run_ablation(
         profile, data_dir, args.out, seeds, args.variants, not args.no_wandb, args.force, args.save_checkpoints
     )

@@ -374,7 +374,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     if args.workers < 1:
-        raise SystemExit(f"--workers: expected >= 1, got {args.workers}")
+        print(f"sweeps.loss_sweep: --workers: expected >= 1, got {args.workers}", file=sys.stderr)
+        return 2
     if args.trials is None and args.search == "loss":
         args.trials = 20
     study_name = args.study or f"lfp-{args.search}" + ("-latency" if args.multi_objective else "")

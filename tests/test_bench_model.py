@@ -98,6 +98,9 @@ def test_cli_rejects_bad_arguments(capsys):
     assert cli.main(["--configs", "huge"]) == 2
     assert "--configs" in capsys.readouterr().out
     assert cli.main(["--only", "nothing"]) == 2
+    assert cli.main(["--repeats", "0"]) == 2
+    assert "--repeats: expected >= 1, got 0" in capsys.readouterr().out
+    assert cli.main(["--warmup", "-1"]) == 2
 
 
 def test_cli_quick_latency_writes_results(tmp_path):

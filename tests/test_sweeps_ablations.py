@@ -102,3 +102,11 @@ def test_real_ablation_writes_table_and_resumes(tmp_path: Path) -> None:
     for variant, stats in report["summary"].items():
         for metric, values in stats.items():
             assert again["summary"][variant][metric] == pytest.approx(values, nan_ok=True)
+
+
+def test_bad_seed_count_is_refused_before_any_data_is_made(tmp_path: Path, capsys) -> None:
+    from sweeps.ablations import main
+
+    assert main(["--seeds", "0", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "out")]) == 2
+    assert "--seeds: expected >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()

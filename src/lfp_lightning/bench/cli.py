@@ -74,6 +74,15 @@ def _check(args: argparse.Namespace) -> None:
         raise ValueError("--device cuda: torch sees no CUDA device here")
     if args.threads < 1:
         raise ValueError(f"--threads: expected >= 1, got {args.threads}")
+    for option, value in (
+        ("--repeats", args.repeats),
+        ("--feature-scans", args.feature_scans),
+        ("--train-batch", args.train_batch),
+    ):
+        if value is not None and value < 1:
+            raise ValueError(f"{option}: expected >= 1, got {value}")
+    if args.warmup is not None and args.warmup < 0:
+        raise ValueError(f"--warmup: expected >= 0, got {args.warmup}")
 
 
 class _Inputs:
@@ -110,7 +119,7 @@ class _Inputs:
 
 def _run_one(name: str, args: argparse.Namespace, inputs: _Inputs, device: torch.device) -> dict[str, Any]:
     quick = args.quick
-    repeats = args.repeats or (3 if quick else 15)
+    repeats = args.repeats if args.repeats is not None else (3 if quick else 15)
     warmup = args.warmup if args.warmup is not None else (1 if quick else 2)
     bf16 = not args.no_bf16
     if name == "latency":
@@ -123,7 +132,7 @@ def _run_one(name: str, args: argparse.Namespace, inputs: _Inputs, device: torch
         from lfp_lightning.bench.features import count_features
         from lfp_lightning.bench.scans import dataset_scans, simtown_static_scans
 
-        n = args.feature_scans or (2 if quick else 12)
+        n = args.feature_scans if args.feature_scans is not None else (2 if quick else 12)
         c = PRESETS["paper"]
         if args.dataset:
             scans = dataset_scans(args.dataset, n)
