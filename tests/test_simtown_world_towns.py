@@ -126,3 +126,18 @@ def test_any_sumo_network_loads_as_a_town(tmp_path: Path) -> None:
     assert z.max() - z.min() > 5.0  # Town05's elevated road keeps its own z
     assert len(town.net.getTrafficLights()) > 0  # guessed by netconvert
     assert CARLA_TOWN05.stat().st_size > 0 and not (tmp_path / CARLA_TOWN05.name).exists()  # original untouched
+
+
+def test_a_network_without_light_programs_gets_guessed_ones(tmp_path: Path) -> None:
+    """The path CARLA's networks take (they ship without programs), on a generated grid so that it always runs."""
+    import subprocess
+
+    from lfp_lightning.simtown.towns import sumo_binary
+
+    bare = tmp_path / "bare.net.xml"
+    cmd = [str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3", "--grid.length", "120"]
+    subprocess.run([*cmd, "--default.lanenumber", "2", "-o", str(bare)], check=True, capture_output=True)
+    assert not load_network_town(bare).net.getTrafficLights()
+    town = load_network_town(bare, guess_traffic_lights=True, work_dir=tmp_path / "new" / "cache")  # made if absent
+    assert town.name == "bare" and len(town.net.getTrafficLights()) > 0
+    assert not load_network_town(bare).net.getTrafficLights()  # the original is untouched

@@ -219,15 +219,25 @@ def build_network(preset: TownPreset, out_dir: str | os.PathLike[str]) -> Path:
     out = Path(out_dir) / f"{preset.name}-{digest}.net.xml"
     if out.is_file():
         return out
+    _run_network_tool(
+        [str(sumo_binary("netgenerate")), *args, "--no-warnings", "--output-file"],
+        out,
+        f"netgenerate (town {preset.name!r})",
+    )
+    return out
+
+
+def _run_network_tool(command: list[str], out: Path, what: str) -> None:
+    """Run a SUMO network tool whose ``command`` ends with its output option, into a temp file next to ``out``,
+    then rename it onto ``out`` (atomic; the temp file is removed on failure)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.net.xml")
-    cmd = [str(sumo_binary("netgenerate")), *args, "--output-file", str(tmp), "--no-warnings"]
+    cmd = [*command, str(tmp)]
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if result.returncode != 0 or not tmp.is_file():
         tmp.unlink(missing_ok=True)
-        raise RuntimeError(f"netgenerate failed for town {preset.name!r} ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
+        raise RuntimeError(f"{what} failed ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
     os.replace(tmp, out)
-    return out
 
 
 @dataclass
@@ -360,13 +370,8 @@ def load_network_town(
         out_dir = Path(work_dir) if work_dir is not None else _default_cache_dir()
         out = out_dir / f"{path.stem}-tls.net.xml"
         if not out.is_file():
-            tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.net.xml")
             cmd = [str(sumo_binary("netconvert")), "-s", str(path), "--tls.guess", "--tls.guess.threshold", "0"]
-            cmd += ["-o", str(tmp), "--no-warnings"]
-            result = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            if result.returncode != 0:
-                raise RuntimeError(f"netconvert --tls.guess failed for {path}:\n{result.stderr[-2000:]}")
-            os.replace(tmp, out)
+            _run_network_tool([*cmd, "--no-warnings", "-o"], out, f"netconvert --tls.guess for {path}")
         path = out
     town_name = name or Path(net_file).name.removesuffix(".net.xml")
     return Town(town_name, path, _read_net(path), terrain if terrain is not None else Terrain.flat())
