@@ -202,3 +202,26 @@ def test_loss_is_invariant_to_slot_permutations() -> None:
     for name, value in reference.items():
         assert float(shuffled[name]) == pytest.approx(float(value), rel=1e-5), name
         assert float(gt_shuffled[name]) == pytest.approx(float(value), rel=1e-5), name
+
+
+def test_one_matching_serves_the_loss_and_the_metrics_of_a_step(monkeypatch) -> None:
+    import lfp_lightning.matching as matching
+    from lfp_lightning.metrics import AttributeF1, LanePointL1
+
+    calls = []
+    solve = matching.linear_sum_assignment
+    monkeypatch.setattr(matching, "linear_sum_assignment", lambda cost: calls.append(1) or solve(cost))
+    output, batch = _random_example(0)
+    LFPLoss()(output, batch)
+    once = len(calls)
+    LanePointL1().update(output, batch)
+    AttributeF1().update(output, batch)
+    assert once > 0 and len(calls) == once  # the same tensors, unmodified: solved once
+    with torch.no_grad():
+        output.lanes.points.add_(1.0)  # modified in place: solved again
+    LanePointL1().update(output, batch)
+    assert len(calls) == 2 * once
+    with torch.inference_mode():
+        inference_output, inference_batch = _random_example(1)
+    LanePointL1().update(inference_output, inference_batch)  # inference tensors: solved, never cached
+    assert len(calls) == 3 * once

@@ -120,11 +120,11 @@ class LFPLoss(RecordsInitArgs, nn.Module):
     def match(self, output: LFPOutput, batch: LFPBatch) -> LaneMatch:
         """The Hungarian pairing used by this loss (``lfp_lightning.matching.match_lanes``)."""
         labels = _labels(batch)
-        return match_lanes(
-            output.lanes.points.detach(),
+        return match_lanes(  # no grad inside; the same tensors as the metrics', so the solve is shared
+            output.lanes.points,
             labels.lanes.points,
             labels.lanes.valid,
-            output.lanes.exist.detach(),
+            output.lanes.exist,
             point_weight=self.match_point_weight,
             exist_weight=self.match_exist_weight,
         )

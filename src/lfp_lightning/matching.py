@@ -12,6 +12,7 @@ with ground-truth lane ``j`` is
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -81,7 +82,38 @@ def match_lanes(
         ``LaneMatch`` with ``min(N_d, #valid)`` pairs per sample, ordered by
         sample then ground-truth slot. The result does not depend on the order
         of the predicted or ground-truth slots (up to the same permutation).
+        A call with the same tensor objects (unmodified) and weights as the
+        previous one returns the previous result.
     """
+    global _last
+    inputs = (pred_points, gt_points, gt_valid, pred_exist)
+    if any(t is not None and t.is_inference() for t in inputs):  # no version counter: nothing to check a hit by
+        return _match_lanes(pred_points, gt_points, gt_valid, pred_exist, point_weight, exist_weight)
+    key = (tuple(-1 if t is None else t._version for t in inputs), float(point_weight), float(exist_weight))
+    if _last is not None and _last[1] == key and all(_is(ref, t) for ref, t in zip(_last[0], inputs, strict=True)):
+        return _last[2]
+    match = _match_lanes(pred_points, gt_points, gt_valid, pred_exist, point_weight, exist_weight)
+    _last = (tuple(None if t is None else weakref.ref(t) for t in inputs), key, match)
+    return match
+
+
+# The last matching, reused while its very tensors are alive and unmodified (``Tensor._version``): the loss and
+# the lane metrics of one step match the same output, and the Hungarian solve then runs once, not three times.
+_last: tuple[tuple[weakref.ref[Tensor] | None, ...], tuple[object, ...], LaneMatch] | None = None
+
+
+def _is(ref: weakref.ref[Tensor] | None, tensor: Tensor | None) -> bool:
+    return tensor is None if ref is None else ref() is tensor
+
+
+def _match_lanes(
+    pred_points: Tensor,
+    gt_points: Tensor,
+    gt_valid: Tensor,
+    pred_exist: Tensor | None,
+    point_weight: float,
+    exist_weight: float,
+) -> LaneMatch:
     if gt_valid.dtype != torch.bool or gt_valid.shape != gt_points.shape[:2]:
         raise ValueError(
             f"match_lanes: gt_valid must be bool of shape {list(gt_points.shape[:2])}, "
