@@ -99,3 +99,15 @@ def test_resume_keeps_scored_routes_and_drives_the_rest(tmp_path, capsys):
     assert [r["route_id"] for r in records] == ["short_00", "short_01"]
     assert records[0] == first[0]  # kept as it was (its wall time too), not driven again
     assert main([*common, "--routes", "2", "--resume", "--traffic", "5"]) == 2  # another setup: refused
+
+
+def test_checkpoint_paths_with_equal_signs_are_taken_whole(tmp_path):
+    from lfp_lightning.closed_loop.evaluation import AgentSpec
+
+    lightning_name = tmp_path / "checkpoints" / "epoch=5-step=138.ckpt"  # how ModelCheckpoint names its files
+    lightning_name.parent.mkdir()
+    lightning_name.write_bytes(b"")
+    row = AgentSpec.from_checkpoint(str(lightning_name))
+    assert row.checkpoint == str(lightning_name) and row.name == "lfp-epoch-5-step-138"
+    named = AgentSpec.from_checkpoint(f"D={lightning_name}")
+    assert named.name == "D" and named.checkpoint == str(lightning_name)

@@ -127,9 +127,10 @@ class AgentSpec:
 
     @classmethod
     def from_checkpoint(cls, text: str, device: str = "cpu") -> AgentSpec:
-        """``[NAME=]PATH`` → an LFP row (name defaults to ``lfp-<file stem>``)."""
+        """``[NAME=]PATH`` → an LFP row (name defaults to ``lfp-<file stem>``). A path that exists as given is
+        taken whole: Lightning's checkpoint names hold ``=`` (``epoch=5-step=138.ckpt``)."""
         name, sep, path = text.partition("=")
-        if not sep:
+        if not sep or Path(text).is_file():
             name, path = f"lfp-{Path(text).stem}", text
         return cls(_safe_name(name), "lfp", checkpoint=path, device=device)
 
