@@ -4,6 +4,7 @@
   lanes, BEV of GT vs prediction) to disk and to image-taking loggers.
 * ``LatencyCallback`` — forward latency (ms) and frames per second.
 * ``LidarFeatureCountCallback`` — LiDAR pillars before/after lane-level sampling.
+* ``WallClockCallback`` — training wall-clock minutes, logged and kept across resumes.
 * ``pruning_callback`` / ``StrictPruningCallback`` — Optuna pruning glue
   (needs the ``sweeps`` extra; imported lazily).
 """
@@ -15,12 +16,14 @@ from typing import Any
 from lfp_lightning.callbacks.lane_plot import LanePlotCallback, lane_figure
 from lfp_lightning.callbacks.latency import LatencyCallback
 from lfp_lightning.callbacks.lidar_counts import LidarFeatureCountCallback
+from lfp_lightning.callbacks.wall_clock import WallClockCallback
 
 __all__ = [
     "LanePlotCallback",
     "LatencyCallback",
     "LidarFeatureCountCallback",
     "StrictPruningCallback",
+    "WallClockCallback",
     "lane_figure",
     "pruning_callback",
 ]

@@ -21,6 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "show": ("lfp_lightning.simtown.cli:show_main", "render one frame: cameras with GT lanes + BEV"),
     "bench": ("lfp_lightning.bench.cli:main", "efficiency benchmarks (latency, feature counts, pillars)"),
     "evaluate": ("lfp_lightning.closed_loop.cli:main", "closed-loop evaluation in SimTown (leaderboard scoring)"),
+    "baseline": ("lfp_lightning.baseline:main", "score a constant per-slot prior with the same metrics"),
+    "export": ("lfp_lightning.export:main", "shrink a training checkpoint to weights + hyper-parameters"),
 }
 
 

@@ -3,8 +3,10 @@
 ``total = γ L_roi + δ L_int + ε L_dir + ε' L_occ + ζ L_plan + η L_edg + θ L_spd + ι L_sig
 + w_exist L_exist + w_W L_W`` with the paper's weights ``3:2:1:3:4:5:1:0.1``.
 
-Ground-truth lanes are paired with predicted slots by
-``lfp_lightning.matching.match_lanes`` (the matcher the metrics use); the
+Ground-truth lanes are paired with predicted slots by the injected
+``matcher``: ``HungarianMatcher`` (the default, ``match_lanes`` as the
+metrics use it, weighted by ``match_point_weight``/``match_exist_weight``)
+or ``SlotOrderMatcher`` (GT slot ``j`` trains predicted slot ``j``); the
 paper's ``N_gt`` is the number of matched pairs in the batch, and every lane
 term is a sum over those pairs divided by ``N_gt`` (DETR style, so the loss
 does not grow with the batch size):
@@ -38,7 +40,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.ops import sigmoid_focal_loss
 
-from lfp_lightning.matching import LaneMatch, match_lanes
+from lfp_lightning.matching import HungarianMatcher, LaneMatch, SlotOrderMatcher
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput
 
@@ -91,6 +93,7 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         point_reduction: Literal["sum", "mean"] = "sum",
         match_point_weight: float = 1.0,
         match_exist_weight: float = 1.0,
+        matcher: HungarianMatcher | SlotOrderMatcher | None = None,
     ) -> None:
         super().__init__()
         if point_reduction not in ("sum", "mean"):
@@ -116,18 +119,13 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         self.lane_weight_tau, self.min_target_distance = lane_weight_tau, min_target_distance
         self.point_reduction = point_reduction
         self.match_point_weight, self.match_exist_weight = match_point_weight, match_exist_weight
+        self.matcher = matcher if matcher is not None else HungarianMatcher(match_point_weight, match_exist_weight)
 
     def match(self, output: LFPOutput, batch: LFPBatch) -> LaneMatch:
-        """The Hungarian pairing used by this loss (``lfp_lightning.matching.match_lanes``)."""
+        """The pairing used by this loss (the injected ``matcher``)."""
         labels = _labels(batch)
-        return match_lanes(  # no grad inside; the same tensors as the metrics', so the solve is shared
-            output.lanes.points,
-            labels.lanes.points,
-            labels.lanes.valid,
-            output.lanes.exist,
-            point_weight=self.match_point_weight,
-            exist_weight=self.match_exist_weight,
-        )
+        # no grad inside; with the Hungarian matcher these are the tensors the metrics match, so the solve is shared
+        return self.matcher(output.lanes.points, labels.lanes.points, labels.lanes.valid, output.lanes.exist)
 
     def _point_l1(self, pred: Tensor, gt: Tensor) -> Tensor:
         """``[K, 2, P, 3]`` pairs -> ``[K]`` L1 per lane (sum or mean over points and x/y/z)."""

@@ -20,7 +20,9 @@ import torch
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
-__all__ = ["LaneMatch", "lane_cost", "match_lanes"]
+from lfp_lightning.model.recording import RecordsInitArgs
+
+__all__ = ["HungarianMatcher", "LaneMatch", "SlotOrderMatcher", "lane_cost", "match_lanes"]
 
 
 @dataclass(frozen=True)
@@ -139,3 +141,38 @@ def _match_lanes(
         empty = torch.zeros(0, dtype=torch.long, device=device)
         return LaneMatch(empty, empty, empty)
     return LaneMatch(torch.cat(batches).to(device), torch.cat(preds).to(device), torch.cat(gts).to(device))
+
+
+class HungarianMatcher(RecordsInitArgs):
+    """``match_lanes`` with fixed cost weights: the set matching of DETR and of the paper (``LFPLoss``'s default)."""
+
+    def __init__(self, point_weight: float = 1.0, exist_weight: float = 1.0) -> None:
+        self.point_weight, self.exist_weight = float(point_weight), float(exist_weight)
+
+    def __call__(self, pred_points: Tensor, gt_points: Tensor, gt_valid: Tensor, pred_exist: Tensor) -> LaneMatch:
+        return match_lanes(pred_points, gt_points, gt_valid, pred_exist, self.point_weight, self.exist_weight)
+
+
+class SlotOrderMatcher(RecordsInitArgs):
+    """Ground-truth slot ``j`` trains predicted slot ``j`` (no search): each prediction slot keeps one role.
+
+    SimTown's labels are ordered nearest lane first, so slot 0 learns the
+    ego's own lane, slot 1 the next nearest, and so on — a fixed assignment,
+    as anchor- or slot-based detectors use against the slow convergence of
+    set matching (hypothesis tested in ``docs/training_cpu.md``). Valid GT
+    slots beyond the prediction's ``N_d`` are not trained.
+    """
+
+    def __init__(self) -> None:  # recorded (no arguments), so a checkpoint's loss names its matcher
+        super().__init__()
+
+    def __call__(self, pred_points: Tensor, gt_points: Tensor, gt_valid: Tensor, pred_exist: Tensor) -> LaneMatch:
+        n_pred = pred_points.shape[1]
+        if gt_valid.dtype != torch.bool or gt_valid.shape != gt_points.shape[:2]:
+            raise ValueError(
+                f"SlotOrderMatcher: gt_valid must be bool of shape {list(gt_points.shape[:2])}, "
+                f"got {gt_valid.dtype} {list(gt_valid.shape)}"
+            )
+        valid = gt_valid[:, :n_pred]
+        batch, slot = torch.nonzero(valid, as_tuple=True)
+        return LaneMatch(batch, slot, slot.clone())

@@ -64,6 +64,9 @@ class LFPModule(LightningModule):
         metrics: metrics updated with ``(output, batch)``, cloned per split;
             ``lfp_lightning.metrics.default_metrics()`` when None (pass an empty
             ``MetricCollection({})`` for none).
+        train_metrics_every_n_steps: update the training metrics on every
+            n-th optimiser step only (they cost CPU time that training needs;
+            0 never updates them). Validation and test update on every batch.
     """
 
     def __init__(
@@ -77,13 +80,16 @@ class LFPModule(LightningModule):
         max_steps: int | None = None,
         min_lr_ratio: float = 0.01,
         metrics: MetricCollection | None = None,
+        train_metrics_every_n_steps: int = 1,
     ) -> None:
         super().__init__()
-        if lr <= 0 or warmup_steps < 0 or not 0 <= min_lr_ratio <= 1:
+        if lr <= 0 or warmup_steps < 0 or not 0 <= min_lr_ratio <= 1 or train_metrics_every_n_steps < 0:
             raise ValueError(
-                f"LFPModule: need lr > 0, warmup_steps >= 0 and min_lr_ratio in [0, 1], "
-                f"got lr={lr}, warmup_steps={warmup_steps}, min_lr_ratio={min_lr_ratio}"
+                f"LFPModule: need lr > 0, warmup_steps >= 0, min_lr_ratio in [0, 1] and "
+                f"train_metrics_every_n_steps >= 0, got lr={lr}, warmup_steps={warmup_steps}, "
+                f"min_lr_ratio={min_lr_ratio}, train_metrics_every_n_steps={train_metrics_every_n_steps}"
             )
+        self.train_metrics_every_n_steps = train_metrics_every_n_steps
         self.net = net
         self.loss = loss if loss is not None else LFPLoss()
         self.lr, self.weight_decay, self.betas = lr, weight_decay, (float(betas[0]), float(betas[1]))
@@ -143,7 +149,9 @@ class LFPModule(LightningModule):
         self._log_epoch_metrics(self.test_metrics)
 
     def training_step(self, batch: LFPBatch, batch_idx: int) -> Tensor:
-        return self._step(batch, "train", self.train_metrics)[1].total
+        every = self.train_metrics_every_n_steps
+        metrics = self.train_metrics if every and self.global_step % every == 0 else None
+        return self._step(batch, "train", metrics)[1].total
 
     def validation_step(self, batch: LFPBatch, batch_idx: int) -> None:
         self._step(batch, "val", self.val_metrics)

@@ -43,6 +43,7 @@ class ModelConfig:
 
     backbone: str = "resnet18"
     backbone_weights: str | None = None
+    backbone_stages: int = 4  # residual stages kept (4: stride 32; 3: stride 16)
     num_views: int = 4
     image_size: tuple[int, int] = (128, 256)  # H, W in pixels (what the data must provide)
     embed_dim: int = 64  # E
@@ -101,6 +102,7 @@ def build(variant: str, config: ModelConfig | str | Mapping[str, Any] = "tiny", 
     image = ImageBranch(
         backbone=c.backbone,
         backbone_weights=c.backbone_weights,
+        backbone_stages=c.backbone_stages,
         num_views=c.num_views,
         embed_dim=c.embed_dim,
         num_lanes=c.num_lanes,

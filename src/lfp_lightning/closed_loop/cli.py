@@ -54,7 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=1, help="routes driven in parallel (one process each)")
     parser.add_argument("--record", metavar="DIR", help="write DIR/<row>/<route>.mp4 (front camera + BEV)")
     parser.add_argument("--resume", action="store_true", help="keep the routes already scored in --out")
-    parser.add_argument("--rig", help="sensor rig: a dataset folder (its dataset.json) or a rig JSON file")
+    parser.add_argument(
+        "--rig",
+        help="sensor rig: a dataset folder (its dataset.json), a rig JSON file or a checkpoint storing one; "
+        "default: the rig stored in the first --ckpt, else SimTown's default",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--weather", default="ClearNoon")
     parser.add_argument("--max-steps", type=int, help="stop each route after this many 20 Hz steps")
@@ -76,6 +80,17 @@ def _rows(args: argparse.Namespace) -> list[Any]:
     return rows
 
 
+def _checkpoint_rig_source(rows: list[Any]) -> str | None:
+    """The first checkpoint row's file when it stores a sensor rig (``lfp export --rig``), else None."""
+    from lfp_lightning.export import checkpoint_rig
+
+    for row in rows:
+        path = getattr(row, "checkpoint", None)
+        if path and Path(path).is_file() and checkpoint_rig(path) is not None:
+            return str(path)
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from lfp_lightning.closed_loop.evaluation import EvaluationSetup, RouteSource, load_rig, route_ids
@@ -84,6 +99,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         rows = _rows(args)
+        if args.rig is None:
+            args.rig = _checkpoint_rig_source(rows)
         setup = EvaluationSetup(
             RouteSource(args.suite, args.net, args.routes),
             RunnerConfig(

@@ -183,16 +183,23 @@ def _network(spec: AgentSpec) -> Any:
 
 
 def load_rig(source: str | None) -> SensorRig:
-    """The sensor rig of a dataset folder (its ``dataset.json``) or of a rig JSON file; SimTown's default if None."""
+    """The sensor rig of a dataset folder (its ``dataset.json``), a rig JSON file or a checkpoint that stores one
+    (``lfp export --rig``); SimTown's default if None."""
     if source is None:
         return SensorRig.default()
     import json
 
     from lfp_lightning.data.format import read_dataset_info
+    from lfp_lightning.export import checkpoint_rig
 
     path = Path(source)
     if path.is_dir():
         return read_dataset_info(path).rig
+    if path.suffix == ".ckpt":
+        rig = checkpoint_rig(path)
+        if rig is None:
+            raise ValueError(f"--rig {source}: the checkpoint stores no sensor rig (see lfp export --rig)")
+        return rig
     try:
         return SensorRig.from_json(json.loads(path.read_text()))
     except (OSError, ValueError, KeyError, TypeError) as err:

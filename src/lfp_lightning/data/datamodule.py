@@ -10,19 +10,18 @@ passed instead of a folder (the drop-in contract, see the README).
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import torch
 from lightning.pytorch import LightningDataModule
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from lfp_lightning.data.dataset import LFPDataset
 from lfp_lightning.data.format import DatasetInfo, read_dataset_info
 from lfp_lightning.structures import LFPBatch, collate_frames
 
-__all__ = ["SPLITS", "LFPDataModule", "resolve_splits"]
+__all__ = ["SPLITS", "EpochShuffleSampler", "LFPDataModule", "resolve_splits"]
 
 SPLITS = ("train", "val", "test")
 
@@ -81,6 +80,31 @@ def resolve_splits(
                 raise ValueError(f"splits: route {route!r} is in both {seen[route]!r} and {split!r}")
             seen[route] = split
     return result
+
+
+class EpochShuffleSampler(Sampler[int]):
+    """A fresh permutation of ``range(size)`` each epoch, a function of ``(seed, epoch)`` alone.
+
+    Lightning calls ``set_epoch`` before every training epoch, so a run resumed
+    from a checkpoint at epoch ``e`` draws epoch ``e``'s order, the same as
+    the uninterrupted run (a shuffling ``DataLoader`` with a seeded generator
+    would restart from epoch 0's order).
+    """
+
+    def __init__(self, size: int, seed: int = 0) -> None:
+        if size < 0:
+            raise ValueError(f"EpochShuffleSampler: size must be >= 0, got {size}")
+        self.size, self.seed, self.epoch = size, int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __iter__(self) -> Iterator[int]:
+        order = np.random.default_rng([self.seed, self.epoch]).permutation(self.size)
+        return iter(order.tolist())
 
 
 class LFPDataModule(LightningDataModule):
@@ -149,15 +173,14 @@ class LFPDataModule(LightningDataModule):
                 f"LFPDataModule: the {split!r} split is empty (routes by split: {self.split_routes}); "
                 "set `splits` or give a dataset for it"
             )
-        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
+        sampler = EpochShuffleSampler(len(dataset), self.seed) if shuffle else None  # type: ignore[arg-type]
         return DataLoader(
             dataset,
             batch_size=self.batch_size,
-            shuffle=shuffle,
+            sampler=sampler,
             num_workers=self.num_workers,
             pin_memory=self.pin_memory,
             collate_fn=collate_frames,
-            generator=generator,
             persistent_workers=self.num_workers > 0,
         )
 

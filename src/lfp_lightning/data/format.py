@@ -48,6 +48,7 @@ __all__ = [
     "RouteWriter",
     "read_dataset_info",
     "read_frame",
+    "read_labels",
     "read_route_meta",
 ]
 
@@ -277,6 +278,11 @@ def _read_labels(path: Path, info: DatasetInfo) -> dict[str, NDArray[Any]]:
     for name, (dtype, _) in LABEL_FIELDS.items():
         _check_shape(str(path), name, labels[name], info.label_shape(name), dtype)
     return labels
+
+
+def read_labels(info: DatasetInfo, route: str, index: int) -> dict[str, NDArray[Any]]:
+    """Only the checked label arrays of one frame (no images or LiDAR read); ``DatasetFormatError`` on a bad file."""
+    return _read_labels(frame_files(info, route, index)["labels"], info)
 
 
 def read_frame(info: DatasetInfo, route: str, index: int) -> FrameRecord:

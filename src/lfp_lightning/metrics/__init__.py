@@ -13,6 +13,7 @@ from torchmetrics import MetricCollection
 from lfp_lightning.metrics.attribute_f1 import AttributeF1
 from lfp_lightning.metrics.driving_proxy import DrivingScoreProxy, FrameDrivingScore
 from lfp_lightning.metrics.lane_point_l1 import LanePointL1
+from lfp_lightning.metrics.plan_lateral import PlanLateralError
 from lfp_lightning.metrics.report import format_metric_table, report_metrics, write_metrics_json
 from lfp_lightning.metrics.speed_signal import SignalAccuracy, SpeedError
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
@@ -22,6 +23,7 @@ __all__ = [
     "DrivingScoreProxy",
     "FrameDrivingScore",
     "LanePointL1",
+    "PlanLateralError",
     "SignalAccuracy",
     "SpeedError",
     "default_metrics",
@@ -43,14 +45,16 @@ def default_metrics(
     ``f1_intersection``, ``f1_direction``, ``f1_occupancy``, ``f1_plan``,
     ``f1_existence``; ``RC_proxy``, ``IS_proxy``, ``DS_proxy``,
     ``rate_collision_vehicle``, ``rate_collision_pedestrian``,
-    ``rate_red_light``, ``rate_off_lane``, ``off_lane_share``; ``speed_mae``
-    (m/s); ``signal_acc``.
+    ``rate_red_light``, ``rate_off_lane``, ``off_lane_share``;
+    ``plan_lat_5m/10m/20m`` (m), ``plan_missing``; ``speed_mae`` (m/s);
+    ``signal_acc``.
     """
     return MetricCollection(
         {
             "lane_l1": LanePointL1(near_distance=near_distance),
             "attribute_f1": AttributeF1(),
             "driving": DrivingScoreProxy(interpreter=interpreter),
+            "plan_lateral": PlanLateralError(interpreter=interpreter),
             "speed_mae": SpeedError(),
             "signal_acc": SignalAccuracy(),
         },

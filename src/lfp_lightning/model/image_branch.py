@@ -1,7 +1,7 @@
 """CLM: image-guided coarse lane prior generation (paper Sec. III-B, Fig. 2a).
 
 Per view, a torchvision ResNet (``weights=None``; optionally a local weights
-file) gives a stride-32 map, a 1x1 convolution brings it to ``E`` channels,
+file) gives a stride-32 map (stride 16 with ``backbone_stages=3``), a 1x1 convolution brings it to ``E`` channels,
 and a fixed 2-D sinusoidal encoding plus a learned view embedding is added
 to its ``h*w`` tokens. A lane prior component (``CLMLanePrior`` by default,
 ``RandomLanePrior`` for ablation A) produces ``R_lane``/``W_lane``. The
@@ -51,24 +51,35 @@ def sinusoidal_encoding_2d(height: int, width: int, dim: int, device: torch.devi
 
 
 class ResNetBackbone(nn.Module):
-    """torchvision ResNet trunk (stem to ``layer4``, stride 32), randomly initialised or from a local file."""
+    """torchvision ResNet trunk, randomly initialised or from a local file.
 
-    def __init__(self, name: str = "resnet18", weights_path: str | None = None) -> None:
+    ``num_stages`` residual stages are kept after the stem: 4 (``layer1`` to
+    ``layer4``, stride 32, the paper's) or 3 (to ``layer3``, stride 16: a
+    quarter fewer FLOPs, three quarters fewer parameters for ResNet-18, and
+    four times as many tokens per view — the CPU recipe's choice).
+    """
+
+    def __init__(self, name: str = "resnet18", weights_path: str | None = None, num_stages: int = 4) -> None:
         super().__init__()
         if not name.startswith("resnet"):
             raise ValueError(f"backbone: expected a torchvision ResNet name (resnet18, resnet50...), got {name!r}")
+        if num_stages not in (1, 2, 3, 4):
+            raise ValueError(f"backbone_stages: expected 1 to 4 residual stages, got {num_stages}")
         net = torchvision.models.get_model(name, weights=None)
         if weights_path is not None:
             path = Path(weights_path)
             if not path.is_file():
                 raise ValueError(f"backbone_weights: no file at {str(path)!r}")
             net.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
-        self.out_channels = int(net.fc.in_features)
+        stages = [net.layer1, net.layer2, net.layer3, net.layer4][:num_stages]
+        last = stages[-1][-1]  # a BasicBlock (conv2 last) or a Bottleneck (conv3 last)
+        self.out_channels = int(getattr(last, "conv3", last.conv2).out_channels)
+        self.stride = 2 ** (num_stages + 1)
         stem = [net.conv1, net.bn1, net.relu, net.maxpool]
-        self.trunk = nn.Sequential(*stem, net.layer1, net.layer2, net.layer3, net.layer4)
+        self.trunk = nn.Sequential(*stem, *stages)
 
     def forward(self, images: Tensor) -> Tensor:
-        """``[N, 3, H, W]`` normalised float -> ``[N, C, H/32, W/32]``."""
+        """``[N, 3, H, W]`` normalised float -> ``[N, C, H/stride, W/stride]``."""
         return self.trunk(images)
 
 
@@ -96,6 +107,7 @@ class ImageBranch(RecordsInitArgs, nn.Module):
         self,
         backbone: str = "resnet18",
         backbone_weights: str | None = None,
+        backbone_stages: int = 4,
         num_views: int = 4,
         embed_dim: int = 64,
         num_lanes: int = 12,
@@ -111,7 +123,7 @@ class ImageBranch(RecordsInitArgs, nn.Module):
         super().__init__()
         self.num_views, self.embed_dim = num_views, embed_dim
         self.num_lanes, self.points_per_lane = num_lanes, points_per_lane
-        self.backbone = ResNetBackbone(backbone, backbone_weights)
+        self.backbone = ResNetBackbone(backbone, backbone_weights, backbone_stages)
         self.project = nn.Conv2d(self.backbone.out_channels, embed_dim, kernel_size=1)
         self.view_embedding = nn.Parameter(torch.randn(num_views, embed_dim) * 0.02)
         if lane_prior is None:

@@ -53,6 +53,31 @@ def generate_parser() -> argparse.ArgumentParser:
         metavar="TOWN",
         help=f"towns whose routes form the test split (default {EVAL_TOWN}; e.g. a Town05 .net.xml)",
     )
+    parser.add_argument(
+        "--station-spacing",
+        type=float,
+        default=4.0,
+        metavar="M",
+        help="lane stations every M metres from each lane's point nearest the ego (default 4.0)",
+    )
+    parser.add_argument(
+        "--equal-arc-stations",
+        action="store_true",
+        help="instead, spread each lane's stations at equal arc length over its whole extent in the BEV box",
+    )
+    parser.add_argument(
+        "--perturb",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="share of frames rendered from a perturbed ego pose, labels exact for it (default 0)",
+    )
+    parser.add_argument(
+        "--perturb-lateral", type=float, default=1.0, metavar="M", help="largest sideways shift (default 1.0 m)"
+    )
+    parser.add_argument(
+        "--perturb-yaw", type=float, default=10.0, metavar="DEG", help="largest yaw change (default 10 degrees)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
@@ -80,6 +105,10 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
         n_points=args.n_points,
         test_towns=tuple(args.test_towns),
         progress=not args.no_progress,
+        station_spacing_m=None if args.equal_arc_stations else args.station_spacing,
+        perturb_probability=args.perturb,
+        perturb_lateral_m=args.perturb_lateral,
+        perturb_yaw_deg=args.perturb_yaw,
     )
     try:
         config.validate()

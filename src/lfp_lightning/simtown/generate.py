@@ -31,7 +31,14 @@ import numpy as np
 
 from lfp_lightning.data.format import DatasetInfo, DatasetWriter, FrameRecord
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.simtown.labels import LabelConfig, LabelMaker
+from lfp_lightning.simtown.labels import (
+    EqualArcStations,
+    LabelConfig,
+    LabelMaker,
+    NearestPointStations,
+    StationPlacement,
+)
+from lfp_lightning.simtown.perturb import PosePerturbation, perturb_snapshot
 from lfp_lightning.simtown.towns import EVAL_TOWN, TOWN_PRESETS, Town, load_network_town, load_town
 from lfp_lightning.simtown.traffic import TrafficConfig, TrafficSimulation
 from lfp_lightning.simtown.world_mesh import LightMount, build_static_mesh, traffic_light_mounts
@@ -145,6 +152,7 @@ class RouteRunner:
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     frame_interval_s: float = 0.5
     max_attempts: int = 3
+    perturbation: PosePerturbation | None = None  # covariate-shift frames (``simtown.perturb``)
 
     def run(self, job: RouteJob) -> int:
         """Generate one route (retrying with a derived seed if the ego leaves SUMO); returns frames written."""
@@ -176,8 +184,11 @@ class RouteRunner:
             "frame_interval_s": self.frame_interval_s,
             "traffic": asdict(self.traffic),
             "ego_frame": "origin on the terrain under the ego footprint centre; x forward, y left, z up; yaw only",
+            "label_stations": labeler.config.stations.to_json(),
+            "pose_perturbation": None if self.perturbation is None else self.perturbation.to_json(),
         }
         targets_world: list[list[float]] = []
+        offsets: list[list[float]] = []
         try:
             with TrafficSimulation(town, seed, work, self.traffic, duration) as sim:
                 sim.advance(self.traffic.warmup_s)
@@ -191,6 +202,9 @@ class RouteRunner:
                         signal = sim.signal_ahead()[0]
                         if pending is not None:
                             p_ego, p_snap, p_signal, p_index = pending
+                            lateral, yaw = self._offset(seed, p_index)
+                            p_snap = perturb_snapshot(p_snap, lateral, yaw, town.lift)
+                            offsets.append([round(lateral, 4), round(yaw, 4)])
                             labels = labeler.make(p_ego, p_snap.ego_to_world, p_snap.actors, ego.speed, p_signal)
                             route.add_frame(self._frame(world, weather, p_snap, labels, seed, p_index))
                             target = p_snap.ego_to_world @ np.array([*labels.target_point.tolist(), 0.0, 1.0])
@@ -200,10 +214,17 @@ class RouteRunner:
                         pending = (ego, snapshot, signal, index)
                         sim.advance(self.frame_interval_s)
                     route.meta["target_points_world"] = targets_world
+                    route.meta["pose_offsets"] = offsets  # per frame: [metres to the left, degrees CCW]
                     return route.num_frames
         finally:
             shutil.rmtree(work, ignore_errors=True)
         raise AssertionError("unreachable")
+
+    def _offset(self, seed: int, index: int) -> tuple[float, float]:
+        """This frame's pose perturbation ``(lateral m, yaw deg)``, from its own seeded stream."""
+        if self.perturbation is None:
+            return 0.0, 0.0
+        return self.perturbation.draw(np.random.default_rng([seed, index, 3]))
 
     @staticmethod
     def _frame(world: dict[str, Any], weather: Any, snapshot: Any, labels: Any, seed: int, index: int) -> FrameRecord:
@@ -229,6 +250,22 @@ class GenerateConfig:
     n_points: int = 20
     test_towns: tuple[str, ...] = (EVAL_TOWN,)
     progress: bool = True
+    station_spacing_m: float | None = 4.0  # NearestPointStations spacing; None: EqualArcStations
+    perturb_probability: float = 0.0  # share of frames rendered from a perturbed pose (0: none)
+    perturb_lateral_m: float = 1.0
+    perturb_yaw_deg: float = 10.0
+
+    def stations(self) -> StationPlacement:
+        """The label station placement these arguments ask for."""
+        if self.station_spacing_m is None:
+            return EqualArcStations()
+        return NearestPointStations(self.station_spacing_m)
+
+    def perturbation(self) -> PosePerturbation | None:
+        """The pose perturbation these arguments ask for (None when no frame is perturbed)."""
+        if self.perturb_probability == 0.0:
+            return None
+        return PosePerturbation(self.perturb_probability, self.perturb_lateral_m, self.perturb_yaw_deg)
 
     def validate(self) -> GenerateConfig:
         from lfp_lightning.simtown.weather import WEATHERS
@@ -252,18 +289,27 @@ class GenerateConfig:
             )
         if self.width < 16 or self.height < 16:
             raise ValueError(f"--width/--height: images must be at least 16x16 pixels, got {self.width}x{self.height}")
+        try:
+            self.stations()
+            self.perturbation()
+        except ValueError as err:
+            raise ValueError(f"--station-spacing/--perturb-*: {err}") from err
         return self
 
 
 _WORKER: RouteRunner | None = None
 
 
-def _init_worker(root: str, rig_json: dict[str, Any], n_lanes: int, n_points: int) -> None:
+def _make_runner(config: GenerateConfig, writer: DatasetWriter, rig: SensorRig) -> RouteRunner:
+    labels = LabelConfig(config.n_lanes, config.n_points, bev=writer.info.bev_range, stations=config.stations())
+    return RouteRunner(writer, WorldCache(rig, labels), perturbation=config.perturbation())
+
+
+def _init_worker(config: GenerateConfig, rig_json: dict[str, Any]) -> None:
     global _WORKER
     rig = SensorRig.from_json(rig_json)
-    writer = DatasetWriter(root, rig=rig, n_lanes=n_lanes, n_points=n_points)
-    labels = LabelConfig(n_lanes=n_lanes, n_points=n_points, bev=writer.info.bev_range)
-    _WORKER = RouteRunner(writer, WorldCache(rig, labels))
+    writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
+    _WORKER = _make_runner(config, writer, rig)
 
 
 def _run_job(job: RouteJob) -> tuple[str, int]:
@@ -271,15 +317,20 @@ def _run_job(job: RouteJob) -> tuple[str, int]:
     return job.name, _WORKER.run(job)
 
 
-def _check_resumed(writer: DatasetWriter, jobs: Sequence[RouteJob]) -> set[str]:
+def _check_resumed(writer: DatasetWriter, jobs: Sequence[RouteJob], config: GenerateConfig) -> set[str]:
     """Finished routes of an earlier run; ``ValueError`` if one was made with other arguments."""
     from lfp_lightning.data.format import read_route_meta
 
     done = writer.completed_routes()
+    perturbation = config.perturbation()
+    labelling = {
+        "label_stations": config.stations().to_json(),
+        "pose_perturbation": None if perturbation is None else perturbation.to_json(),
+    }
     for job in jobs:
         if job.name in done:
             meta = read_route_meta(writer.info, job.name)
-            expected = {"town": town_label(job.town), "weather": job.weather, "seed": job.seed}
+            expected = {"town": town_label(job.town), "weather": job.weather, "seed": job.seed, **labelling}
             found = {k: meta.get(k) for k in expected}
             if found != expected or meta.get("num_frames") != job.frames:
                 raise ValueError(
@@ -298,13 +349,12 @@ def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None
     rig = SensorRig.default(width=config.width, height=config.height)
     writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
     jobs = plan_routes(config.towns, weathers, config.routes, config.frames_per_route, config.seed)
-    done = _check_resumed(writer, jobs)
+    done = _check_resumed(writer, jobs, config)
     todo = [job for job in jobs if job.name not in done]
     progress = _progress(config, len(jobs) * config.frames_per_route, len(done) * config.frames_per_route)
     try:
         if config.workers == 1 or len(todo) <= 1:
-            labels = LabelConfig(n_lanes=config.n_lanes, n_points=config.n_points, bev=writer.info.bev_range)
-            runner = RouteRunner(writer, WorldCache(rig, labels))
+            runner = _make_runner(config, writer, rig)
             try:
                 for job in todo:
                     frames = runner.run(job)
@@ -313,7 +363,7 @@ def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None
                 runner.cache.close()
         else:
             context = multiprocessing.get_context("spawn")
-            init_args = (str(config.out), rig.to_json(), config.n_lanes, config.n_points)
+            init_args = (config, rig.to_json())
             with context.Pool(min(config.workers, len(todo)), _init_worker, init_args) as pool:
                 for name, frames in pool.imap_unordered(_run_job, todo):
                     progress(name, frames, on_route)
