@@ -1,6 +1,7 @@
 # The `cpu` recipe: LFP (variant D) that learns on a 2-core CPU in about an hour (docs/training_cpu.md).
 # ResNet-18 to layer3 (stride 16), 4 x 64x128 images, E=64, N_d=8, N_p=20, K=1; lane stations every 4 m
-# from each lane's point nearest the ego; half the frames from perturbed poses. Data and command:
+# from each lane's point nearest the ego; half the frames from perturbed poses; GT slot j trains predicted
+# slot j (SlotOrderMatcher); point L1 terms averaged. 10 epochs of 810 steps at batch 8. Data and command:
 #   scripts/train_cpu.sh            (generation + this config + test; resumable)
 #   lfp fit --config configs/cpu.yaml --data.data_dir DATA [--ckpt_path last]
 seed_everything: 0
@@ -79,6 +80,8 @@ model:
     class_path: lfp_lightning.loss.LFPLoss
     init_args:
       point_reduction: mean
+      matcher:
+        class_path: lfp_lightning.matching.SlotOrderMatcher
 data:
   class_path: lfp_lightning.data.LFPDataModule
   init_args:
