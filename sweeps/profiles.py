@@ -4,6 +4,13 @@
   (ResNet-18, E=16, N_d=4, N_p=8, K=1) on tiny synthetic data; seconds a run.
 * ``smoke`` — ``nox -s ablations`` on 2 CPU cores in under 15 minutes,
   SimTown data it generates itself (small images and few frames).
+* ``cpu`` — the recipe that learns on 2 CPU cores (``configs/cpu.yaml``,
+  ``docs/training_cpu.md``): ResNet-18 to ``layer3``, 4 × 64×128, E=64,
+  N_d=8, N_p=20, K=1, point terms averaged, ``SlotOrderMatcher``, 10 epochs
+  at batch 8 on 300 SimTown routes × 24 frames (half from perturbed poses,
+  lane stations every 4 m). Its generated data adds ``town_eval`` routes as
+  the test split (the shipped checkpoint's test set is generated apart, with
+  its own seed, by ``scripts/train_cpu.sh``).
 * ``full`` — a GPU: the paper preset (ResNet-50, 256×512, E=256, N_d=30,
   N_p=20, K=6), mixed precision, user data or a larger SimTown set.
 """
@@ -54,6 +61,19 @@ class Profile:
     num_workers: int = 0
     seeds: int = 2
     generate: dict[str, Any] = field(default_factory=dict)
+    point_reduction: str = "sum"  # LFPLoss point_reduction
+    matcher: str = "hungarian"  # LFPLoss matcher: "hungarian" (HungarianMatcher) or "slot_order" (SlotOrderMatcher)
+    min_lr_ratio: float = 0.01
+    train_metrics_every_n_steps: int = 1
+    gradient_clip_val: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.matcher not in ("hungarian", "slot_order"):
+            raise ValueError(
+                f"profile {self.name!r}: matcher must be 'hungarian' or 'slot_order', got {self.matcher!r}"
+            )
+        if self.point_reduction not in ("sum", "mean"):
+            raise ValueError(f"profile {self.name!r}: point_reduction must be 'sum' or 'mean'")
 
     def trainer_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of ``lightning.pytorch.Trainer`` for this profile."""
@@ -65,6 +85,8 @@ class Profile:
             "num_sanity_val_steps": 0,
             "log_every_n_steps": 1,
         }
+        if self.gradient_clip_val is not None:
+            kwargs["gradient_clip_val"] = self.gradient_clip_val
         for name in ("limit_train_batches", "limit_val_batches", "limit_test_batches"):
             value = getattr(self, name)
             if value is not None:
@@ -100,6 +122,40 @@ PROFILES: dict[str, Profile] = {
             "n_lanes": 6,
             "n_points": 10,
             "seed": 0,
+        },
+    ),
+    "cpu": Profile(
+        name="cpu",
+        model=dict(
+            _SMALL_NET,
+            backbone_stages=3,
+            embed_dim=64,
+            num_lanes=8,
+            points_per_lane=20,
+            num_heads=4,
+            pillar_channels=32,
+            image_size=(64, 128),
+        ),
+        max_epochs=10,
+        batch_size=8,
+        lr=1e-3,
+        warmup_steps=200,
+        limit_val_batches=40,
+        seeds=3,
+        point_reduction="mean",
+        matcher="slot_order",
+        min_lr_ratio=0.02,
+        train_metrics_every_n_steps=50,
+        gradient_clip_val=1.0,
+        generate={  # every preset town (lfp generate's default): the eight training towns and town_eval
+            "routes": 300,
+            "frames_per_route": 24,
+            "width": 128,
+            "height": 64,
+            "n_lanes": 8,
+            "n_points": 20,
+            "perturb": 0.5,
+            "seed": 11,
         },
     ),
     "full": Profile(

@@ -32,6 +32,7 @@ from lightning.pytorch.loggers import Logger
 from lfp_lightning.data import LFPDataModule, read_dataset_info, resolve_splits
 from lfp_lightning.data.format import DatasetInfo
 from lfp_lightning.loss import LFPLoss
+from lfp_lightning.matching import HungarianMatcher, SlotOrderMatcher
 from lfp_lightning.module import LFPModule
 from lfp_lightning.variants import ModelConfig, build, resolve_config
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, Profile
@@ -129,11 +130,16 @@ def train_and_evaluate(
     info = read_dataset_info(spec.data_dir)
     seed_everything(spec.seed, workers=True, verbose=False)
     net = build(spec.variant, model_config_for(spec.profile, info), prior_seed=spec.seed)
+    profile = spec.profile
+    matcher = SlotOrderMatcher() if profile.matcher == "slot_order" else HungarianMatcher()
+    loss = LFPLoss(**dict(spec.loss_weights), point_reduction=profile.point_reduction, matcher=matcher)  # type: ignore[arg-type]
     module = LFPModule(
         net,
-        loss=LFPLoss(**dict(spec.loss_weights)),  # type: ignore[arg-type]  # the eight float weights only
-        lr=spec.profile.lr,
-        warmup_steps=spec.profile.warmup_steps,
+        loss=loss,
+        lr=profile.lr,
+        warmup_steps=profile.warmup_steps,
+        min_lr_ratio=profile.min_lr_ratio,
+        train_metrics_every_n_steps=profile.train_metrics_every_n_steps,
     )
     splits = dataset_splits(info)
     if test and not splits["test"]:

@@ -12,12 +12,16 @@ logits of ±10), so ``lfp_lightning.metrics.default_metrics()`` scores it
 exactly as it scores a network.
 
     lfp baseline --train DATA [--train-split train] --test DATA2 [--test-split test] [--out FILE.json]
+                 [--save PRIOR.npz]     (or --prior PRIOR.npz instead of --train)
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import io
 import sys
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +30,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from lfp_lightning.atomic import atomic_write
 from lfp_lightning.data.datamodule import resolve_splits
 from lfp_lightning.data.dataset import LFPDataset
 from lfp_lightning.data.format import DatasetFormatError, read_dataset_info, read_labels, read_route_meta
@@ -93,6 +98,27 @@ class ConstantPrior:
             frames=frames,
         )
 
+    def save(self, path: str | Path) -> None:
+        """Write the constants to an ``.npz`` file (atomically)."""
+        arrays = {k: np.asarray(v) for k, v in dataclasses.asdict(self).items()}
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        atomic_write(path, lambda handle: handle.write(buffer.getvalue()))
+
+    @classmethod
+    def load(cls, path: str | Path) -> ConstantPrior:
+        """Read constants written by ``save``; ``ValueError`` naming the file when it is not one."""
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                values = {name: archive[name] for name in archive.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise ValueError(f"{path}: not a constant-prior file ({err})") from err
+        names = {f.name for f in dataclasses.fields(cls)}
+        if set(values) != names:
+            raise ValueError(f"{path}: expected the arrays {sorted(names)}, found {sorted(values)}")
+        scalars = {"speed": float, "signal": int, "frames": int}
+        return cls(**{k: scalars[k](v) if k in scalars else v for k, v in values.items()})
+
     def output(self, batch: LFPBatch) -> LFPOutput:
         """The constant prediction for every frame of ``batch``."""
         b = batch.batch_size
@@ -146,11 +172,14 @@ def _parser() -> argparse.ArgumentParser:
         prog="lfp baseline",
         description="Score a constant per-slot prior (fitted on training labels) with the project's metrics.",
     )
-    parser.add_argument("--train", required=True, type=Path, help="dataset whose labels give the prior")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--train", type=Path, help="dataset whose labels give the prior")
+    source.add_argument("--prior", type=Path, help="a prior saved with --save (instead of --train)")
     parser.add_argument("--train-split", default="train", help="split of --train to fit on (default train)")
     parser.add_argument("--test", required=True, type=Path, help="dataset to score on")
     parser.add_argument("--test-split", default="test", help="split of --test to score (default test)")
     parser.add_argument("--out", type=Path, default=None, help="write the metrics here as JSON (atomic)")
+    parser.add_argument("--save", type=Path, default=None, help="also write the fitted prior here (.npz)")
     return parser
 
 
@@ -173,7 +202,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lfp_lightning.metrics import report_metrics
 
     try:
-        prior = ConstantPrior.fit(args.train, _split(args.train, args.train_split))
+        if args.prior is not None:
+            prior = ConstantPrior.load(args.prior)
+        else:
+            prior = ConstantPrior.fit(args.train, _split(args.train, args.train_split))
+        if args.save is not None:
+            prior.save(args.save)
         values = score(prior, args.test, _split(args.test, args.test_split))
     except (ValueError, DatasetFormatError) as err:
         print(f"lfp baseline: error: {err}", file=sys.stderr)

@@ -69,7 +69,7 @@ def checkpoint_rig(path: str | Path) -> SensorRig | None:
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as err:
-        raise ValueError(f"{path}: not a readable checkpoint ({type(err).__name__})") from err
+        raise ValueError(f"checkpoint {path}: not a readable LFPModule checkpoint ({type(err).__name__})") from err
     if not isinstance(checkpoint, dict) or RIG_KEY not in checkpoint:
         return None
     try:

@@ -13,7 +13,7 @@ import torch
 
 from lfp_lightning.atomic import atomic_write_text
 
-__all__ = ["format_metric_table", "report_metrics", "write_metrics_json"]
+__all__ = ["format_comparison_table", "format_metric_table", "report_metrics", "write_metrics_json"]
 
 
 def _as_float(name: str, value: Any) -> float:
@@ -36,6 +36,30 @@ def format_metric_table(results: Mapping[str, Any], title: str = "metrics") -> s
     rule = "-" * (width + value_width + 3)
     lines = [title, rule, f"{'metric':<{width}}   {'value':>{value_width}}", rule]
     lines += [f"{name:<{width}}   {cell:>{value_width}}" for (name, _), cell in zip(rows, cells, strict=True)]
+    lines.append(rule)
+    return "\n".join(lines)
+
+
+def format_comparison_table(columns: Mapping[str, Mapping[str, Any]], title: str = "metrics") -> str:
+    """One row per metric (in the first column's order, then any new names), one column per named result set;
+    4 decimals, ``n/a`` for NaN or a metric a column lacks."""
+    names: list[str] = []
+    for results in columns.values():
+        names += [name for name in results if name not in names]
+    cells = {
+        column: [
+            f"{v:.4f}" if name in results and math.isfinite(v := _as_float(name, results[name])) else "n/a"
+            for name in names
+        ]
+        for column, results in columns.items()
+    }
+    width = max([len("metric"), *(len(n) for n in names)])
+    widths = {c: max([len(c), *(len(x) for x in cells[c])]) for c in columns}
+    header = f"{'metric':<{width}}" + "".join(f"   {c:>{widths[c]}}" for c in columns)
+    rule = "-" * max(len(header), len(title))
+    lines = [title, rule, header, rule]
+    for k, name in enumerate(names):
+        lines.append(f"{name:<{width}}" + "".join(f"   {cells[c][k]:>{widths[c]}}" for c in columns))
     lines.append(rule)
     return "\n".join(lines)
 
