@@ -9,7 +9,7 @@ import torch
 from lfp_lightning.planning import DoubleEdgeInterpreter, PlannedPath
 from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.structures import Signal
-from planning_helpers import Scene, lane_change_scene, left_turn_scene, straight_scene
+from planning_helpers import Scene, edges, lane_change_scene, left_turn_scene, segment, straight, straight_scene
 
 
 def _plan(scene: Scene, **kwargs) -> PlannedPath:
@@ -123,3 +123,28 @@ def test_target_point_picks_the_branch(target):
     scene = Scene(scene.points, scene.plan, scene.route, np.asarray(target))
     path = _plan(scene).path.numpy()
     assert np.linalg.norm(path[-1, :2] - scene.target) < 1.0
+
+
+def test_missed_flags_under_the_ego_fall_back_to_the_ego_lane():
+    """Only the neighbour lane's far stations are flagged: the path starts on the lane under the ego instead."""
+    scene = straight_scene()
+    plan = scene.plan.copy()
+    plan[1] = False  # the ego lane (slot 1) lost its flags
+    plan[0, :, 6:] = True  # spurious flags on the neighbour, 3.5 m to the left, far ahead
+    path = _plan(Scene(scene.points, plan, scene.route, scene.target)).path.numpy()
+    assert np.linalg.norm(path[0, :2]) <= _station_spacing(scene)
+    assert np.abs(path[path[:, 0] <= 20.0, 1]).max() < 1e-4  # on the ego lane up to where the flags begin
+    strict = DoubleEdgeInterpreter(ego_lane_distance=0.0)
+    target = torch.as_tensor(scene.target, dtype=torch.float32)[None]
+    (literal,) = strict(Scene(scene.points, plan, scene.route, scene.target).output(), target)
+    assert literal.path[0, 1] == pytest.approx(3.5, abs=1e-4)  # the literal reading starts 3.5 m to the side
+
+
+def test_a_chunk_running_back_against_the_path_is_not_joined():
+    # ego lane planned to x = 30; a spurious neighbour lane beside its end (x 20..36, 3.5 m left): oriented to
+    # start near the path end, it would run from x = 36 back to 20 and fold the path onto itself
+    ego = edges(straight(-5, 30, 0.0), 10)
+    back = edges(segment((20.0, 3.5), (36.0, 3.5)), 10)
+    scene = Scene(np.stack([ego, back]), np.ones((2, 2, 10), bool), straight(-5, 30, 0.0), np.array([30.0, 0.0]))
+    path = _plan(scene).path.numpy()
+    assert (np.diff(path[:, 0]) > 0).all() and path[:, 0].max() <= 30.0 + 1e-4

@@ -20,7 +20,21 @@ set is not yet a path a controller can follow, so the interpreter orders it:
    station lies within ``join_distance`` of the path end the nearest wins;
    near-ties (within ``tie_distance``) go to the chunk ending closest to the
    target point, so a junction with two flagged branches turns towards it.
-   Chunks that never join (spurious plan flags far from the path) are dropped.
+   The path direction at its end is taken over its last ``heading_length``
+   metres, and a chunk whose kept part runs back against it (its end not
+   ahead of its start along that direction) cannot join: a learned model's
+   spurious flags on a neighbouring lane then cannot fold the path back on
+   itself. Chunks that never join (spurious plan flags far from the path)
+   are dropped.
+4. The ego keeps to its lane when the plan does not start at it: if some
+   station is planned but the first chunk passes farther than
+   ``ego_lane_distance`` from the ego or is a single station, and a lane of
+   ``lane_mask`` passes within that distance, all of that lane's stations
+   (from the ego on) are the first chunk, and the planned chunks are chained
+   after it. A learned model's missed flags under the ego (its first
+   stations, where ``L_plan`` weighs least) then do not send the path to a
+   lane metres away. Ground truth always starts at the ego, so GT paths are
+   unchanged.
 
 The result of one frame is a ``PlannedPath``: points ``[K, 3]`` (metres, ego
 frame), per-point occupancy (either edge's ``occ`` flag at that station), the
@@ -75,12 +89,13 @@ class PlannedPath:
 class _Chunk:
     points: NDArray[np.float64]  # [n, 3]
     occupied: NDArray[np.bool_]  # [n]
+    lane: int = -1  # lane slot it comes from
 
     def flipped(self) -> _Chunk:
-        return _Chunk(self.points[::-1].copy(), self.occupied[::-1].copy())
+        return _Chunk(self.points[::-1].copy(), self.occupied[::-1].copy(), self.lane)
 
     def from_index(self, start: int) -> _Chunk:
-        return _Chunk(self.points[start:], self.occupied[start:])
+        return _Chunk(self.points[start:], self.occupied[start:], self.lane)
 
 
 class DoubleEdgeInterpreter:
@@ -93,15 +108,32 @@ class DoubleEdgeInterpreter:
             tiny config's 10 stations over up to 80 m are ~8 m apart).
         tie_distance: gaps within this many metres of the best count as a tie,
             broken by the chunk end's distance to the target point.
+        heading_length: metres of path end over which its direction is taken.
+        ego_lane_distance: metres; a plan whose first chunk passes farther from
+            the ego falls back to a lane passing closer than this (step 4); 0
+            turns the fallback off (the paper's literal ``Plan_path``).
     """
 
-    def __init__(self, join_distance: float = 15.0, tie_distance: float = 0.5) -> None:
+    def __init__(
+        self,
+        join_distance: float = 15.0,
+        tie_distance: float = 0.5,
+        heading_length: float = 4.0,
+        ego_lane_distance: float = 2.0,
+    ) -> None:
         if join_distance <= 0:
             raise ValueError(f"DoubleEdgeInterpreter: join_distance must be > 0 m, got {join_distance}")
         if tie_distance < 0:
             raise ValueError(f"DoubleEdgeInterpreter: tie_distance must be >= 0 m, got {tie_distance}")
+        if heading_length <= 0 or ego_lane_distance < 0:
+            raise ValueError(
+                f"DoubleEdgeInterpreter: need heading_length > 0 m and ego_lane_distance >= 0 m, "
+                f"got {heading_length}, {ego_lane_distance}"
+            )
+        self.ego_lane_distance = float(ego_lane_distance)
         self.join_distance = float(join_distance)
         self.tie_distance = float(tie_distance)
+        self.heading_length = float(heading_length)
 
     def __call__(self, output: LFPOutput, target_point: Tensor | None = None) -> list[PlannedPath]:
         return self.interpret(output, target_point)
@@ -176,22 +208,31 @@ class DoubleEdgeInterpreter:
         occ = np.zeros(both.shape, bool) if occupied is None else (occupied[:, 0] | occupied[:, 1]).cpu().numpy()
         target = None if target_point is None else target_point.detach().double().cpu().numpy()
         chunks = _lane_chunks(pts, both, occ)
-        path, occ_path = self._chain(chunks, target)
+        lanes = lane_mask.cpu().numpy()
+        every = np.broadcast_to(lanes[:, None], both.shape)
+        path, occ_path = self._chain(chunks, target, [c for c in _lane_chunks(pts, every, occ) if c.lane >= 0])
         return torch.as_tensor(path, dtype=torch.float32), torch.as_tensor(occ_path, dtype=torch.bool)
 
     def _chain(
-        self, chunks: list[_Chunk], target: NDArray[np.float64] | None
+        self, chunks: list[_Chunk], target: NDArray[np.float64] | None, whole_lanes: list[_Chunk]
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         if not chunks:
             return np.zeros((0, 3)), np.zeros(0, bool)
         ego = np.zeros((1, 2))
         distances = [float(project_to_polyline(ego, c.points)[0][0]) for c in chunks]
         first_index = int(np.argmin(distances))
-        parts = [_start_at_ego(chunks[first_index])]
+        first = chunks[first_index]
+        if distances[first_index] > self.ego_lane_distance or first.points.shape[0] < 2:
+            under = [(float(project_to_polyline(ego, c.points)[0][0]), c) for c in whole_lanes if len(c.points) > 1]
+            under = [(d, c) for d, c in under if d < self.ego_lane_distance]
+            if under:
+                first = min(under, key=lambda item: (item[0], item[1].lane))[1]
+                first_index = next((k for k, c in enumerate(chunks) if c.lane == first.lane), -1)
+        parts = [_start_at_ego(first)]
         remaining = [c for k, c in enumerate(chunks) if k != first_index]
         while remaining:
             path = np.concatenate([p.points for p in parts])
-            end, heading = path[-1, :2], _end_heading(path)
+            end, heading = path[-1, :2], _end_heading(path, self.heading_length)
             candidates = []
             for k, chunk in enumerate(remaining):
                 if np.linalg.norm(chunk.points[-1, :2] - end) < np.linalg.norm(chunk.points[0, :2] - end):
@@ -200,6 +241,8 @@ class DoubleEdgeInterpreter:
                 if not ahead.any():
                     continue
                 kept = chunk.from_index(int(np.argmax(ahead)))
+                if kept.points.shape[0] > 1 and float((kept.points[-1, :2] - kept.points[0, :2]) @ heading) <= 0:
+                    continue  # runs back against the path
                 gap = float(np.linalg.norm(kept.points[0, :2] - end))
                 if gap <= self.join_distance:
                     candidates.append((gap, k, kept))
@@ -228,7 +271,7 @@ def _lane_chunks(points: NDArray[np.float64], both: NDArray[np.bool_], occ: NDAr
         stations = np.flatnonzero(both[lane])
         if stations.size:
             mid = 0.5 * (points[lane, 0, stations] + points[lane, 1, stations])
-            chunks.append(_Chunk(mid, occ[lane, stations].copy()))
+            chunks.append(_Chunk(mid, occ[lane, stations].copy(), lane))
     return chunks
 
 
@@ -251,8 +294,14 @@ def _ego_segment(points: NDArray[np.float64]) -> int:
     return min(max(segment, 0), points.shape[0] - 2)
 
 
-def _end_heading(path: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Unit direction ``[2]`` of the path's last step (from the ego for a one-point path; +x if degenerate)."""
-    step = path[-1, :2] - path[-2, :2] if path.shape[0] >= 2 else path[-1, :2]
+def _end_heading(path: NDArray[np.float64], length: float) -> NDArray[np.float64]:
+    """Unit direction ``[2]`` of the path over its last ``length`` metres (from the last vertex at least that far
+    back, else the first; from the ego for a one-point path; +x if degenerate)."""
+    if path.shape[0] >= 2:
+        back = np.linalg.norm(path[:, :2] - path[-1, :2], axis=1) >= length
+        start = int(np.flatnonzero(back)[-1]) if back[:-1].any() else 0
+        step = path[-1, :2] - path[start, :2]
+    else:
+        step = path[-1, :2]
     norm = float(np.linalg.norm(step))
     return step / norm if norm > 1e-9 else np.array([1.0, 0.0])
