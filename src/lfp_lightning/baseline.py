@@ -102,7 +102,7 @@ class ConstantPrior:
         """Write the constants to an ``.npz`` file (atomically)."""
         arrays = {k: np.asarray(v) for k, v in dataclasses.asdict(self).items()}
         buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
+        np.savez(buffer, **arrays)  # type: ignore[arg-type]  # numpy stubs read **kwds as allow_pickle
         atomic_write(path, lambda handle: handle.write(buffer.getvalue()))
 
     @classmethod
