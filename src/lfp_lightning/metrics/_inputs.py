@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
+from torch import Tensor
+
+from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
 from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput
 
 
@@ -19,3 +24,23 @@ def labels_for(output: LFPOutput, batch: LFPBatch, owner: str) -> DrivingLabels:
             "must share [2, P, 3] (P points per edge)"
         )
     return labels
+
+
+def interpreted_paths(
+    interpreter: DoubleEdgeInterpreter, output: LFPOutput, labels: DrivingLabels, batch: LFPBatch
+) -> Iterator[tuple[int, Tensor, Tensor]]:
+    """``(sample, GT path, predicted path)`` for every sample with a non-empty GT path (both ``[K, 3]`` metres).
+
+    GT: ``valid`` lanes and GT plan flags; prediction: ``exist`` and ``plan`` logits > 0; both towards the
+    sample's target point, through the same interpreter.
+    """
+    pred, gt = output.lanes, labels.lanes
+    target = batch.sensors.target_point
+    for b in range(output.batch_size):
+        gt_path, _ = interpreter.plan_path(gt.points[b], gt.plan[b], gt.valid[b], target_point=target[b])
+        if gt_path.shape[0] == 0:
+            continue
+        pred_path, _ = interpreter.plan_path(
+            pred.points[b], pred.plan[b] > 0, pred.exist[b] > 0, target_point=target[b]
+        )
+        yield b, gt_path, pred_path

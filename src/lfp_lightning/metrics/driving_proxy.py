@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 from torch import Tensor
 from torchmetrics import Metric
 
-from lfp_lightning.metrics._inputs import labels_for
+from lfp_lightning.metrics._inputs import interpreted_paths, labels_for
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
 from lfp_lightning.planning.polyline import project_to_polyline, sample_by_spacing
 from lfp_lightning.structures import Agent, LFPBatch, LFPOutput, Signal
@@ -164,15 +164,8 @@ class DrivingScoreProxy(Metric):
 
     def update(self, output: LFPOutput, batch: LFPBatch) -> None:
         labels = labels_for(output, batch, "DrivingScoreProxy")
-        pred, gt = output.lanes, labels.lanes
-        target = batch.sensors.target_point
-        for b in range(output.batch_size):
-            gt_path, _ = self.interpreter.plan_path(gt.points[b], gt.plan[b], gt.valid[b], target_point=target[b])
-            if gt_path.shape[0] == 0:
-                continue
-            pred_path, _ = self.interpreter.plan_path(
-                pred.points[b], pred.plan[b] > 0, pred.exist[b] > 0, target_point=target[b]
-            )
+        gt = labels.lanes
+        for b, gt_path, pred_path in interpreted_paths(self.interpreter, output, labels, batch):
             score = self.score_frame(
                 pred_path=pred_path.double().numpy(),
                 gt_path=gt_path.double().numpy(),

@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from lfp_lightning.metrics._inputs import labels_for
+from lfp_lightning.metrics._inputs import interpreted_paths, labels_for
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
 from lfp_lightning.planning.polyline import cumulative_length, point_at_arc_length, project_to_polyline
 from lfp_lightning.structures import LFPBatch, LFPOutput
@@ -71,17 +71,9 @@ class PlanLateralError(Metric):
 
     def update(self, output: LFPOutput, batch: LFPBatch) -> None:
         labels = labels_for(output, batch, "PlanLateralError")
-        pred, gt = output.lanes, labels.lanes
-        target = batch.sensors.target_point
         errors = np.zeros(len(self.distances))
         counts = np.zeros(len(self.distances))
-        for b in range(output.batch_size):
-            gt_path, _ = self.interpreter.plan_path(gt.points[b], gt.plan[b], gt.valid[b], target_point=target[b])
-            if gt_path.shape[0] == 0:
-                continue
-            pred_path, _ = self.interpreter.plan_path(
-                pred.points[b], pred.plan[b] > 0, pred.exist[b] > 0, target_point=target[b]
-            )
+        for _, gt_path, pred_path in interpreted_paths(self.interpreter, output, labels, batch):
             self.frames += 1
             errors_b, reached = self.frame_errors(pred_path.double().numpy(), gt_path.double().numpy())
             if pred_path.shape[0] == 0:
