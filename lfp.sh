@@ -19,7 +19,7 @@ python3 -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else 1)' || {
 }
 wanted=$(cat pyproject.toml setup.py | cksum | cut -d' ' -f1)-$(echo "$TORCH_PINS $EXTRAS" | cksum | cut -d' ' -f1)
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$STAMP" 2>/dev/null || true)" != "$wanted" ]; then
-  echo "lfp.sh: setting up $VENV (torch $TORCH_PINS, lfp-lightning[$EXTRAS]); later calls skip this" >&2
+  echo "lfp.sh: setting up $VENV ($TORCH_PINS, lfp-lightning[$EXTRAS]); later calls skip this" >&2
   [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
   "$VENV/bin/python" -m pip install --quiet --upgrade pip
   # shellcheck disable=SC2086  # the pins are two words on purpose

@@ -3,7 +3,7 @@
 # per-slot prior on the same frames, and the exported checkpoint. Everything goes to runs/cpu/; the exported
 # model to checkpoints/lfp_cpu.ckpt. Resumable: after an interruption run the same command again (finished
 # routes are kept, training continues from runs/cpu/checkpoints/last.ckpt with the same shuffle order).
-#   scripts/train_cpu.sh          # about 100 min on 2 CPU cores
+#   scripts/train_cpu.sh          # about 85 min on 2 quiet CPU cores (7 min data, 76 min training)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=runs/cpu  # configs/cpu.yaml writes its logs and checkpoints here
@@ -28,6 +28,7 @@ stamp "test on the held-out town"
 lfp test --config configs/cpu.yaml --data.data_dir "$RUN/data/eval" --trainer.logger false \
   --ckpt_path "$RUN/checkpoints/last.ckpt"
 stamp "constant per-slot prior on the same frames"
-lfp baseline --train "$RUN/data/train" --test "$RUN/data/eval" --out "$RUN/baseline_metrics.json"
-lfp export "$RUN/checkpoints/last.ckpt" checkpoints/lfp_cpu.ckpt
+lfp baseline --train "$RUN/data/train" --test "$RUN/data/eval" --out "$RUN/baseline_metrics.json" \
+  --save checkpoints/lfp_cpu_prior.npz
+lfp export "$RUN/checkpoints/last.ckpt" checkpoints/lfp_cpu.ckpt --rig "$RUN/data/train"
 stamp "done"
