@@ -134,3 +134,16 @@ def test_planned_path_rejects_bad_fields():
         PlannedPath(torch.zeros(4, 3), torch.zeros(3, dtype=torch.bool), 1.0, Signal.NONE)
     with pytest.raises(ValueError, match=r"PlannedPath\.speed"):
         PlannedPath(torch.zeros(4, 3), torch.zeros(4, dtype=torch.bool), float("nan"), Signal.NONE)
+
+
+def test_creeps_after_standing_when_only_the_predicted_speed_says_stop():
+    path = torch.tensor([[float(x), 0.0, 0.0] for x in range(0, 30, 2)])
+    plan = PlannedPath(path, torch.zeros(path.shape[0], dtype=torch.bool), 0.1, Signal.GREEN)  # v* = 0.1 m/s
+    controller = PIDController(dt=0.05, creep_after_s=1.0, creep_speed=2.0)
+    controls = [controller.step(plan, ego_speed=0.0) for _ in range(25)]
+    assert all(c.brake == 1.0 for c in controls[:19]) and controls[-1].throttle > 0 and controls[-1].brake == 0.0
+    red = PlannedPath(path, torch.zeros(path.shape[0], dtype=torch.bool), 0.1, Signal.RED)
+    assert all(controller.step(red, ego_speed=0.0).brake == 1.0 for _ in range(40))  # a red light is never crept
+    assert PIDController(creep_after_s=None).step(plan, 0.0).brake == 1.0
+    with pytest.raises(ValueError, match="creep"):
+        PIDController(creep_after_s=1.0, creep_speed=0.1)

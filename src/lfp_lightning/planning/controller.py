@@ -18,6 +18,15 @@ origin within ``stop_min_distance + stop_time_gap · v`` metres of path, when th
 empty, when ``v* < brake_speed`` or when ``v > brake_ratio · v*`` (the last two
 as in TransFuser's controller). Yellow is not treated as red.
 
+Creeping (``creep_after_s``, TransFuser's stuck detector in spirit): a
+model that reads the ego's own speed learns that a standing car keeps
+standing (the expert's next speed is mostly its current one), so at a
+standstill its target speed stays near 0 with nothing in the way. When the
+ego has stood (``v < 0.1`` m/s) for ``creep_after_s`` seconds and only the
+predicted speed says stop — no red signal, no occupied point ahead, a
+non-empty path — the target speed becomes ``creep_speed`` until the ego moves.
+``creep_after_s=None`` turns this off.
+
 Pure pursuit steers the rear axle. ``rear_axle_x`` is the rear axle's x in
 the ego frame: the default ``-1.45`` m fits an origin at the footprint centre
 (SimTown's labels, the usual CARLA agent frame) of a 2.9 m wheelbase car; use
@@ -92,6 +101,8 @@ class PIDController:
         stop_min_distance: float = 4.0,
         stop_time_gap: float = 1.5,
         rear_axle_x: float = -1.45,
+        creep_after_s: float | None = 4.0,
+        creep_speed: float = 2.0,
     ) -> None:
         if not 0 < lookahead_min <= lookahead_max:
             raise ValueError(
@@ -110,10 +121,18 @@ class PIDController:
         self.max_throttle, self.brake_speed, self.brake_ratio = max_throttle, brake_speed, brake_ratio
         self.stop_min_distance, self.stop_time_gap = stop_min_distance, stop_time_gap
         self.rear_axle_x = rear_axle_x
+        if creep_after_s is not None and (creep_after_s <= 0 or creep_speed <= brake_speed):
+            raise ValueError(
+                f"PIDController: need creep_after_s > 0 s and creep_speed > brake_speed, got {creep_after_s}, "
+                f"{creep_speed}"
+            )
+        self.creep_after_s, self.creep_speed, self.dt = creep_after_s, creep_speed, dt
+        self._standing_steps = 0  # control steps the ego has stood still
 
     def reset(self) -> None:
         self.lateral.reset()
         self.longitudinal.reset()
+        self._standing_steps = 0
 
     def step(self, plan: PlannedPath, ego_speed: float) -> VehicleControl:
         """One control step for the current plan and measured ego speed (m/s)."""
@@ -124,9 +143,12 @@ class PIDController:
         rear_axle = np.array([[self.rear_axle_x, 0.0]])
         steer = self._steer(path - rear_axle, float(project_to_polyline(rear_axle, path)[1][0]), speed)
         ego_s = float(project_to_polyline(np.zeros((1, 2)), path)[1][0])
+        self._standing_steps = self._standing_steps + 1 if speed < 0.1 else 0
         if self._must_stop(plan, path, ego_s, speed):
             return VehicleControl(steer=steer, throttle=0.0, brake=1.0)
         target = max(plan.speed, 0.0)
+        if self.creep_after_s is not None and self._standing_steps * self.dt >= self.creep_after_s:
+            target = max(target, self.creep_speed)
         if target < self.brake_speed or speed > self.brake_ratio * target:
             return VehicleControl(steer=steer, throttle=0.0, brake=1.0)
         throttle = float(np.clip(self.longitudinal.step(target - speed), 0.0, self.max_throttle))
