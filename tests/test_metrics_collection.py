@@ -13,6 +13,7 @@ from lfp_lightning.metrics import (
     AttributeF1,
     DrivingScoreProxy,
     LanePointL1,
+    PlanLateralError,
     SignalAccuracy,
     SpeedError,
     default_metrics,
@@ -23,7 +24,8 @@ from lfp_lightning.metrics import (
 from metrics_helpers import random_pair, road_pair
 
 KEYS = {
-    "lane_l1", "lane_l1_x", "lane_l1_y", "lane_l1_z", "lane_l1_near", "lane_l1_far",
+    "lane_l1", "lane_l1_x", "lane_l1_y", "lane_l1_z", "lane_l1_near", "lane_l1_far", "lane_l1_along", "lane_l1_across",
+    "plan_lat_5m", "plan_lat_10m", "plan_lat_20m", "plan_missing",
     "f1_intersection", "f1_direction", "f1_occupancy", "f1_plan", "f1_existence",
     "RC_proxy", "IS_proxy", "DS_proxy", "rate_collision_vehicle", "rate_collision_pedestrian", "rate_red_light",
     "rate_off_lane", "off_lane_share", "speed_mae", "signal_acc",
@@ -36,7 +38,7 @@ def _batches():
 
 def test_collection_keys_and_values_match_the_single_metrics():
     collection = default_metrics().clone(prefix="val_")
-    singles = [LanePointL1(), AttributeF1(), DrivingScoreProxy(), SpeedError(), SignalAccuracy()]
+    singles = [LanePointL1(), AttributeF1(), DrivingScoreProxy(), PlanLateralError(), SpeedError(), SignalAccuracy()]
     for output, batch in _batches():
         collection.update(output, batch)
         for metric in singles:
@@ -44,7 +46,7 @@ def test_collection_keys_and_values_match_the_single_metrics():
     result = collection.compute()
     assert set(result) == {f"val_{k}" for k in KEYS}
     expected = {}
-    for metric, name in zip(singles, ["", "", "", "speed_mae", "signal_acc"], strict=True):
+    for metric, name in zip(singles, ["", "", "", "", "speed_mae", "signal_acc"], strict=True):
         value = metric.compute()
         expected.update(value if isinstance(value, dict) else {name: value})
     for key, value in expected.items():

@@ -13,7 +13,8 @@ from lfp_lightning.metrics import AttributeF1, LanePointL1
 from lfp_lightning.structures import LFPBatch
 from metrics_helpers import random_pair, reference_matching, to_numpy
 
-L1_KEYS = ("lane_l1", "lane_l1_x", "lane_l1_y", "lane_l1_z", "lane_l1_near", "lane_l1_far")
+L1_KEYS = ("lane_l1", "lane_l1_x", "lane_l1_y", "lane_l1_z", "lane_l1_near", "lane_l1_far", "lane_l1_along",
+           "lane_l1_across")  # fmt: skip
 F1_NAMES = ("intersection", "direction", "occupancy", "plan", "existence")
 
 
@@ -35,6 +36,15 @@ def reference_l1(batches, near=20.0):
                         count[key] += 1
                     for a, key in enumerate(("lane_l1_x", "lane_l1_y", "lane_l1_z")):
                         total[key] += d[a]
+                        count[key] += 1
+                    line = data["gt_points"][b, j, edge]  # tangent: neighbour to neighbour (one-sided at the ends)
+                    lo, hi = max(k - 1, 0), min(k + 1, line.shape[0] - 1)
+                    tx, ty = line[hi][0] - line[lo][0], line[hi][1] - line[lo][1]
+                    norm = max(math.hypot(tx, ty), 1e-9)
+                    ex, ey = p[0] - g[0], p[1] - g[1]
+                    for key, value in (("lane_l1_along", (ex * tx + ey * ty) / norm),
+                                       ("lane_l1_across", (-ex * ty + ey * tx) / norm)):  # fmt: skip
+                        total[key] += abs(value)
                         count[key] += 1
     return {key: total[key] / count[key] if count[key] else float("nan") for key in L1_KEYS}
 

@@ -255,7 +255,12 @@ def test_plan_chains_from_the_ego_towards_the_target(run) -> None:
         spacing = max(
             np.linalg.norm(np.diff(lab.points[s, 0], axis=0), axis=1).max() for s in np.flatnonzero(lab.valid)
         )
-        link = np.linalg.norm(stations[:, None] - stations[None], axis=-1) <= spacing + lane_width + 0.1
+        # Stations cover (N_p/2 - 1) * 4 m of a lane from its point nearest the ego (NearestPointStations), so where
+        # the ego's lane runs on past that reach, the next planned lane starts up to one BEV-box length later: the
+        # plan's pieces chain within that gap (60 m of box ahead minus the reach), not within one station spacing.
+        reach = (maker.points_per_edge - 1) * maker.config.stations.spacing_m  # type: ignore[attr-defined]
+        join = maker.config.bev.x[1] - reach + lane_width  # the largest gap a straight road can leave
+        link = np.linalg.norm(stations[:, None] - stations[None], axis=-1) <= max(spacing + lane_width + 0.1, join)
         n_components, _ = connected_components(link, directed=False)
         assert n_components == 1, "plan points split into separate pieces"
         assert np.linalg.norm(stations, axis=1).min() <= spacing + lane_width  # starts at the ego
@@ -263,7 +268,7 @@ def test_plan_chains_from_the_ego_towards_the_target(run) -> None:
         expected = target_distance(f.ego.odometer, maker.config.waypoint_spacing_m, maker.config.waypoint_min_ahead_m)
         assert maker.config.waypoint_min_ahead_m - 0.01 <= expected <= maker.config.waypoint_spacing_m + 10
         assert np.linalg.norm(target) <= expected + 1.0  # on the path (which starts within ~1 m of the ego)
-        assert np.linalg.norm(stations - target, axis=1).min() <= spacing + lane_width  # the plan reaches it
+        assert np.linalg.norm(stations - target, axis=1).min() <= max(spacing + lane_width, join)  # the plan reaches it
 
 
 def test_target_point_stays_fixed_in_the_world_until_reached(run) -> None:
