@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -178,7 +179,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "epochs": args.epochs,
         "train_seconds": round(train_s, 1),
         "seed": args.seed,
-        "compared": {name: values for name, values in columns.items()},
+        "compared": {  # NaN (a metric with nothing to score) as null: the file is strict JSON
+            name: {k: (v if math.isfinite(v) else None) for k, v in values.items()} for name, values in columns.items()
+        },
     }
     print(format_comparison_table(columns, title="held-out town: the quick model, the shipped model, a constant"))
     write_metrics_json(results, args.out / "test_metrics.json", extra=extra)
