@@ -3,7 +3,7 @@
 # per-slot prior on the same frames, and the exported checkpoint. Everything goes to runs/cpu/; the exported
 # model to checkpoints/lfp_cpu.ckpt. Resumable: after an interruption run the same command again (finished
 # routes are kept, training continues from runs/cpu/checkpoints/last.ckpt with the same shuffle order).
-#   scripts/train_cpu.sh          # about 85 min on 2 quiet CPU cores (7 min data, 76 min training)
+#   scripts/train_cpu.sh          # about 85 min on 2 quiet CPU cores (7 min data, ~75 min training)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=runs/cpu  # configs/cpu.yaml writes its logs and checkpoints here
