@@ -1,7 +1,8 @@
 # The `cpu` recipe: LFP (variant D) that learns on a 2-core CPU in about an hour (docs/training_cpu.md).
 # ResNet-18 to layer3 (stride 16), 4 x 64x128 images, E=64, N_d=8, N_p=20, K=1; lane stations every 4 m
 # from each lane's point nearest the ego; half the frames from perturbed poses; GT slot j trains predicted
-# slot j (SlotOrderMatcher); point L1 terms averaged. 10 epochs of 810 steps at batch 8. Data and command:
+# slot j (SlotOrderMatcher); point L1 terms averaged; the ego speed is not an input (TargetPointCondition:
+# with it the network copies the ego's standstill and never starts again in closed loop). 10 epochs of 810 steps at batch 8. Data and command:
 #   scripts/train_cpu.sh            (generation + this config + test; resumable)
 #   lfp fit --config configs/cpu.yaml --data.data_dir DATA [--ckpt_path last]
 seed_everything: 0
@@ -59,6 +60,10 @@ model:
               num_lanes: 8
               points_per_lane: 20
               pool_size: [2, 4]
+          condition:
+            class_path: lfp_lightning.model.TargetPointCondition
+            init_args:
+              embed_dim: 64
       lidar_branch:
         class_path: lfp_lightning.model.LidarBranch
         init_args:

@@ -135,6 +135,7 @@ PROFILES: dict[str, Profile] = {
             num_heads=4,
             pillar_channels=32,
             image_size=(64, 128),
+            ego_speed_input=False,
         ),
         max_epochs=10,
         batch_size=8,

@@ -30,6 +30,8 @@ from lfp_lightning.model import (
     LFPNet,
     LidarBranch,
     RandomLanePrior,
+    TargetPointCondition,
+    TargetSpeedCondition,
 )
 
 __all__ = ["PRESETS", "VARIANTS", "ModelConfig", "build", "resolve_config"]
@@ -56,6 +58,7 @@ class ModelConfig:
     pillar_channels: int = 64
     max_points_per_pillar: int = 32
     pillar_size: tuple[float, float, float] = (0.5, 0.5, 8.0)
+    ego_speed_input: bool = True  # condition token of target point + ego speed (paper); False: target point only
 
 
 PRESETS: dict[str, ModelConfig] = {
@@ -111,6 +114,7 @@ def build(variant: str, config: ModelConfig | str | Mapping[str, Any] = "tiny", 
         num_heads=c.num_heads,
         dropout=c.dropout,
         lane_prior=_lane_prior(variant, c, prior_seed),
+        condition=(TargetSpeedCondition if c.ego_speed_input else TargetPointCondition)(c.embed_dim),
     )
     lidar = None
     if variant != "C":

@@ -1,5 +1,6 @@
 """The LFP network and its swappable components (paper Sec. III)."""
 
+from lfp_lightning.model.condition import TargetPointCondition, TargetSpeedCondition
 from lfp_lightning.model.fusion import CameraOnlyFusion, EqualFusion, LFPFusion, QueryFeatureFusion
 from lfp_lightning.model.heads import LFPHeads
 from lfp_lightning.model.image_branch import ImageBranch, ImageFeatures, ResNetBackbone, sinusoidal_encoding_2d
@@ -33,6 +34,8 @@ __all__ = [
     "RandomLanePrior",
     "RecordsInitArgs",
     "ResNetBackbone",
+    "TargetPointCondition",
+    "TargetSpeedCondition",
     "component_config",
     "pillar_point_features",
     "pillarize",

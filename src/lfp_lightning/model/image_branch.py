@@ -5,8 +5,9 @@ file) gives a stride-32 map (stride 16 with ``backbone_stages=3``), a 1x1 convol
 and a fixed 2-D sinusoidal encoding plus a learned view embedding is added
 to its ``h*w`` tokens. A lane prior component (``CLMLanePrior`` by default,
 ``RandomLanePrior`` for ablation A) produces ``R_lane``/``W_lane``. The
-tokens of all views, plus one token for the driving condition (target point,
-ego speed), go through a transformer image block of ``K`` encoder and ``K``
+tokens of all views, plus one token for the driving condition (an injected
+``model.condition`` layer: target point and ego speed by default, or the target
+point alone), go through a transformer image block of ``K`` encoder and ``K``
 decoder layers whose queries are ``N_d*N_p`` lane-level queries (a learned
 embedding plus an embedding of their ``R_lane`` point) and one speed and one
 traffic-signal query.
@@ -26,6 +27,7 @@ import torch
 import torchvision
 from torch import Tensor, nn
 
+from lfp_lightning.model.condition import TargetSpeedCondition
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN, CLMLanePrior, bev_bounds
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.structures import SensorBatch
@@ -34,7 +36,6 @@ __all__ = ["ImageBranch", "ImageFeatures", "ResNetBackbone", "sinusoidal_encodin
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-SPEED_SCALE = 10.0  # m/s, normalises the ego speed fed to the condition token
 
 
 def sinusoidal_encoding_2d(height: int, width: int, dim: int, device: torch.device | None = None) -> Tensor:
@@ -96,7 +97,11 @@ class ImageFeatures:
 
 
 class ImageBranch(RecordsInitArgs, nn.Module):
-    """CLM of the paper; ``forward(SensorBatch) -> ImageFeatures``. Reads images, target point, ego speed only."""
+    """CLM of the paper; ``forward(SensorBatch) -> ImageFeatures``. Reads images, target point, ego speed only.
+
+    ``condition`` maps the target point (and, for the default ``TargetSpeedCondition``, the ego speed) to the
+    condition token; ``TargetPointCondition`` keeps the ego speed out of the network.
+    """
 
     bev_low: Tensor
     bev_high: Tensor
@@ -117,6 +122,7 @@ class ImageBranch(RecordsInitArgs, nn.Module):
         ffn_dim: int | None = None,
         dropout: float = 0.0,
         lane_prior: nn.Module | None = None,
+        condition: nn.Module | None = None,
         bev_min: tuple[float, float, float] = BEV_MIN,
         bev_max: tuple[float, float, float] = BEV_MAX,
     ) -> None:
@@ -134,7 +140,12 @@ class ImageBranch(RecordsInitArgs, nn.Module):
         num_queries = num_lanes * points_per_lane
         self.query_embedding = nn.Parameter(torch.randn(num_queries + 2, embed_dim) * 0.02)
         self.prior_embedding = nn.Linear(3, embed_dim)
-        self.condition_embedding = nn.Linear(3, embed_dim)
+        condition = condition if condition is not None else TargetSpeedCondition(embed_dim)
+        if getattr(condition, "out_features", embed_dim) != embed_dim:
+            raise ValueError(
+                f"ImageBranch: the condition layer gives {condition.out_features} channels, embed_dim is {embed_dim}"
+            )
+        self.condition_embedding = condition
         low, high = bev_bounds(bev_min, bev_max)
         self.register_buffer("bev_low", low, persistent=False)
         self.register_buffer("bev_high", high, persistent=False)
@@ -176,9 +187,7 @@ class ImageBranch(RecordsInitArgs, nn.Module):
         tokens = maps.flatten(3).permute(0, 1, 3, 2).reshape(b, -1, self.embed_dim)  # [B, V*h*w, E]
         low, high = self.bev_low[:2], self.bev_high[:2]
         target = 2 * (sensors.target_point.to(low.dtype) - low) / (high - low) - 1
-        speed = sensors.ego_speed.to(low.dtype)[:, None] / SPEED_SCALE
-        condition = torch.cat([target, speed], dim=1).to(tokens.dtype)
-        cond = self.condition_embedding(condition)  # [B, E]
+        cond = self.condition_embedding(target, sensors.ego_speed).to(tokens.dtype)  # [B, E]
         memory_in = torch.cat([tokens, cond[:, None]], dim=1)
         lane_pos = self.prior_embedding(self._unit_bev(prior).flatten(1, 2))  # [B, N_d*N_p, E]
         queries = self.query_embedding[None].expand(b, -1, -1) + cond[:, None]
