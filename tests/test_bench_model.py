@@ -96,10 +96,10 @@ def test_training_batch_runs_a_loss(sensors):
 
 def test_cli_rejects_bad_arguments(capsys):
     assert cli.main(["--configs", "huge"]) == 2
-    assert "--configs" in capsys.readouterr().out
+    assert "--configs" in capsys.readouterr().err
     assert cli.main(["--only", "nothing"]) == 2
     assert cli.main(["--repeats", "0"]) == 2
-    assert "--repeats: expected >= 1, got 0" in capsys.readouterr().out
+    assert "--repeats: expected >= 1, got 0" in capsys.readouterr().err
     assert cli.main(["--warmup", "-1"]) == 2
 
 

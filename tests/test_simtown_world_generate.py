@@ -30,7 +30,7 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_generated_dataset_reads_back_in_format_v1(tiny_dataset: Path) -> None:
     info = read_dataset_info(tiny_dataset)
     assert [r["name"] for r in info.routes] == ["route_0000", "route_0001"]
-    assert info.splits == {"train": ["route_0000", "route_0001"], "val": [], "test": []}
+    assert info.splits == {"train": ["route_0000"], "val": ["route_0001"], "test": []}  # a small set still validates
     z = []
     for route in info.routes:
         assert route["town"] == "town_grid" and route["num_frames"] == 2

@@ -4,13 +4,20 @@
 the other subcommands are plain argparse programs, each ``main(argv) -> int``
 in the module named below, imported only when used so that ``lfp --help``
 stays fast.
+
+Errors of the user's making — a bad value, a missing or corrupt file, a
+diverging run (``ValueError``, ``OSError``, ``FloatingPointError``,
+Lightning's ``MisconfigurationException``) — end the command with one line
+``lfp <command>: error: ...`` on stderr and exit status 2; set ``LFP_DEBUG=1``
+for the traceback. Anything else is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
 
@@ -40,6 +47,41 @@ def _resolve(target: str):  # type: ignore[no-untyped-def]
     return getattr(importlib.import_module(module_name), function_name)
 
 
+def _user_errors() -> tuple[type[BaseException], ...]:
+    errors: list[type[BaseException]] = [ValueError, OSError, FloatingPointError]
+    lightning = sys.modules.get("lightning.fabric.utilities.exceptions")
+    if lightning is not None:
+        errors.append(lightning.MisconfigurationException)
+    return tuple(errors)
+
+
+def _root_cause(err: BaseException) -> BaseException:
+    """The innermost user error of ``err``'s cause chain (jsonargparse wraps a constructor's own message)."""
+    errors, seen = _user_errors(), {id(err)}
+    cause = err.__cause__ or err.__context__
+    while cause is not None and id(cause) not in seen:
+        seen.add(id(cause))
+        if isinstance(cause, errors):
+            err = cause
+        cause = cause.__cause__ or cause.__context__
+    return err
+
+
+def run_command(command: str, function: Callable[[list[str]], int | None], args: list[str]) -> int:
+    """``function(args)`` as an exit status; a user error becomes one line on stderr and status 2."""
+    if os.environ.get("LFP_DEBUG"):
+        return int(function(args) or 0)
+    try:
+        return int(function(args) or 0)
+    except _user_errors() as err:
+        err = _root_cause(err)
+        lines = str(err).strip().splitlines() or [type(err).__name__]
+        more = " ..." if len(lines) > 1 else ""
+        print(f"lfp {command}: error: {lines[0]}{more} ({type(err).__name__}; LFP_DEBUG=1 shows the traceback)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lfp`` console script."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -48,11 +90,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0 if args else 2
     command, rest = args[0], args[1:]
     if command in LIGHTNING_SUBCOMMANDS:
-        return int(_resolve("lfp_lightning.lightning_cli:main")(args) or 0)
+        lightning_main = _resolve("lfp_lightning.lightning_cli:main")
+        # LightningCLI reads sys.argv itself when run as the console script (args given twice warns)
+        return run_command(command, lambda given: lightning_main(None if argv is None else given), args)
     if command not in COMMANDS:
         print(f"lfp: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    return int(_resolve(COMMANDS[command][0])(rest) or 0)
+    return run_command(command, _resolve(COMMANDS[command][0]), rest)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from lightning.pytorch.cli import LightningCLI
 
 from lfp_lightning.metrics import report_metrics
 from lfp_lightning.module import LFPModule
+from lfp_lightning.trusted import check_checkpoint_classes
 
 __all__ = ["LFPLightningCLI", "main"]
 
@@ -29,9 +30,19 @@ __all__ = ["LFPLightningCLI", "main"]
 class LFPLightningCLI(LightningCLI):
     """LightningCLI with LFP defaults (configs overwrite their saved copy in the log folder).
 
+    A ``--ckpt_path`` checkpoint's hyper-parameters are read into the config (Lightning's behaviour) only
+    after their class paths passed ``lfp_lightning.trusted``.
+
     After ``lfp test`` the test metrics are printed as one table and written
     to ``<log dir>/test_metrics.json`` (atomically).
     """
+
+    def _parse_ckpt_path(self) -> None:
+        subcommand = self.config.get("subcommand")
+        ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
+        if ckpt_path and Path(ckpt_path).is_file():
+            check_checkpoint_classes(ckpt_path)
+        super()._parse_ckpt_path()
 
     def after_test(self) -> None:
         trainer = self.trainer

@@ -17,9 +17,12 @@ LightningCLI or in a user's script.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import inspect
 import math
+import os
 import warnings
+from collections.abc import Iterable
 from typing import Any
 
 import torch
@@ -32,8 +35,9 @@ from lfp_lightning.metrics import default_metrics
 from lfp_lightning.model.net import LFPNet
 from lfp_lightning.model.recording import component_config
 from lfp_lightning.structures import LFPBatch, LFPOutput, SensorBatch
+from lfp_lightning.trusted import check_checkpoint_classes
 
-__all__ = ["LFPModule", "warmup_cosine"]
+__all__ = ["LFPModule", "NonFiniteLossError", "warmup_cosine"]
 
 _INSTANTIATOR = "lightning.pytorch.cli.instantiate_module"
 
@@ -46,6 +50,24 @@ def warmup_cosine(step: int, warmup_steps: int, total_steps: int | None, min_lr_
         return 1.0
     progress = min(1.0, (step - warmup_steps) / (total_steps - warmup_steps))
     return min_lr_ratio + (1 - min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A network output or a loss term became NaN or inf; training cannot go on from these weights."""
+
+
+def _non_finite_fields(container: Any, prefix: str = "") -> list[str]:
+    """Names of the tensor fields of an ``LFPOutput`` (nested dataclasses, ``aux``) holding NaN or inf."""
+    bad = []
+    items = container.items() if isinstance(container, dict) else ((f.name, getattr(container, f.name))
+                                                                     for f in dataclasses.fields(container))  # fmt: skip
+    for name, value in items:
+        if isinstance(value, Tensor):
+            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                bad.append(prefix + name)
+        elif dataclasses.is_dataclass(value) or isinstance(value, dict):
+            bad.extend(_non_finite_fields(value, f"{prefix}{name}."))
+    return bad
 
 
 class LFPModule(LightningModule):
@@ -83,7 +105,13 @@ class LFPModule(LightningModule):
         train_metrics_every_n_steps: int = 1,
     ) -> None:
         super().__init__()
-        if lr <= 0 or warmup_steps < 0 or not 0 <= min_lr_ratio <= 1 or train_metrics_every_n_steps < 0:
+        if (
+            not math.isfinite(lr)
+            or lr <= 0
+            or warmup_steps < 0
+            or not 0 <= min_lr_ratio <= 1
+            or train_metrics_every_n_steps < 0
+        ):
             raise ValueError(
                 f"LFPModule: need lr > 0, warmup_steps >= 0, min_lr_ratio in [0, 1] and "
                 f"train_metrics_every_n_steps >= 0, got lr={lr}, warmup_steps={warmup_steps}, "
@@ -116,12 +144,31 @@ class LFPModule(LightningModule):
         self.hparams["_instantiator"] = _INSTANTIATOR
         self._hparams_initial = copy.deepcopy(self._hparams)
 
+    @classmethod
+    def load_from_checkpoint(  # type: ignore[override]
+        cls, checkpoint_path: Any, *args: Any, trusted_classes: Iterable[str] = (), **kwargs: Any
+    ) -> LFPModule:
+        """Lightning's loader, after checking that every ``class_path`` the checkpoint names is trusted
+        (``lfp_lightning.trusted``; ``trusted_classes`` adds prefixes). Nothing else is imported."""
+        if isinstance(checkpoint_path, (str, os.PathLike)):
+            check_checkpoint_classes(checkpoint_path, trusted_classes)
+        return super().load_from_checkpoint(checkpoint_path, *args, **kwargs)  # type: ignore[return-value]
+
     def forward(self, sensors: SensorBatch) -> LFPOutput:
         return self.net(sensors)
 
     def _step(self, batch: LFPBatch, split: str, metrics: MetricCollection | None) -> tuple[LFPOutput, LFPLossTerms]:
         output = self.net(batch.sensors)
+        bad = _non_finite_fields(output)
+        if bad:
+            raise NonFiniteLossError(
+                f"{split} step {self.global_step}: the network output is NaN or inf in {bad} (diverged: lower the "
+                f"learning rate, now {self.lr:g}, or check the input)"
+            )
         terms = self.loss(output, batch)
+        bad = [name for name, value in terms.as_dict().items() if not bool(torch.isfinite(value).all())]
+        if bad:
+            raise NonFiniteLossError(f"{split} step {self.global_step}: loss terms {bad} are NaN or inf")
         logs = {f"{split}_loss_{k}": v for k, v in terms.as_dict().items() if k != "total"}
         options: dict[str, Any] = {"batch_size": batch.batch_size, "on_epoch": True, "sync_dist": split != "train"}
         self.log(f"{split}_loss", terms.total, on_step=split == "train", prog_bar=True, **options)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -195,11 +196,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return dict(results)
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    """``ValueError`` for values that would fail only after data generation."""
+    if not (math.isfinite(args.lr) and args.lr > 0):
+        raise ValueError(f"--lr: must be a finite number > 0, got {args.lr}")
+    positive = ("routes", "frames_per_route", "epochs", "batch_size", "workers")
+    bad = [f"--{n.replace('_', '-')} {getattr(args, n)}" for n in positive if getattr(args, n) <= 0]
+    if bad or args.drive_routes < 0 or args.num_workers < 0:
+        raise ValueError(f"need positive {', '.join(positive)} and drive-routes, num-workers >= 0; got {bad or args}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        _check_args(args)
         run(args)
     except ValueError as err:
-        print(f"lfp quickstart: {err}")
+        print(f"lfp quickstart: error: {err}", file=sys.stderr)
         return 2
     return 0

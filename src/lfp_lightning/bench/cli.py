@@ -16,6 +16,7 @@ the others still run and are written.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import traceback
 from collections.abc import Sequence
@@ -177,7 +178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         _check(args)
     except ValueError as err:
-        print(f"lfp bench: {err}")
+        print(f"lfp bench: error: {err}", file=sys.stderr)
         return 2
     from lfp_lightning.bench.machine import machine_info
     from lfp_lightning.bench.report import write_results

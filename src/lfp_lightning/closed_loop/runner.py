@@ -103,6 +103,16 @@ class RunnerConfig:
     yellow_s: float = 3.0
     stuck_removal_s: float | None = 15.0  # remove background vehicles standing this long, not queued at a red light
 
+    def __post_init__(self) -> None:
+        if self.max_steps is not None and self.max_steps <= 0:
+            raise ValueError(f"max_steps: must be > 0 steps (or None for no limit), got {self.max_steps}")
+        densities = {"vehicles_per_lane_km": self.vehicles_per_lane_km, "pedestrians_per_km": self.pedestrians_per_km}
+        for name, value in densities.items():
+            if not (math.isfinite(value) and 0 <= value <= 1000):
+                raise ValueError(f"{name}: must lie in [0, 1000], got {value}")
+        if not (math.isfinite(self.warmup_s) and self.warmup_s >= 0):
+            raise ValueError(f"warmup_s: must be >= 0 s, got {self.warmup_s}")
+
 
 @dataclass
 class WorldView:

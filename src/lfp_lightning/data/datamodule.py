@@ -52,8 +52,7 @@ def resolve_splits(
     chosen = splits if splits is not None else info.splits
     if chosen is None:
         order = np.random.default_rng(seed).permutation(len(routes))
-        n_test = round(test_fraction * len(routes))
-        n_val = round(val_fraction * len(routes))
+        n_test, n_val = _split_sizes(len(routes), val_fraction, test_fraction)
         shuffled = [routes[i] for i in order]
         return {
             "test": sorted(shuffled[:n_test]),
@@ -80,6 +79,17 @@ def resolve_splits(
                 raise ValueError(f"splits: route {route!r} is in both {seen[route]!r} and {split!r}")
             seen[route] = split
     return result
+
+
+def _split_sizes(n: int, val_fraction: float, test_fraction: float) -> tuple[int, int]:
+    """``(n_test, n_val)`` of a random split of ``n`` routes: the rounded shares, but at least one route for a
+    split whose fraction is > 0 while the training split keeps one (a few routes still validate)."""
+    n_test, n_val = round(test_fraction * n), round(val_fraction * n)
+    if val_fraction > 0 and n_val == 0 and n - n_test >= 2:
+        n_val = 1
+    if test_fraction > 0 and n_test == 0 and n - n_val >= 2:
+        n_test = 1
+    return n_test, n_val
 
 
 class EpochShuffleSampler(Sampler[int]):

@@ -19,7 +19,9 @@ redone.
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import shutil
 import zipfile
 from collections.abc import Iterator, Mapping
@@ -56,6 +58,12 @@ FORMAT_NAME = "lfp-dataset"
 FORMAT_VERSION = 1
 IMAGE_FORMATS = ("jpg", "png")
 PARTIAL_SUFFIX = ".partial"
+ROUTE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,127}")  # a plain folder name inside the dataset
+LANE_MARGIN_SHARE = 0.5  # lane points may lie half the box's span outside it (labels run past its edges)
+TARGET_RADIUS_M = 200.0  # route targets lie a few tens of metres ahead; farther is not a driving target
+MAX_SPEED_MPS = 70.0
+LIDAR_MARGIN_M = 2.0  # range noise and the mount's offset from the ego origin come on top of max_range_m
+MAX_IMAGE_PIXELS = 4096 * 4096  # per camera; larger headers are refused before decoding
 
 
 class DatasetFormatError(ValueError):
@@ -181,7 +189,9 @@ def read_dataset_info(root: str | os.PathLike[str]) -> DatasetInfo:
         raise DatasetFormatError(f"{root}: dataset folder does not exist")
     path = root / "dataset.json"
     data = _read_json(path)
-    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+    if not isinstance(data, dict):
+        raise DatasetFormatError(f"{path}: expected a JSON object, got a JSON {type(data).__name__}")
+    if data.get("format") != FORMAT_NAME:
         raise DatasetFormatError(f"{path}: 'format' must be {FORMAT_NAME!r}, got {data.get('format')!r}")
     if data.get("version") != FORMAT_VERSION:
         raise DatasetFormatError(
@@ -193,8 +203,22 @@ def read_dataset_info(root: str | os.PathLike[str]) -> DatasetInfo:
         raise DatasetFormatError(f"{path}: missing keys {sorted(missing)}")
     if data["image_format"] not in IMAGE_FORMATS:
         raise DatasetFormatError(f"{path}: image_format must be one of {IMAGE_FORMATS}, got {data['image_format']!r}")
+    for key in ("n_lanes", "n_points"):
+        if not _is_count(data[key]) or data[key] < 1:
+            raise DatasetFormatError(f"{path}: {key} must be a positive integer, got {data[key]!r}")
     if int(data["n_points"]) % 2:
         raise DatasetFormatError(f"{path}: n_points must be even (two edges), got {data['n_points']}")
+    routes = data["routes"]
+    if not isinstance(routes, list) or not all(isinstance(r, dict) for r in routes):
+        raise DatasetFormatError(f"{path}: 'routes' must be a list of objects with a 'name'")
+    for entry in routes:
+        check_route_name(entry.get("name"), path)
+    splits = data.get("splits")
+    if splits is not None and not (
+        isinstance(splits, dict)
+        and all(isinstance(v, list) and all(isinstance(n, str) for n in v) for v in splits.values())
+    ):
+        raise DatasetFormatError(f"{path}: 'splits' must map split names to lists of route or town names")
     try:
         rig = SensorRig.from_json(data["rig"])
         bev = BevRange.from_json(data["bev_range"])
@@ -207,17 +231,34 @@ def read_dataset_info(root: str | os.PathLike[str]) -> DatasetInfo:
         n_points=int(data["n_points"]),
         bev_range=bev,
         image_format=data["image_format"],
-        routes=tuple(data["routes"]),
-        splits=data.get("splits"),
+        routes=tuple(routes),
+        splits=splits,
     )
+
+
+def _is_count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def check_route_name(name: Any, where: str | os.PathLike[str]) -> str:
+    """``name`` if it is a plain folder name (letters, digits, ``_ . + -``, no leading dot, no path separator);
+    else ``DatasetFormatError``: a route may not point outside its dataset (``..``, absolute paths)."""
+    if not isinstance(name, str) or not ROUTE_NAME.fullmatch(name) or name.endswith(PARTIAL_SUFFIX):
+        raise DatasetFormatError(
+            f"{where}: route name {name!r} is not a plain folder name inside the dataset (letters, digits and "
+            "_ . + -, at most 128, not starting with a dot)"
+        )
+    return name
 
 
 def read_route_meta(info: DatasetInfo, route: str) -> dict[str, Any]:
     """Read ``route/meta.json`` and check that its rig matches the dataset's."""
-    path = info.root / route / "meta.json"
+    path = info.root / check_route_name(route, info.root / "dataset.json") / "meta.json"
     meta = _read_json(path)
     if not isinstance(meta, dict) or "num_frames" not in meta:
         raise DatasetFormatError(f"{path}: missing 'num_frames'")
+    if not _is_count(meta["num_frames"]) or meta["num_frames"] < 0:
+        raise DatasetFormatError(f"{path}: num_frames must be an integer >= 0, got {meta['num_frames']!r}")
     if meta.get("rig") != info.rig.to_json():
         raise DatasetFormatError(f"{path}: the route's sensor rig differs from dataset.json's")
     return meta
@@ -225,7 +266,7 @@ def read_route_meta(info: DatasetInfo, route: str) -> dict[str, Any]:
 
 def frame_files(info: DatasetInfo, route: str, index: int) -> dict[str, Path]:
     """Paths of one frame's files, keyed ``rgb_<camera>``, ``lidar``, ``labels``."""
-    base = info.root / route
+    base = info.root / check_route_name(route, info.root / "dataset.json")
     stem = f"{index:04d}"
     files = {f"rgb_{name}": base / f"rgb_{name}" / f"{stem}.{info.image_format}" for name in info.rig.camera_names}
     files["lidar"] = base / "lidar" / f"{stem}.npy"
@@ -239,10 +280,17 @@ def _read_image(path: Path, expected: tuple[int, int]) -> NDArray[np.uint8]:
         raise DatasetFormatError(f"{path}: missing image of camera {camera!r}")
     try:
         with Image.open(path) as image:
+            width, height = image.size
+            if width * height > MAX_IMAGE_PIXELS or (height, width) != expected:
+                raise DatasetFormatError(
+                    f"{path}: image is {width}x{height}, expected {expected[1]}x{expected[0]} (not decoded)"
+                )
             image.load()
             array = np.asarray(image.convert("RGB"), dtype=np.uint8)
-    except (OSError, SyntaxError, ValueError) as err:
-        raise DatasetFormatError(f"{path}: corrupt image ({err})") from err
+    except (OSError, SyntaxError, ValueError, Image.DecompressionBombError) as err:
+        if isinstance(err, DatasetFormatError):
+            raise
+        raise DatasetFormatError(f"{path}: corrupt image ({type(err).__name__}: {err})") from err
     if array.shape[:2] != expected:
         raise DatasetFormatError(
             f"{path}: image is {array.shape[1]}x{array.shape[0]}, expected {expected[1]}x{expected[0]}"
@@ -250,7 +298,7 @@ def _read_image(path: Path, expected: tuple[int, int]) -> NDArray[np.uint8]:
     return array
 
 
-def _read_lidar(path: Path) -> NDArray[np.float32]:
+def _read_lidar(path: Path, max_range_m: float = math.inf) -> NDArray[np.float32]:
     if not path.is_file():
         raise DatasetFormatError(f"{path}: missing LiDAR scan")
     try:
@@ -261,6 +309,13 @@ def _read_lidar(path: Path) -> NDArray[np.float32]:
         raise DatasetFormatError(f"{path}: LiDAR must be float32 [N, 4], got {scan.dtype} {list(scan.shape)}")
     if not np.isfinite(scan).all():
         raise DatasetFormatError(f"{path}: LiDAR contains NaN or inf")
+    if scan.shape[0]:
+        farthest = float(np.sqrt(np.square(scan[:, :3], dtype=np.float64).sum(1)).max())
+        if farthest > max_range_m:
+            raise DatasetFormatError(
+                f"{path}: a LiDAR point lies {farthest:.1f} m from the ego, beyond the rig's range ({max_range_m:.1f} m "
+                "with margin)"
+            )
     return scan
 
 
@@ -277,7 +332,29 @@ def _read_labels(path: Path, info: DatasetInfo) -> dict[str, NDArray[Any]]:
         raise DatasetFormatError(f"{path}: missing label fields {sorted(missing)}")
     for name, (dtype, _) in LABEL_FIELDS.items():
         _check_shape(str(path), name, labels[name], info.label_shape(name), dtype)
+    _check_label_values(path, labels, info.bev_range)
     return labels
+
+
+def _check_label_values(path: Path, labels: Mapping[str, NDArray[Any]], bev: BevRange) -> None:
+    """Ranges: lane points inside the BEV box widened by ``LANE_MARGIN_SHARE`` of its span per axis, target within ``TARGET_RADIUS_M``,
+    speeds in [0, ``MAX_SPEED_MPS``] m/s, signal a ``Signal`` value."""
+    points = labels["points"][labels["valid"]].reshape(-1, 3)
+    for axis, (low, high) in enumerate((bev.x, bev.y, bev.z)):
+        values, margin = points[:, axis], LANE_MARGIN_SHARE * (high - low)
+        if values.size and (values.min() < low - margin or values.max() > high + margin):
+            raise DatasetFormatError(
+                f"{path}: lane points span {'xyz'[axis]} [{values.min():.1f}, {values.max():.1f}] m, outside the BEV "
+                f"range [{low}, {high}] m by more than {margin:g} m"
+            )
+    distance = float(np.hypot(*labels["target_point"].astype(np.float64)))
+    if distance > TARGET_RADIUS_M:
+        raise DatasetFormatError(f"{path}: target_point is {distance:.0f} m away (more than {TARGET_RADIUS_M:.0f} m)")
+    for name in ("ego_speed", "target_speed"):
+        if not 0.0 <= float(labels[name]) <= MAX_SPEED_MPS:
+            raise DatasetFormatError(f"{path}: {name} {float(labels[name])} m/s is outside [0, {MAX_SPEED_MPS}]")
+    if int(labels["signal"]) not in range(4):
+        raise DatasetFormatError(f"{path}: signal {int(labels['signal'])} is not 0 (none) .. 3 (red)")
 
 
 def read_labels(info: DatasetInfo, route: str, index: int) -> dict[str, NDArray[Any]]:
@@ -289,7 +366,9 @@ def read_frame(info: DatasetInfo, route: str, index: int) -> FrameRecord:
     """Read and check one frame; raise ``DatasetFormatError`` naming the bad file."""
     files = frame_files(info, route, index)
     images = {name: _read_image(files[f"rgb_{name}"], info.rig.image_size) for name in info.rig.camera_names}
-    lidar = _read_lidar(files["lidar"])
+    lidar_spec = info.rig.lidar
+    reach = lidar_spec.max_range_m + float(np.linalg.norm(lidar_spec.mount[:3, 3])) + LIDAR_MARGIN_M
+    lidar = _read_lidar(files["lidar"], reach)
     labels = _read_labels(files["labels"], info)
     scalars = {"ego_speed": float, "target_speed": float, "signal": int}
     values: dict[str, Any] = {k: (scalars[k](v) if k in scalars else v) for k, v in labels.items() if k in LABEL_FIELDS}

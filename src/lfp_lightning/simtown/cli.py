@@ -23,7 +23,7 @@ def generate_parser() -> argparse.ArgumentParser:
         description="Generate a SimTown dataset (format v1): SUMO expert routes with 4 cameras, LiDAR and "
         f"double-edge labels. Routes in the held-out town {EVAL_TOWN!r} form the test split.",
     )
-    parser.add_argument("--out", required=True, type=Path, help="dataset folder (created; rerun to resume)")
+    parser.add_argument("--out", required=True, type=_folder, help="dataset folder (created; rerun to resume)")
     parser.add_argument(
         "--towns",
         nargs="+",
@@ -49,9 +49,9 @@ def generate_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--test-towns",
         nargs="+",
-        default=[EVAL_TOWN],
+        default=None,
         metavar="TOWN",
-        help=f"towns whose routes form the test split (default {EVAL_TOWN}; e.g. a Town05 .net.xml)",
+        help=f"towns among --towns whose routes form the test split (default {EVAL_TOWN}; e.g. a Town05 .net.xml)",
     )
     parser.add_argument(
         "--station-spacing",
@@ -89,7 +89,15 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
     except SystemExit as exit_:
         return int(exit_.code or 0)
-    from lfp_lightning.simtown.generate import GenerateConfig, generate_dataset
+    from lfp_lightning.simtown.generate import GenerateConfig, generate_dataset, town_label
+    from lfp_lightning.simtown.towns import EVAL_TOWN
+
+    if args.test_towns is not None:
+        absent = [t for t in args.test_towns if town_label(t) not in {town_label(n) for n in args.towns}]
+        if absent:
+            print(f"lfp generate: error: --test-towns {absent} are not among --towns (their test split would be "
+                  "empty)", file=sys.stderr)  # fmt: skip
+            return 2
 
     config = GenerateConfig(
         out=args.out,
@@ -103,7 +111,7 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
         height=args.height,
         n_lanes=args.n_lanes,
         n_points=args.n_points,
-        test_towns=tuple(args.test_towns),
+        test_towns=tuple(args.test_towns or [EVAL_TOWN]),
         progress=not args.no_progress,
         station_spacing_m=None if args.equal_arc_stations else args.station_spacing,
         perturb_probability=args.perturb,
@@ -129,6 +137,13 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
     frames = sum(int(r["num_frames"]) for r in info.routes)
     print(f"lfp generate: {len(info.routes)} routes, {frames} frames in {info.root} ({seconds:.1f} s)")  # incl. resumed
     return 0
+
+
+def _folder(text: str) -> Path:
+    """argparse type of ``--out``: a non-empty path (an empty one would write into the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("give a folder; an empty path would write into the current folder")
+    return Path(text)
 
 
 def _check_out(out: Path) -> None:

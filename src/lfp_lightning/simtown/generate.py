@@ -71,6 +71,10 @@ def check_town_name(name: str) -> None:
         raise ValueError(f"--towns: unknown town {name!r}; known towns: {', '.join(TOWN_PRESETS)} (or a .net.xml path)")
 
 
+MAX_ROUTES = 100_000
+MAX_FRAMES = 10_000  # per route: 83 minutes of driving at 2 Hz
+
+
 def town_label(name: str) -> str:
     """Name stored in the dataset for a town argument (a network path becomes its file stem)."""
     return Path(name).name.removesuffix(".net.xml") if name.endswith(".net.xml") else name
@@ -99,11 +103,12 @@ def plan_routes(towns: Sequence[str], weathers: Sequence[str], routes: int, fram
 
 
 def dataset_splits(jobs: Sequence[RouteJob], test_towns: Sequence[str] = (EVAL_TOWN,)) -> dict[str, list[str]]:
-    """Route names per split: routes in ``test_towns`` are ``test``; every tenth other route is ``val``."""
+    """Route names per split: routes in ``test_towns`` are ``test``; every tenth other route is ``val`` (the
+    last one when there are fewer than ten, so that a small dataset still validates; none of a single route)."""
     held_out = {town_label(t) for t in test_towns}
     test = [j.name for j in jobs if town_label(j.town) in held_out]
     rest = [j.name for j in jobs if town_label(j.town) not in held_out]
-    val = rest[9::10]
+    val = rest[9::10] or rest[-1:] if len(rest) >= 2 else []
     train = [name for name in rest if name not in set(val)]
     return {"train": train, "val": val, "test": test}
 
@@ -277,9 +282,14 @@ class GenerateConfig:
         for name in self.weathers:
             if name not in WEATHERS:
                 raise ValueError(f"--weathers: unknown weather {name!r}; known: {', '.join(WEATHERS)}")
-        for label, value in (("--routes", self.routes), ("--frames-per-route", self.frames_per_route)):
+        for name in self.test_towns:
+            check_town_name(name)
+        limits = (("--routes", self.routes, MAX_ROUTES), ("--frames-per-route", self.frames_per_route, MAX_FRAMES))
+        for label, value, most in limits:
             if value <= 0:
                 raise ValueError(f"{label}: must be a positive number, got {value}")
+            if value > most:
+                raise ValueError(f"{label}: at most {most} (days of generation beyond that), got {value}")
         if self.workers <= 0:
             raise ValueError(f"--workers: must be >= 1, got {self.workers}")
         if self.n_lanes <= 0 or self.n_points < 4 or self.n_points % 2:
