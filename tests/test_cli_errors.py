@@ -37,24 +37,24 @@ CASES: dict[str, tuple[list[str], str]] = {
     "test: missing checkpoint": (
         ["test", "--config", CONFIG, "--data.data_dir", "{data}", "--ckpt_path", "{root}/missing.ckpt"],
         "not found",
-    ),  # fmt: skip
+    ),
     "test: text file as checkpoint": (
         ["test", "--config", CONFIG, "--data.data_dir", "{data}", "--ckpt_path", "{text}"],
         "not a readable checkpoint",
-    ),  # fmt: skip
+    ),
     "test: checkpoint naming an untrusted class": (
         ["test", "--config", CONFIG, "--data.data_dir", "{data}", "--ckpt_path", "{hostile}"],
         "names the class 'this.LFPNet'",
-    ),  # fmt: skip
+    ),
     "generate: empty --out": (["generate", "--out", "", "--routes", "1"], "empty path would write into the current"),
     "evaluate: untrusted checkpoint": (
         ["evaluate", "--suite", "short", "--ckpt", "{hostile}", "--routes", "1", "--out", "{root}/e1"],
         "this.LFPNet",
-    ),  # fmt: skip
+    ),
     "baseline: missing training set": (
         ["baseline", "--train", "{root}/nope", "--test", "{data}", "--out", "{root}/b.json"],
         "dataset folder does not exist",
-    ),  # fmt: skip
+    ),
     "export: missing checkpoint": (["export", "{root}/missing.ckpt", "{root}/x.ckpt"], "does not exist"),
     # numbers <= 0, huge, non-finite
     "fit: batch_size 0": ([*FIT, "--data.data_dir", "{data}", "--data.batch_size=0"], "batch_size must be > 0"),
@@ -64,30 +64,30 @@ CASES: dict[str, tuple[list[str], str]] = {
     "generate: huge --frames-per-route": (
         ["generate", "--out", "{root}/g", "--frames-per-route", "1000000000"],
         "at most 10000",
-    ),  # fmt: skip
+    ),
     "evaluate: --max-steps 0": (
         ["evaluate", "--suite", "short", "--agent", "expert", "--max-steps", "0", "--out", "{root}/e2"],
         "max_steps: must be > 0",
-    ),  # fmt: skip
+    ),
     "evaluate: --traffic -5": (
         ["evaluate", "--suite", "short", "--agent", "expert", "--traffic", "-5", "--out", "{root}/e3"],
         "vehicles_per_lane_km",
-    ),  # fmt: skip
+    ),
     "quickstart: --lr inf": (
         ["quickstart", "--lr", "inf", "--data", "{root}/q", "--out", "{root}/q"],
         "--lr: must be a finite number",
-    ),  # fmt: skip
+    ),
     "bench: --repeats 0": (["bench", "--repeats", "0"], "repeats"),
     # unknown names
     "fit: unknown backbone": (
         [*FIT, "--data.data_dir", "{data}", "--model.net.init_args.image_branch.init_args.backbone=resnet999"],
         "resnet999",
-    ),  # fmt: skip
+    ),
     "generate: unknown test town": (["generate", "--out", "{root}/g", "--test-towns", "nowhere"], "nowhere"),
     "generate: test town not generated": (
         ["generate", "--out", "{root}/g", "--towns", "town_grid", "--test-towns", "town_eval"],
         "not among --towns",
-    ),  # fmt: skip
+    ),
     "lfp: unknown command": (["frobnicate"], "unknown command"),
 }
 

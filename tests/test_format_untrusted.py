@@ -135,7 +135,9 @@ def test_a_random_split_of_a_few_routes_still_validates(tmp_path: Path, routes: 
     splits = resolve_splits(read_dataset_info(tmp_path))
     assert len(splits["val"]) == 1 and len(splits["train"]) >= 1
     assert len(splits["test"]) == (1 if routes >= 3 else 0)
-    assert sorted(sum(splits.values(), [])) == sorted(r["name"] for r in read_dataset_info(tmp_path).routes)
+    assert sorted(name for names in splits.values() for name in names) == sorted(
+        r["name"] for r in read_dataset_info(tmp_path).routes
+    )
     module = LFPDataModule(tmp_path, batch_size=1)
     module.setup("fit")
     assert len(module.val_dataloader().dataset) == 1  # type: ignore[arg-type]

@@ -59,8 +59,10 @@ class NonFiniteLossError(FloatingPointError):
 def _non_finite_fields(container: Any, prefix: str = "") -> list[str]:
     """Names of the tensor fields of an ``LFPOutput`` (nested dataclasses, ``aux``) holding NaN or inf."""
     bad = []
-    items = container.items() if isinstance(container, dict) else ((f.name, getattr(container, f.name))
-                                                                     for f in dataclasses.fields(container))  # fmt: skip
+    if isinstance(container, dict):
+        items = list(container.items())
+    else:
+        items = [(f.name, getattr(container, f.name)) for f in dataclasses.fields(container)]
     for name, value in items:
         if isinstance(value, Tensor):
             if value.is_floating_point() and not bool(torch.isfinite(value).all()):

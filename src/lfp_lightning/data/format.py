@@ -313,8 +313,8 @@ def _read_lidar(path: Path, max_range_m: float = math.inf) -> NDArray[np.float32
         farthest = float(np.sqrt(np.square(scan[:, :3], dtype=np.float64).sum(1)).max())
         if farthest > max_range_m:
             raise DatasetFormatError(
-                f"{path}: a LiDAR point lies {farthest:.1f} m from the ego, beyond the rig's range ({max_range_m:.1f} m "
-                "with margin)"
+                f"{path}: a LiDAR point lies {farthest:.1f} m from the ego, beyond the rig's range "
+                f"({max_range_m:.1f} m with margin)"
             )
     return scan
 
@@ -337,8 +337,8 @@ def _read_labels(path: Path, info: DatasetInfo) -> dict[str, NDArray[Any]]:
 
 
 def _check_label_values(path: Path, labels: Mapping[str, NDArray[Any]], bev: BevRange) -> None:
-    """Ranges: lane points inside the BEV box widened by ``LANE_MARGIN_SHARE`` of its span per axis, target within ``TARGET_RADIUS_M``,
-    speeds in [0, ``MAX_SPEED_MPS``] m/s, signal a ``Signal`` value."""
+    """Ranges: lane points inside the BEV box widened by ``LANE_MARGIN_SHARE`` of its span per axis, target
+    within ``TARGET_RADIUS_M``, speeds in [0, ``MAX_SPEED_MPS``] m/s, signal a ``Signal`` value."""
     points = labels["points"][labels["valid"]].reshape(-1, 3)
     for axis, (low, high) in enumerate((bev.x, bev.y, bev.z)):
         values, margin = points[:, axis], LANE_MARGIN_SHARE * (high - low)
