@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Closed-loop evaluation of the shipped cpu checkpoint beside the SUMO driver and the route expert
+# (docs/training_cpu.md). Stages run in this order, each resumable (rerun the script after an interruption;
+# finished routes are kept): short suite seed 0, two recorded short routes, long suite seed 0, short and long
+# at traffic seed 1, then CARLA's Town05 Long routes on CARLA's network when ../shared/carla is present.
+#   scripts/closed_loop_cpu.sh [CKPT] [OUT]      # defaults: checkpoints/lfp_cpu.ckpt results/cpu/closed_loop
+set -euo pipefail
+cd "$(dirname "$0")/.."
+CKPT=${1:-checkpoints/lfp_cpu.ckpt}
+OUT=${2:-results/cpu/closed_loop}
+WORKERS=${WORKERS:-2}
+ROWS=(--ckpt "lfp_cpu=$CKPT" --agent sumo --agent expert)
+stamp() { echo "[closed_loop_cpu $(date -u +%H:%M:%S)] $*"; }
+run() {  # run NAME ARGS...: one lfp evaluate into $OUT/NAME, resumed when it has results
+  local name=$1
+  shift
+  stamp "$name"
+  lfp evaluate "$@" --workers "$WORKERS" --out "$OUT/$name" --resume
+}
+
+run short_seed0 --suite short --seed 0 "${ROWS[@]}"
+run videos_short_seed0 --suite short --seed 0 --routes 2 --ckpt "lfp_cpu=$CKPT" --record "$OUT/videos"
+run long_seed0 --suite long --seed 0 "${ROWS[@]}"
+run short_seed1 --suite short --seed 1 "${ROWS[@]}"
+run long_seed1 --suite long --seed 1 "${ROWS[@]}"
+CARLA=../shared/carla
+if [ -f "$CARLA/routes_town05_long.xml" ] && [ -f "$CARLA/Town05.net.xml" ]; then
+  run town05_long_seed0 --suite "xml:$CARLA/routes_town05_long.xml" --net "$CARLA/Town05.net.xml" --seed 0 \
+    "${ROWS[@]}"
+else
+  stamp "skipped CARLA Town05 Long: $CARLA/routes_town05_long.xml or Town05.net.xml is not beside this checkout"
+fi
+stamp "done"
