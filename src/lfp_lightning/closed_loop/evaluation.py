@@ -289,6 +289,9 @@ _PROGRESS: Any = None  # the worker's progress queue
 def _init_worker(progress: Any, threads: int) -> None:
     global _PROGRESS
     _PROGRESS = progress
+    from lfp_lightning.worker_lifetime import exit_with_parent
+
+    exit_with_parent()
     import torch
 
     torch.set_num_threads(threads)

@@ -31,6 +31,7 @@ import numpy as np
 
 from lfp_lightning.data.format import DatasetInfo, DatasetWriter, FrameRecord
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.worker_lifetime import exit_with_parent
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
     LabelConfig,
@@ -317,6 +318,7 @@ def _make_runner(config: GenerateConfig, writer: DatasetWriter, rig: SensorRig) 
 
 def _init_worker(config: GenerateConfig, rig_json: dict[str, Any]) -> None:
     global _WORKER
+    exit_with_parent()  # a killed lfp generate must not leave workers writing routes
     rig = SensorRig.from_json(rig_json)
     writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
     _WORKER = _make_runner(config, writer, rig)
