@@ -31,7 +31,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_workers_exit_when_generate_is_killed(tmp_path: Path) -> None:
-    sizes = "--width 32 --height 16 --n-lanes 2 --n-points 4 --workers 2 --no-progress".split()
+    sizes = ["--width", "32", "--height", "16", "--n-lanes", "2", "--n-points", "4", "--workers", "2", "--no-progress"]
     args = [
         "--out",
         str(tmp_path / "data"),

@@ -31,7 +31,6 @@ import numpy as np
 
 from lfp_lightning.data.format import DatasetInfo, DatasetWriter, FrameRecord
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.worker_lifetime import exit_with_parent
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
     LabelConfig,
@@ -43,6 +42,7 @@ from lfp_lightning.simtown.perturb import PosePerturbation, perturb_snapshot
 from lfp_lightning.simtown.towns import EVAL_TOWN, TOWN_PRESETS, Town, load_network_town, load_town
 from lfp_lightning.simtown.traffic import TrafficConfig, TrafficSimulation
 from lfp_lightning.simtown.world_mesh import LightMount, build_static_mesh, traffic_light_mounts
+from lfp_lightning.worker_lifetime import exit_with_parent
 
 __all__ = [
     "GenerateConfig",
