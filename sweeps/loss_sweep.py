@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 import optuna
 from optuna.samplers import BaseSampler, BruteForceSampler, TPESampler
 from optuna.study import MaxTrialsCallback
@@ -130,8 +131,10 @@ def suggest_loss_weights(trial: optuna.trial.Trial, spread: float = 4.0) -> dict
     return {name: trial.suggest_float(name, w / spread, w * spread, log=True) for name, w in PAPER_LOSS_WEIGHTS.items()}
 
 
-def _sampler(config: SweepConfig, worker_index: int) -> BaseSampler:
-    seed = config.sampler_seed + worker_index
+def _sampler(config: SweepConfig, worker_index: int, history: int = 0) -> BaseSampler:
+    """The worker's sampler, seeded by (sampler seed, worker, trials already in the study): a worker started
+    again on a study that has trials does not redraw the random start-up parameters of the first one."""
+    seed = int(np.random.SeedSequence([config.sampler_seed, worker_index, history]).generate_state(1)[0])
     if config.search == "variant":
         return BruteForceSampler(seed=seed)
     return TPESampler(seed=seed, multivariate=True, constant_liar=True, n_startup_trials=4)
@@ -153,6 +156,7 @@ def open_study(config: SweepConfig, worker_index: int = 0) -> optuna.Study:
         directions=config.directions,
         load_if_exists=True,
     )
+    study.sampler = _sampler(config, worker_index, len(study.get_trials(deepcopy=False)))
     found = [d.name.lower() for d in study.directions]
     if found != config.directions:
         raise ValueError(
@@ -176,6 +180,17 @@ def enqueue_paper_weights(study: optuna.Study) -> None:
         study.enqueue_trial(dict(PAPER_LOSS_WEIGHTS), user_attrs={"baseline": "paper"}, skip_if_exists=True)
 
 
+def prune_repeat(trial: optuna.trial.Trial) -> None:
+    """``TrialPruned`` when a COMPLETE trial of the study already has this trial's parameters (a re-queued
+    retry of a dead trial is FAIL, not COMPLETE, so it runs); the trial records ``repeat_of``."""
+    for done in trial.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+        if done.params and done.params == trial.params:
+            message = f"trial {trial.number} repeats the parameters of COMPLETE trial {done.number}; pruned"
+            print(f"sweeps: {message}", flush=True)
+            trial.set_user_attr("repeat_of", done.number)
+            raise optuna.TrialPruned(message)
+
+
 class TrialObjective:
     """Train one variant with the trial's choices; return the validation DS proxy (and latency)."""
 
@@ -196,6 +211,7 @@ class TrialObjective:
             weights = dict(PAPER_LOSS_WEIGHTS)
         else:
             variant, seed, weights = c.variant, c.train_seed, suggest_loss_weights(trial, c.spread)
+            prune_repeat(trial)
         name = f"{variant}-trial{trial.number:04d}"
         spec = RunSpec(
             variant, c.profile, c.data_dir, c.study_dir / "runs" / f"trial_{trial.number:04d}", seed, weights

@@ -227,3 +227,37 @@ def test_study_plots_written_or_skipped_with_reason(tmp_path: Path) -> None:
     empty = optuna.create_study()
     written, skipped = save_study_plots(empty, tmp_path / "empty")
     assert written == {} and set(skipped) >= {"history", "importances"}
+
+
+def test_a_restarted_worker_does_not_redraw_completed_parameters(tmp_path: Path) -> None:
+    """The same worker index started twice in turn on one study (as after a kill) must not repeat the start-up
+    trials of the first run: the sampler is seeded by the study's history as well."""
+    storage = str(tmp_path / "study.journal")
+    config = _config(storage)
+    run_worker(config, 3, 0, objective=_objective)
+    run_worker(config, 6, 0, objective=_objective)  # a fresh sampler, as in a new process
+    complete = _load(storage).get_trials(states=(TrialState.COMPLETE,))
+    assert len(complete) == 6
+    params = [tuple(sorted(t.params.items())) for t in complete]
+    assert len(set(params)) == 6, "a restarted worker repeated completed parameters"
+
+
+def test_an_exact_repeat_is_pruned_and_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sweeps.loss_sweep import prune_repeat
+
+    storage = str(tmp_path / "study.journal")
+    study = open_study(_config(storage))
+    weights = {k: w * 2 for k, w in PAPER_LOSS_WEIGHTS.items()}
+
+    def objective(trial: optuna.trial.Trial) -> float:
+        value = _objective(trial)
+        prune_repeat(trial)
+        return value
+
+    study.enqueue_trial(weights)
+    study.enqueue_trial(weights)
+    study.optimize(objective, n_trials=2)
+    states = [t.state for t in study.get_trials()]
+    assert states == [TrialState.COMPLETE, TrialState.PRUNED]
+    assert study.get_trials()[1].user_attrs["repeat_of"] == 0
+    assert "trial 1 repeats the parameters of COMPLETE trial 0; pruned" in capsys.readouterr().out
