@@ -37,7 +37,7 @@ def lint(session: nox.Session) -> None:
 
 @nox.session
 def bench(session: nox.Session) -> None:
-    """Efficiency benchmarks (issue 8): results/bench.json and bench.md; ``-- --quick`` for a smoke run."""
+    """Efficiency benchmarks: results/bench.json and bench.md; ``-- --quick`` for a smoke run."""
     _install(session)
     session.run("lfp", "bench", *session.posargs)
 

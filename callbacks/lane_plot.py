@@ -34,14 +34,15 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from lfp_lightning.atomic import atomic_write
+from lfp_lightning.data.format import BevRange
 from lfp_lightning.structures import LFPBatch, LFPOutput
 
 __all__ = ["LanePlotCallback", "figure_to_array", "lane_figure", "project_to_camera"]
 
 _VIEW_NAMES = ("front", "left", "right", "rear")
 _VIEW_CELLS = ((0, 0), (1, 0), (1, 1), (0, 1))  # (row, column) of each view: front | rear over left | right
-_BEV_X = (-20.0, 60.0)  # metres, DESIGN.md BEV range
-_BEV_Y = (-30.0, 30.0)
+_BEV_X = BevRange().x  # metres, the dataset format's default BEV range
+_BEV_Y = BevRange().y
 _COLOURS = {"intersection": "tab:blue", "with": "tab:green", "against": "tab:red", "plan": "gold", "occ": "orange"}
 
 

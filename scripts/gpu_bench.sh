@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU part of the efficiency benchmarks (issue 8), about 2-3 minutes on one H100-class GPU.
+# GPU part of the efficiency benchmarks, about 2-3 minutes on one H100-class GPU.
 #
 #   scripts/gpu_bench.sh                 # writes ${OUT:-results}/bench.json and bench.md
 #   GPU_BENCH_COMPILE=1 scripts/gpu_bench.sh   # also torch.compile'd C and D, paper config (+1-2 min)

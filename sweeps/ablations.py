@@ -5,7 +5,7 @@
 Each (variant, seed) is trained on the train split, then tested on the test
 split (SimTown: the held-out town) with the weights at the end of training.
 The offline metrics stand in for the paper's closed-loop ones: DS/RC/IS
-*proxies* (``DrivingScoreProxy``, DESIGN.md "Metrics"), lane-point L1 (m) and
+*proxies* (``DrivingScoreProxy``, docs/metrics.md), lane-point L1 (m) and
 attribute F1 (mean F1 of intersection, direction, occupancy and plan).
 Written under ``--out``:
 

@@ -1,4 +1,4 @@
-"""``lfp generate``: determinism, resuming, splits and argument errors (issue #4, "Commands" and "Tests")."""
+"""``lfp generate``: determinism, resuming, splits and argument errors."""
 
 from __future__ import annotations
 

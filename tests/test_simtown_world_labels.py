@@ -1,4 +1,4 @@
-"""SimTown labels checked against references computed another way (issue #4, "Labels are coherent").
+"""SimTown labels checked against references computed another way.
 
 One small town (``town_grid``), one SUMO simulation of ~30 s sampled at
 2 Hz; every check re-derives its expectation from SUMO / sumolib / the

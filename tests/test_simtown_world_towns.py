@@ -1,4 +1,4 @@
-"""SimTown towns, terrain and static world mesh (issue #4, "The world")."""
+"""SimTown towns, terrain and static world mesh."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 A lane is given as a centre line ``[M, 3]`` (metres) and a width (metres);
 the double-edge stores its left and right edges as ``N_p/2`` points each,
-at equal arc length, ordered along the centre line (DESIGN.md).
+at equal arc length, ordered along the centre line (docs/dataset_format.md).
 """
 
 from __future__ import annotations

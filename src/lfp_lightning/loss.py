@@ -22,7 +22,7 @@ does not grow with the batch size):
   ground-truth edge point to the target point, clamped below at 1 m.
 * ``L_exist``: focal loss on every predicted slot (1 for matched slots).
 * ``L_W``: binary cross-entropy between ``W_lane`` and the detached target
-  ``exp(−mean|R_lane − gt| / τ)`` of each matched lane (DESIGN.md, CQF).
+  ``exp(−mean|R_lane − gt| / τ)`` of each matched lane (docs/model.md).
 * ``L_spd``: SmoothL1 to the expert's speed (m/s); ``L_sig``: cross-entropy
   over the four signal classes (both averaged over the batch).
 

@@ -1,6 +1,6 @@
 """Typed batch containers shared by every part of lfp-lightning.
 
-Shapes follow ``shared/DESIGN.md`` (double-edge of PHP/LFP, paper Sec. III-A):
+Shapes (the double-edge of PHP/LFP, paper Sec. III-A; docs/dataset_format.md):
 
 * ``SensorBatch`` — what the network reads: images ``[B,V,3,H,W]`` uint8,
   intrinsics ``[B,V,3,3]``, camera-to-ego extrinsics ``[B,V,4,4]`` (metres),
@@ -189,7 +189,7 @@ def _check_lanes(owner: str, obj: Any, flag_dtypes: Sequence[torch.dtype], d: di
 
 @dataclass
 class DoubleEdge(_TensorContainer):
-    """Ground-truth double-edge lanes (booleans; DESIGN.md table)."""
+    """Ground-truth double-edge lanes (booleans; docs/dataset_format.md)."""
 
     points: Tensor  # [B, N_d, 2, P, 3] float, metres, ego frame
     occ: Tensor  # [B, N_d, 2, P] bool

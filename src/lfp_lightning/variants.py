@@ -41,7 +41,7 @@ VARIANTS = ("A", "B", "C", "D")
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Sizes of an LFP network (DESIGN.md "Configs")."""
+    """Sizes of an LFP network (docs/model.md)."""
 
     backbone: str = "resnet18"
     backbone_weights: str | None = None

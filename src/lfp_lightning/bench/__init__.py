@@ -1,4 +1,4 @@
-"""Efficiency benchmarks of LFP (paper Tables III and IV; issue 8).
+"""Efficiency benchmarks of LFP (paper Tables III and IV).
 
 ``lfp bench`` runs them all and writes ``results/bench.json`` and
 ``results/bench.md``. Each benchmark is one module with a ``run_*``

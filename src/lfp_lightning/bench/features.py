@@ -1,4 +1,4 @@
-"""LiDAR feature counts on SimTown scans (paper Table IV; issue 8 item 2).
+"""LiDAR feature counts on SimTown scans (paper Table IV).
 
 Per scan, in the BEV range x in [-20, 60), y in [-30, 30), z in [-4, 4) m:
 

@@ -1,4 +1,4 @@
-"""FLOPs per module and achieved GFLOP/s against a same-run dense matmul (issue 8 item 5).
+"""FLOPs per module and achieved GFLOP/s against a same-run dense matmul.
 
 ``torch.utils.flop_counter.FlopCounterMode`` counts the FLOPs of matrix
 products, convolutions and attention (2 per multiply-add). The net runs in

@@ -1,4 +1,4 @@
-"""Batch-1 inference latency and FPS of the ablation variants (paper Table III; issue 8 item 1).
+"""Batch-1 inference latency and FPS of the ablation variants (paper Table III).
 
 All variants of one config are built with the same seed, put in ``eval``
 mode and timed under ``torch.inference_mode`` round-robin

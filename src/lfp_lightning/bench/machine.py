@@ -1,4 +1,4 @@
-"""The machine a benchmark ran on (issue 8, item 6): CPU, threads, torch, device."""
+"""The machine a benchmark ran on: CPU, threads, torch, device."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Peak memory per variant: RSS on the CPU, allocated memory on a GPU (issue 8 item 4).
+"""Peak memory per variant: RSS on the CPU, allocated memory on a GPU.
 
 For each config and variant, two workloads: inference at batch 1 (eval,
 ``inference_mode``) and one training step at the config's training batch

@@ -1,4 +1,4 @@
-"""Pillarisation + lane-level sampling throughput against a dynamic-pillar reference (issue 8 item 3).
+"""Pillarisation + lane-level sampling throughput against a dynamic-pillar reference.
 
 On the same scans, in the same run, interleaved (``timing.interleaved_samples``):
 

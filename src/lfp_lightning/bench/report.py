@@ -299,7 +299,7 @@ def render_markdown(data: dict[str, Any]) -> str:
     lines = ["# lfp-lightning efficiency benchmarks", "", "Written by `lfp bench` (see `lfp_lightning.bench`).", ""]
     checked = goals(data)
     if checked:
-        lines += ["## Goals (issue 8)", ""]
+        lines += ["## Goals", ""]
         marks = {True: "met", False: "NOT met", None: "not measured"}
         lines += _table(["goal", "measured", "status"], [[g["goal"], g["measured"], marks[g["met"]]] for g in checked])
     for device, run in data.get("runs", {}).items():

@@ -1,6 +1,6 @@
 """Sensor rig description: pinhole cameras and a spinning LiDAR.
 
-Conventions (stored in every dataset, DESIGN.md):
+Conventions (stored in every dataset, docs/dataset_format.md):
 
 * ego frame: x forward, y left, z up, metres; gravity-aligned.
 * camera frame: OpenCV (x right, y down, z forward); ``intrinsics`` is the

@@ -1,4 +1,4 @@
-"""Offline metrics of lfp-lightning (DESIGN.md, Metrics): ``torchmetrics`` ``Metric``s with sum states (DDP-safe).
+"""Offline metrics of lfp-lightning (docs/metrics.md): ``torchmetrics`` ``Metric``s with sum states (DDP-safe).
 
 Every metric is updated with ``update(output: LFPOutput, batch: LFPBatch)``.
 ``default_metrics()`` bundles them in one ``MetricCollection`` whose

@@ -1,4 +1,4 @@
-"""Binary F1 of the double-edge attributes and of lane existence (DESIGN.md, Metrics).
+"""Binary F1 of the double-edge attributes and of lane existence (docs/metrics.md).
 
 Predicted booleans are logits > 0. Lanes are paired by
 ``lfp_lightning.matching.match_lanes``; as in ``LanePointL1`` a pair counts

@@ -1,4 +1,4 @@
-"""Offline driving-score proxy (DESIGN.md, Metrics), on the template of CARLA leaderboard 1.0 and NAVSIM's PDMS.
+"""Offline driving-score proxy (docs/metrics.md), on the template of CARLA leaderboard 1.0 and NAVSIM's PDMS.
 
 For each labelled frame both the predicted and the ground-truth double-edge
 go through the same ``DoubleEdgeInterpreter`` the agent drives with (GT:

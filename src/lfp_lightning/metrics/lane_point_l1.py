@@ -1,4 +1,4 @@
-"""Lane-point L1 (metres) between matched predicted and ground-truth edge points (DESIGN.md, Metrics).
+"""Lane-point L1 (metres) between matched predicted and ground-truth edge points (docs/metrics.md).
 
 Lanes are paired by ``lfp_lightning.matching.match_lanes`` (the matching the
 loss uses). A pair counts only if the predicted lane exists (``exist`` logit

@@ -1,4 +1,4 @@
-"""SimTown: the embedded driving world that writes LFP datasets (issue #4, DESIGN.md "SimTown").
+"""SimTown: the embedded driving world that writes LFP datasets (docs/simtown.md).
 
 World half: ``towns`` (SUMO ``netgenerate`` presets or any ``.net.xml``),
 ``terrain`` (rolling hills), ``world_mesh`` (static triangle mesh),

@@ -1,6 +1,6 @@
 """Pinhole cameras of SimTown, rendered by Panda3D's software rasteriser.
 
-``CameraRenderer`` draws the four rig cameras (DESIGN.md "SimTown") with
+``CameraRenderer`` draws the four rig cameras (docs/simtown_sensors.md) with
 Panda3D's ``p3tinydisplay`` offscreen pipe: a real scan-line rasteriser with
 a depth buffer, needing neither a GPU nor a display. The static town is
 uploaded once, cut into square tiles so that view-frustum culling drops what

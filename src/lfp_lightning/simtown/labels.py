@@ -1,6 +1,6 @@
 """Per-frame double-edge and driving labels from SUMO lanes, agents, the ego's route and lights.
 
-Paper Sec. III-A (the PHP double-edge); DESIGN.md fixes the shapes. All
+Paper Sec. III-A (the PHP double-edge); docs/dataset_format.md gives the shapes. All
 outputs are in the ego frame (``scene`` module: x forward, y left, z up,
 metres, origin on the ground under the ego's footprint centre).
 

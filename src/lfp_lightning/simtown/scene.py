@@ -5,7 +5,7 @@ the terrain height plus any SUMO z (``towns.Town.lift``). The static world is a
 coloured triangle mesh (``StaticMesh``) built once per town; everything that
 moves is a ``SceneSnapshot`` taken at one instant.
 
-Ego frame (labels, LiDAR, camera extrinsics; DESIGN.md): origin on the terrain
+Ego frame (labels, LiDAR, camera extrinsics; docs/dataset_format.md): origin on the terrain
 directly below the centre of the ego vehicle's footprint, x forward, y left,
 z up, rotated by the ego's yaw only (gravity-aligned), so a label's z is the
 true height relative to the ground under the ego.

@@ -6,7 +6,7 @@ The field is a sum of a few plane waves with random directions, wavelengths
 of ``wavelength_m`` and amplitudes summing to ``relief_m``: hills of several
 metres over a hundred metres or so, with road grades of a few per cent, so
 lanes are genuinely 3-D (a flat-ground guess from a camera is wrong in z and
-in far range, issue #4).
+in far range).
 """
 
 from __future__ import annotations
