@@ -101,3 +101,16 @@ def test_forward_is_deterministic() -> None:
     with torch.no_grad():
         a, b = net(sensors), net(sensors)
     assert torch.equal(a.lanes.points, b.lanes.points) and torch.equal(a.signal, b.signal)
+
+
+def test_parts_that_disagree_on_shared_sizes_are_refused_together() -> None:
+    from lfp_lightning.model import ImageBranch, LFPFusion, LFPHeads, LFPNet, LidarBranch
+
+    image = ImageBranch(num_views=2, embed_dim=32, num_lanes=4, points_per_lane=8)
+    lidar = LidarBranch(embed_dim=64, bev_min=(-20.0, -30.0, -4.0), bev_max=(40.0, 30.0, 4.0))
+    expected = (
+        r"embed_dim: image_branch=32, heads=16, lidar_branch=64; num_lanes: image_branch=4, heads=6; "
+        r"bev_range: .*lidar_branch=\(\(-20.0, -30.0, -4.0\), \(40.0"
+    )
+    with pytest.raises(ValueError, match=expected):
+        LFPNet(image, lidar, LFPFusion(), LFPHeads(embed_dim=16, num_lanes=6, points_per_lane=8))

@@ -240,3 +240,24 @@ def test_default_metrics_are_logged_per_split_and_match_a_separate_evaluation(tm
 class _TestData(UserDataModule):
     def test_dataloader(self) -> DataLoader[LFPBatch]:
         return self.val_dataloader()
+
+
+def test_a_dataset_with_another_bev_range_is_refused(tmp_path: Path) -> None:
+    import numpy as np
+
+    from lfp_lightning.data import DatasetWriter, LFPDataModule
+    from lfp_lightning.data.format import BevRange
+    from synthetic import make_frame
+
+    rig = tiny_rig()
+    writer = DatasetWriter(tmp_path / "d", rig=rig, n_lanes=4, n_points=8, bev_range=BevRange(x=(-20.0, 40.0)))
+    rng = np.random.default_rng(0)
+    for name in ("route_0000", "route_0001"):
+        with writer.route(name, {"town": "t"}) as route:
+            route.add_frame(make_frame(rng, rig))
+    writer.finalize()
+    micro = dict(vars(MICRO), num_views=4, image_size=(32, 64))
+    module = LFPModule(build("D", ModelConfig(**micro)), metrics=MetricCollection({}))
+    datamodule = LFPDataModule(tmp_path / "d", batch_size=1)
+    with pytest.raises(ValueError, match=r"covers the BEV box min \(-20.0, -30.0, -4.0\) max \(40.0, 30.0, 4.0\)"):
+        _trainer(tmp_path).fit(module, datamodule=datamodule)

@@ -159,6 +159,23 @@ class LFPModule(LightningModule):
     def forward(self, sensors: SensorBatch) -> LFPOutput:
         return self.net(sensors)
 
+    def setup(self, stage: str) -> None:
+        """Refuse a dataset whose BEV range differs from the network's (labels and priors would disagree)."""
+        datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+        data_bev, net_bev = getattr(datamodule, "bev_range", None), getattr(self.net, "bev_range", None)
+        if data_bev is None or net_bev is None:
+            return
+        data_range = (
+            tuple(float(v) for v in (data_bev.x[0], data_bev.y[0], data_bev.z[0])),
+            tuple(float(v) for v in (data_bev.x[1], data_bev.y[1], data_bev.z[1])),
+        )
+        if data_range != (tuple(net_bev[0]), tuple(net_bev[1])):
+            raise ValueError(
+                f"the dataset {getattr(datamodule, 'data_dir', '')} covers the BEV box min {data_range[0]} max "
+                f"{data_range[1]} m, the network min {net_bev[0]} max {net_bev[1]} m; build the network with the "
+                "dataset's range (bev_min/bev_max) or regenerate the data"
+            )
+
     def _step(self, batch: LFPBatch, split: str, metrics: MetricCollection | None) -> tuple[LFPOutput, LFPLossTerms]:
         output = self.net(batch.sensors)
         bad = _non_finite_fields(output)

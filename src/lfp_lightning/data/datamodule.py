@@ -18,7 +18,7 @@ from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from lfp_lightning.data.dataset import LFPDataset
-from lfp_lightning.data.format import DatasetInfo, read_dataset_info
+from lfp_lightning.data.format import BevRange, DatasetInfo, read_dataset_info
 from lfp_lightning.structures import LFPBatch, collate_frames
 
 __all__ = ["SPLITS", "EpochShuffleSampler", "LFPDataModule", "resolve_splits"]
@@ -166,11 +166,13 @@ class LFPDataModule(LightningDataModule):
         self.predict_split = predict_split
         self.datasets: dict[str, Dataset[Any] | None] = dict(given)
         self.split_routes: dict[str, list[str]] = {}
+        self.bev_range: BevRange | None = None  # of the data_dir dataset, once set up (LFPModule checks it)
 
     def setup(self, stage: str | None = None) -> None:
         if self.data_dir is None or all(d is not None for d in self.datasets.values()):
             return
         info = read_dataset_info(self.data_dir)
+        self.bev_range = info.bev_range
         self.split_routes = resolve_splits(info, self.splits, self.val_fraction, self.test_fraction, self.seed)
         for split in SPLITS:
             if self.datasets[split] is None and self.split_routes[split]:

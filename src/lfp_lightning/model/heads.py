@@ -33,7 +33,7 @@ class LFPHeads(RecordsInitArgs, nn.Module):
         super().__init__()
         if points_per_lane % 2:
             raise ValueError(f"points_per_lane: expected an even N_p (two edges), got {points_per_lane}")
-        self.num_lanes, self.points_per_lane = num_lanes, points_per_lane
+        self.embed_dim, self.num_lanes, self.points_per_lane = embed_dim, num_lanes, points_per_lane
         self.point_offset = mlp(embed_dim, embed_dim, 3)
         self.point_flags = nn.Linear(embed_dim, 2)  # occ, plan
         self.lane_flags = mlp(embed_dim, embed_dim, 3)  # intersection, direction, exist

@@ -128,6 +128,7 @@ class ImageBranch(RecordsInitArgs, nn.Module):
     ) -> None:
         super().__init__()
         self.num_views, self.embed_dim = num_views, embed_dim
+        self.bev_min, self.bev_max = tuple(float(v) for v in bev_min), tuple(float(v) for v in bev_max)
         self.num_lanes, self.points_per_lane = num_lanes, points_per_lane
         self.backbone = ResNetBackbone(backbone, backbone_weights, backbone_stages)
         self.project = nn.Conv2d(self.backbone.out_channels, embed_dim, kernel_size=1)

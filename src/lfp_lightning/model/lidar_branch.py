@@ -55,6 +55,7 @@ class LidarBranch(RecordsInitArgs, nn.Module):
         bev_max: tuple[float, float, float] = BEV_MAX,
     ) -> None:
         super().__init__()
+        self.embed_dim = embed_dim
         self.grid = PillarGrid(tuple(bev_min), tuple(bev_max), tuple(pillar_size))  # type: ignore[arg-type]
         self.max_points = max_points_per_pillar
         self.pillar_encoder = PillarVFE(pillar_channels)

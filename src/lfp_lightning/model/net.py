@@ -22,6 +22,8 @@ pillars), ``lidar_kept_pillars [B]`` (ROI points that found a pillar,
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import nn
 
@@ -33,6 +35,31 @@ from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.structures import LFPOutput, SensorBatch
 
 __all__ = ["LFPNet"]
+
+
+def _check_shared_sizes(image_branch: ImageBranch, lidar_branch: LidarBranch | None, heads: LFPHeads) -> None:
+    """One ``ValueError`` listing every size the parts must share and do not (E, N_d, N_p, the BEV box)."""
+    parts: dict[str, Any] = {"image_branch": image_branch, "heads": heads}
+    if lidar_branch is not None:
+        parts["lidar_branch"] = lidar_branch
+    values: dict[str, dict[str, Any]] = {
+        "embed_dim": {n: getattr(p, "embed_dim", None) for n, p in parts.items()},
+        "num_lanes": {"image_branch": image_branch.num_lanes, "heads": heads.num_lanes},
+        "points_per_lane": {"image_branch": image_branch.points_per_lane, "heads": heads.points_per_lane},
+    }
+    if lidar_branch is not None:
+        grid = lidar_branch.grid
+        values["bev_range"] = {
+            "image_branch": (tuple(image_branch.bev_min), tuple(image_branch.bev_max)),
+            "lidar_branch": (tuple(float(v) for v in grid.bev_min), tuple(float(v) for v in grid.bev_max)),
+        }
+    problems = [
+        f"{name}: " + ", ".join(f"{part}={value}" for part, value in by_part.items())
+        for name, by_part in values.items()
+        if len({repr(v) for v in by_part.values() if v is not None}) > 1
+    ]
+    if problems:
+        raise ValueError("LFPNet: its parts disagree on sizes they must share — " + "; ".join(problems))
 
 
 class LFPNet(RecordsInitArgs, nn.Module):
@@ -53,15 +80,16 @@ class LFPNet(RecordsInitArgs, nn.Module):
                 f"LFPNet: fusion {type(fusion).__name__} is camera-only; pass lidar_branch=None "
                 f"instead of a {type(lidar_branch).__name__}"
             )
-        sizes = {"num_lanes": (image_branch.num_lanes, heads.num_lanes)}
-        sizes["points_per_lane"] = (image_branch.points_per_lane, heads.points_per_lane)
-        for name, (image_value, head_value) in sizes.items():
-            if image_value != head_value:
-                raise ValueError(f"LFPNet: image_branch.{name}={image_value} but heads.{name}={head_value}")
+        _check_shared_sizes(image_branch, lidar_branch, heads)
         self.image_branch = image_branch
         self.lidar_branch = lidar_branch
         self.fusion = fusion
         self.heads = heads
+
+    @property
+    def bev_range(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """``(bev_min, bev_max)`` (m, ego x/y/z) the network's priors and pillars cover."""
+        return tuple(self.image_branch.bev_min), tuple(self.image_branch.bev_max)
 
     @property
     def num_lanes(self) -> int:
