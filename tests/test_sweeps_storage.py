@@ -2,7 +2,10 @@
 
 These tests run the real ``run_worker`` / ``open_study`` / storage code in
 real worker processes, with a cheap objective injected instead of training
-(training trials are covered by test_sweeps_study.py).
+(training trials are covered by test_sweeps_study.py). The shared-storage
+scenarios run against the journal file and against a real PostgreSQL server
+(a throwaway cluster, ``postgres_helpers``; skipped with the reason where
+none can be started).
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 
 import optuna
@@ -26,6 +31,8 @@ from sweeps.loss_sweep import FINISHED, SweepConfig, open_study, run_worker  # n
 from sweeps.plots import save_study_plots  # noqa: E402
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, get_profile  # noqa: E402
 from sweeps.storage import fail_dead_trials, open_storage  # noqa: E402
+
+from postgres_helpers import PostgresCluster, PostgresUnavailable, postgres_cluster  # noqa: E402
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -59,6 +66,33 @@ WORKER = textwrap.dedent(
 )
 
 
+@pytest.fixture(scope="module")
+def postgres() -> Iterator[PostgresCluster]:
+    """A throwaway PostgreSQL server for this module's tests (each test gets its own database)."""
+    try:
+        with postgres_cluster() as cluster:
+            yield cluster
+    except PostgresUnavailable as error:
+        pytest.skip(f"no PostgreSQL server: {error}")
+
+
+@pytest.fixture(params=["journal", "postgresql"])
+def shared_storage(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """A storage several worker processes share: a journal file (one machine) or a PostgreSQL database (many)."""
+    if request.param == "journal":
+        return str(tmp_path / "study.journal")
+    return request.getfixturevalue("postgres").new_database()
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def rdb_storage(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """An SQLAlchemy URL (``RDBStorage``, with Optuna's heartbeat)."""
+    pytest.importorskip("sqlalchemy")
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'study.db'}"
+    return request.getfixturevalue("postgres").new_database()
+
+
 def _config(storage: str, study: str = "s", **kw: object) -> SweepConfig:
     return SweepConfig(study=study, storage=storage, data_dir=Path("."), out_dir=Path("."),
                        profile=get_profile("test"), use_wandb=False, **kw)  # type: ignore[arg-type]  # fmt: skip
@@ -81,8 +115,8 @@ def _load(storage: str, study: str = "s") -> optuna.Study:
     return optuna.load_study(study_name=study, storage=open_storage(storage))
 
 
-def test_two_journal_workers_make_distinct_trials_none_lost(tmp_path: Path) -> None:
-    storage = str(tmp_path / "study.journal")
+def test_two_workers_make_distinct_trials_none_lost(tmp_path: Path, shared_storage: str) -> None:
+    storage = shared_storage
     study = open_study(_config(storage))  # the parent creates the study first, as main() does
     workers = [_worker(tmp_path, storage, "s", 6, i, n_workers=2) for i in range(2)]
     outputs = [w.communicate(timeout=180)[0] for w in workers]
@@ -110,8 +144,9 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120.0) -> Non
         time.sleep(0.1)
 
 
-def test_killed_journal_worker_trial_is_failed_and_retried(tmp_path: Path) -> None:
-    storage = str(tmp_path / "study.journal")
+def test_killed_worker_trial_is_failed_and_retried(tmp_path: Path, shared_storage: str) -> None:
+    """Recovery on the same machine: the next worker sees the dead PID (RDB heartbeats are minutes here)."""
+    storage = shared_storage
     open_study(_config(storage))
     marker = tmp_path / "started"
     victim = _worker(tmp_path, storage, "s", 3, 0, hang=str(marker))
@@ -136,8 +171,8 @@ def test_killed_journal_worker_trial_is_failed_and_retried(tmp_path: Path) -> No
     assert fail_dead_trials(study) == []  # nothing left to recover
 
 
-def test_running_trial_of_a_live_worker_is_left_alone(tmp_path: Path) -> None:
-    storage = str(tmp_path / "study.journal")
+def test_running_trial_of_a_live_worker_is_left_alone(tmp_path: Path, shared_storage: str) -> None:
+    storage = shared_storage
     open_study(_config(storage))
     marker = tmp_path / "started"
     worker = _worker(tmp_path, storage, "s", 1, 0, hang=str(marker))
@@ -150,28 +185,44 @@ def test_running_trial_of_a_live_worker_is_left_alone(tmp_path: Path) -> None:
         worker.communicate(timeout=30)
 
 
-def test_killed_rdb_worker_is_failed_by_heartbeat_and_retried(tmp_path: Path) -> None:
-    pytest.importorskip("sqlalchemy")
-    url = f"sqlite:///{tmp_path / 'study.db'}"
+def test_killed_rdb_worker_on_another_machine_is_failed_by_heartbeat_and_retried(
+    tmp_path: Path, rdb_storage: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Recovery across machines: the dead worker's PID means nothing elsewhere, so only Optuna's heartbeat
+    (``RDBStorage``) can fail its trial; the retry callback re-queues it with the same parameters."""
+    import sweeps.loss_sweep
+    import sweeps.storage
+
+    url = rdb_storage
     open_study(_config(url))
     marker = tmp_path / "started"
     victim = _worker(tmp_path, url, "s", 2, 0, hang=str(marker))
     _wait_for(marker, victim)
     os.kill(victim.pid, signal.SIGKILL)
     victim.communicate(timeout=30)
-    # Optuna's heartbeat (RDBStorage) fails the stale trial and the retry callback re-queues it
-    storage = open_storage(url, heartbeat_interval=1, grace_period=1)
-    time.sleep(2.5)
-    study = optuna.load_study(study_name="s", storage=storage)
-    study.optimize(_objective, n_trials=2)
-    states = [t.state for t in study.get_trials()]
-    assert states[0] == TrialState.FAIL
-    retried = [t for t in study.get_trials() if t.system_attrs.get("failed_trial") == 0]
+    dead_number = int(marker.read_text())
+    dead_params = _load(url).trials[dead_number].params
+    # the recovering worker runs "on another machine" (fail_dead_trials leaves the trial alone) with short heartbeats
+    monkeypatch.setattr(sweeps.storage.socket, "gethostname", lambda: "another-machine")
+    monkeypatch.setattr(sweeps.loss_sweep, "open_storage", partial(open_storage, heartbeat_interval=1, grace_period=1))
+    time.sleep(2.5)  # past the grace period since the victim's last heartbeat
+
+    ran = run_worker(_config(url), 2, objective=_objective)
+
+    study = _load(url)
+    by_number = {t.number: t for t in study.get_trials()}
+    assert by_number[dead_number].state == TrialState.FAIL
+    retried = [t for t in by_number.values() if t.system_attrs.get("failed_trial") == dead_number]
     assert len(retried) == 1 and retried[0].state == TrialState.COMPLETE
+    assert retried[0].params == pytest.approx(dead_params)
+    assert retried[0].user_attrs["worker"]["pid"] == os.getpid()  # claimed again by the worker that ran it
+    assert len(study.get_trials(states=FINISHED)) == 2
+    assert ran == 2
+    assert study.get_trials(states=(TrialState.RUNNING, TrialState.WAITING)) == []
 
 
-def test_resume_runs_only_the_missing_trials(tmp_path: Path) -> None:
-    storage = str(tmp_path / "study.journal")
+def test_resume_runs_only_the_missing_trials(shared_storage: str) -> None:
+    storage = shared_storage
     assert run_worker(_config(storage), 2, objective=_objective) == 2
     first = [(t.number, t.value) for t in _load(storage).get_trials()]
     assert run_worker(_config(storage), 2, objective=_objective) == 0  # already done
