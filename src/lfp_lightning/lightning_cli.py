@@ -34,7 +34,7 @@ class LFPLightningCLI(LightningCLI):
     after their class paths passed ``lfp_lightning.trusted``.
 
     After ``lfp test`` the test metrics are printed as one table and written
-    to ``<log dir>/test_metrics.json`` (atomically).
+    to ``<log dir>/test_metrics.json`` (atomically), by the global-zero process only under DDP.
     """
 
     def _parse_ckpt_path(self) -> None:
@@ -47,7 +47,9 @@ class LFPLightningCLI(LightningCLI):
     def after_test(self) -> None:
         trainer = self.trainer
         results = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test_")}
-        folder = Path(trainer.log_dir or trainer.default_root_dir)
+        folder = Path(trainer.log_dir or trainer.default_root_dir)  # on every process: log_dir is a broadcast
+        if not trainer.is_global_zero:
+            return
         report_metrics(results, folder / "test_metrics.json", title="lfp test")
 
 

@@ -28,6 +28,15 @@ does not grow with the batch size):
 
 ``L_roi`` and ``L_W`` are zero for samples whose prior is not learned
 (``output.aux["lane_prior_learned"]`` False, ablation A).
+
+Under ``torch.distributed`` (DDP) the counts that divide the lane terms
+(``N_gt``, and the learned pairs of ``L_W``) are summed over the processes
+and divided by their number (``sync_dist``, DETR's ``num_boxes``): DDP
+averages the processes' gradients, so ``N`` processes with batches of ``b``
+then get the gradient of one process with the batch of ``N*b``, and the mean
+of the processes' losses is that batch's loss. Every process must then call
+the loss equally often (Lightning's steps do); ``sync_dist=False`` divides
+by each process's own counts.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ from dataclasses import dataclass, fields
 from typing import Literal
 
 import torch
+import torch.distributed as dist
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.ops import sigmoid_focal_loss
@@ -94,6 +104,7 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         match_point_weight: float = 1.0,
         match_exist_weight: float = 1.0,
         matcher: HungarianMatcher | SlotOrderMatcher | None = None,
+        sync_dist: bool = True,
     ) -> None:
         super().__init__()
         if point_reduction not in ("sum", "mean"):
@@ -120,6 +131,17 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         self.point_reduction = point_reduction
         self.match_point_weight, self.match_exist_weight = match_point_weight, match_exist_weight
         self.matcher = matcher if matcher is not None else HungarianMatcher(match_point_weight, match_exist_weight)
+        self.sync_dist = sync_dist
+
+    def _normalisers(self, counts: tuple[int, ...], device: torch.device) -> list[float]:
+        """``max(n, 1)`` of each count ``n``; in a distributed run (``sync_dist``) ``n`` summed over the processes
+        and the result divided by their number (the module docstring says why)."""
+        if not (self.sync_dist and dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+            return [float(max(n, 1)) for n in counts]
+        world = dist.get_world_size()
+        totals = torch.tensor(counts, dtype=torch.float64, device=device)
+        dist.all_reduce(totals)
+        return [max(float(n), 1.0) / world for n in totals.tolist()]
 
     def match(self, output: LFPOutput, batch: LFPBatch) -> LaneMatch:
         """The pairing used by this loss (the injected ``matcher``)."""
@@ -151,8 +173,10 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         b, n_d, _, p, _ = pred.points.shape
         match = self.match(output, batch)
         k = match.num_matched
-        norm = max(k, 1)
         mb, mp, mg = match.batch, match.pred, match.gt
+        learned = output.aux.get("lane_prior_learned")
+        learned_pairs = torch.ones(k, dtype=torch.bool, device=pred.points.device) if learned is None else learned[mb]
+        norm, learned_norm = self._normalisers((k, int(learned_pairs.sum())), pred.points.device)
         gt_points = gt.points[mb, mg].to(pred.points.dtype)
         zero = pred.points.sum() * 0.0
 
@@ -166,8 +190,6 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         exist_target[mb, mp] = 1.0
         exist = self._focal(pred.exist, exist_target) / norm
 
-        learned = output.aux.get("lane_prior_learned")
-        learned_pairs = torch.ones(k, dtype=torch.bool, device=pred.points.device) if learned is None else learned[mb]
         prior = output.lane_prior.view(b, n_d, 2, p, 3)[mb, mp]
         roi_per_lane = self._point_l1(prior, gt_points)
         roi = (roi_per_lane * learned_pairs).sum() / norm
@@ -177,7 +199,7 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         if bool(learned_pairs.any()):
             w = weight_pred.float().clamp(1e-6, 1 - 1e-6)  # written out: F.binary_cross_entropy refuses autocast
             bce = -(accuracy * w.log() + (1 - accuracy) * (1 - w).log())
-            lane_weight = (bce * learned_pairs).sum() / max(int(learned_pairs.sum()), 1)
+            lane_weight = (bce * learned_pairs).sum() / learned_norm
         else:
             lane_weight = zero + output.lane_weight.sum() * 0.0
         if k == 0:

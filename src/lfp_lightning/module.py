@@ -189,7 +189,8 @@ class LFPModule(LightningModule):
         if bad:
             raise NonFiniteLossError(f"{split} step {self.global_step}: loss terms {bad} are NaN or inf")
         logs = {f"{split}_loss_{k}": v for k, v in terms.as_dict().items() if k != "total"}
-        options: dict[str, Any] = {"batch_size": batch.batch_size, "on_epoch": True, "sync_dist": split != "train"}
+        # synced: under DDP a process's loss alone is not its batch's loss (LFPLoss divides by the global counts)
+        options: dict[str, Any] = {"batch_size": batch.batch_size, "on_epoch": True, "sync_dist": True}
         self.log(f"{split}_loss", terms.total, on_step=split == "train", prog_bar=True, **options)
         self.log_dict(logs, on_step=split == "train", **options)
         if metrics is not None:
@@ -198,11 +199,15 @@ class LFPModule(LightningModule):
         return output, terms
 
     def _log_epoch_metrics(self, metrics: MetricCollection | None) -> None:
-        """Log ``metrics.compute()`` (already synced across processes by torchmetrics) and reset."""
+        """Log ``metrics.compute()`` (already synced across processes by torchmetrics) and reset.
+
+        ``sync_dist=True`` averages values that are equal on every process (a no-op up to rounding), and keeps
+        Lightning from warning about every unsynced epoch-level value under DDP.
+        """
         if metrics is None or not any(m.update_called for m in metrics.values()):
             return
         values = {name: torch.as_tensor(value, dtype=torch.float32) for name, value in metrics.compute().items()}
-        self.log_dict(values, on_step=False, on_epoch=True, sync_dist=False)
+        self.log_dict(values, on_step=False, on_epoch=True, sync_dist=True)
         metrics.reset()
 
     def on_train_epoch_end(self) -> None:

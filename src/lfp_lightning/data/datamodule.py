@@ -14,6 +14,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from lightning.fabric.utilities.distributed import DistributedSamplerWrapper
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Sampler
 
@@ -99,6 +100,11 @@ class EpochShuffleSampler(Sampler[int]):
     from a checkpoint at epoch ``e`` draws epoch ``e``'s order, the same as
     the uninterrupted run (a shuffling ``DataLoader`` with a seeded generator
     would restart from epoch 0's order).
+
+    Under DDP, ``LFPDataModule`` deals this order out to the processes in turn
+    (process ``r`` of ``N`` takes positions ``r, r + N, ...``), so optimiser
+    step ``k`` of ``N`` processes with batches of ``b`` sees the frames of step
+    ``k`` of one process with batches of ``N*b``.
     """
 
     def __init__(self, size: int, seed: int = 0) -> None:
@@ -185,7 +191,7 @@ class LFPDataModule(LightningDataModule):
                 f"LFPDataModule: the {split!r} split is empty (routes by split: {self.split_routes}); "
                 "set `splits` or give a dataset for it"
             )
-        sampler = EpochShuffleSampler(len(dataset), self.seed) if shuffle else None  # type: ignore[arg-type]
+        sampler = self._train_sampler(len(dataset)) if shuffle else None  # type: ignore[arg-type]
         return DataLoader(
             dataset,
             batch_size=self.batch_size,
@@ -195,6 +201,22 @@ class LFPDataModule(LightningDataModule):
             collate_fn=collate_frames,
             persistent_workers=self.num_workers > 0,
         )
+
+    def _train_sampler(self, size: int) -> Sampler[int]:
+        """``EpochShuffleSampler``, sharded without a second shuffle under a parallel strategy (DDP).
+
+        Lightning would wrap it in a ``DistributedSamplerWrapper(shuffle=True)`` that permutes the epoch's order
+        again (seeded with the global seed), so that ``N`` processes would see other batches than one process with
+        an ``N`` times larger batch. A ``DistributedSampler`` is left as it is by Lightning. As with Lightning's
+        sampler, the order is padded with its first frames to a multiple of ``N``.
+        """
+        sampler = EpochShuffleSampler(size, self.seed)
+        trainer = self.trainer
+        kwargs = trainer.distributed_sampler_kwargs if trainer is not None else None
+        connector = getattr(trainer, "_accelerator_connector", None)
+        if not kwargs or not getattr(connector, "use_distributed_sampler", True):
+            return sampler
+        return DistributedSamplerWrapper(sampler, **{**kwargs, "shuffle": False})
 
     def train_dataloader(self) -> DataLoader[LFPBatch]:
         return self._loader("train", shuffle=True)
