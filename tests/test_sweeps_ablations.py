@@ -5,20 +5,15 @@ from __future__ import annotations
 import csv
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from sweeps.ablations import aggregate, render_markdown, run_ablation, table_values
+from sweeps.profiles import get_profile
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from sweeps.ablations import aggregate, render_markdown, run_ablation, table_values  # noqa: E402
-from sweeps.profiles import get_profile  # noqa: E402
-
-from synthetic import tiny_rig, write_dataset  # noqa: E402
+from synthetic import tiny_rig, write_dataset
 
 KEYS = ("DS_proxy", "RC_proxy", "IS_proxy", "lane_l1", "f1_intersection", "f1_direction", "f1_occupancy", "f1_plan")
 

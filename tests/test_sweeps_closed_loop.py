@@ -3,16 +3,12 @@
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from sweeps.closed_loop import main
 
-from sweeps.closed_loop import main  # noqa: E402
-
-from synthetic import tiny_rig, write_dataset  # noqa: E402
+from synthetic import tiny_rig, write_dataset
 
 
 def test_variants_are_trained_saved_and_driven_beside_the_sumo_expert(tmp_path: Path) -> None:

@@ -2,19 +2,14 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
+from sweeps.data import ensure_dataset
+from sweeps.profiles import get_profile
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from sweeps.data import ensure_dataset  # noqa: E402
-from sweeps.profiles import get_profile  # noqa: E402
-
-from lfp_lightning.data import DatasetWriter  # noqa: E402
-from synthetic import tiny_rig, write_dataset  # noqa: E402
+from lfp_lightning.data import DatasetWriter
+from synthetic import tiny_rig, write_dataset
 
 
 def test_a_finished_dataset_is_used_and_an_unfinished_one_is_not(tmp_path: Path) -> None:

@@ -23,16 +23,14 @@ from pathlib import Path
 import optuna
 import pytest
 from optuna.trial import TrialState
+from sweeps.loss_sweep import FINISHED, SweepConfig, open_study, run_worker
+from sweeps.plots import save_study_plots
+from sweeps.profiles import PAPER_LOSS_WEIGHTS, get_profile
+from sweeps.storage import fail_dead_trials, open_storage
+
+from postgres_helpers import PostgresCluster, PostgresUnavailable, postgres_cluster
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from sweeps.loss_sweep import FINISHED, SweepConfig, open_study, run_worker  # noqa: E402
-from sweeps.plots import save_study_plots  # noqa: E402
-from sweeps.profiles import PAPER_LOSS_WEIGHTS, get_profile  # noqa: E402
-from sweeps.storage import fail_dead_trials, open_storage  # noqa: E402
-
-from postgres_helpers import PostgresCluster, PostgresUnavailable, postgres_cluster  # noqa: E402
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 

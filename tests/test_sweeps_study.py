@@ -5,21 +5,16 @@ from __future__ import annotations
 import csv
 import json
 import math
-import sys
 from pathlib import Path
 
 import optuna
 import pytest
 from optuna.trial import TrialState
+from sweeps import loss_sweep
+from sweeps.profiles import PAPER_LOSS_WEIGHTS, VARIANTS
+from sweeps.storage import open_storage
 
 from synthetic import tiny_rig, write_dataset
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from sweeps import loss_sweep  # noqa: E402
-from sweeps.profiles import PAPER_LOSS_WEIGHTS, VARIANTS  # noqa: E402
-from sweeps.storage import open_storage  # noqa: E402
 
 SPLITS = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
 
