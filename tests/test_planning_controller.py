@@ -25,10 +25,20 @@ def _s_curve() -> np.ndarray:
     return sample_by_spacing(np.concatenate([first, left[1:], right[1:], last[1:]]), 2.0)
 
 
-def _drive(world_path, steps, speed_target=8.0, signal_at=None, occupied_world=None, start_speed=0.0, origin_x=1.45):
-    """Closed loop; the ego frame's origin is ``origin_x`` m ahead of the rear axle (default: footprint centre)."""
+def _drive(
+    world_path,
+    steps,
+    speed_target=8.0,
+    signal_at=None,
+    occupied_world=None,
+    start_speed=0.0,
+    origin_x=1.45,
+    red_light_speed=3.0,
+):
+    """Closed loop; the ego frame's origin is ``origin_x`` m ahead of the rear axle (default: footprint centre).
+    ``speed_target`` is a number or a function of the ``BicycleState`` (the speed head)."""
     car = KinematicBicycle(dt=DT)
-    controller = PIDController(dt=DT, rear_axle_x=-origin_x)
+    controller = PIDController(dt=DT, rear_axle_x=-origin_x, red_light_speed=red_light_speed)
     state = BicycleState(0.0, 0.0, 0.0, start_speed)
     states, controls = [], []
     for _ in range(steps):
@@ -38,11 +48,9 @@ def _drive(world_path, steps, speed_target=8.0, signal_at=None, occupied_world=N
         if occupied_world is not None:
             occupied = np.linalg.norm(world_path[:, :2] - occupied_world, axis=1) < 1.0
         signal = signal_at(state) if signal_at else Signal.GREEN
+        target = speed_target(state) if callable(speed_target) else speed_target
         plan = PlannedPath(
-            torch.as_tensor(ego[visible], dtype=torch.float32),
-            torch.as_tensor(occupied[visible]),
-            speed_target,
-            signal,
+            torch.as_tensor(ego[visible], dtype=torch.float32), torch.as_tensor(occupied[visible]), target, signal
         )
         control = controller.step(plan, state.speed)
         assert -1 <= control.steer <= 1 and 0 <= control.throttle <= 1 and control.brake in (0.0, 1.0)
@@ -64,19 +72,40 @@ def test_tracks_a_curved_path_within_half_a_metre(origin_x):
     assert abs(speeds[len(speeds) // 2 :].mean() - 8.0) < 0.5
 
 
-def test_stops_before_a_red_light():
+STOP_LINE = 60.0
+
+
+def _red_before_the_line(state: BicycleState) -> Signal:  # the light governs the lane within 25 m of its line
+    return Signal.RED if STOP_LINE - 25.0 < state.x < STOP_LINE else Signal.GREEN
+
+
+def _slowing_speed_head(state: BicycleState) -> float:  # the expert slows to 1.5 m/s in the last 15 m
+    return 8.0 if state.x + 3.9 < STOP_LINE - 15.0 else 1.5
+
+
+@pytest.mark.parametrize(
+    ("speed_head", "red_light_speed"), [(8.0, None), (_slowing_speed_head, 3.0)], ids=["brake-on-red", "speed-agrees"]
+)
+def test_stops_before_a_red_light(speed_head, red_light_speed):
     path = sample_by_spacing(straight(0, 120, 0.0), 2.0)
-    stop_line = 60.0
-
-    def light(state: BicycleState) -> Signal:  # the light governs the lane within 25 m of its stop line
-        return Signal.RED if stop_line - 25.0 < state.x < stop_line else Signal.GREEN
-
-    states, controls = _drive(path, steps=int(25 / DT), signal_at=light)
+    states, controls = _drive(
+        path, steps=int(25 / DT), signal_at=_red_before_the_line, speed_target=speed_head,
+        red_light_speed=red_light_speed,
+    )  # fmt: skip
     x = np.array([s.x for s in states])
     v = np.array([s.speed for s in states])
-    assert v[np.searchsorted(x, stop_line - 25.0)] > 6.0, "it approached at speed"
-    assert x.max() + 3.9 < stop_line  # the front bumper (3.9 m ahead of the rear axle) stays behind the line
+    assert v[np.searchsorted(x, STOP_LINE - 25.0)] > 6.0, "it approached at speed"
+    assert x.max() + 3.9 < STOP_LINE  # the front bumper (3.9 m ahead of the rear axle) stays behind the line
     assert v[-1] < 0.05 and controls[-1].brake == 1.0 and controls[-1].throttle == 0.0
+    if red_light_speed is not None:  # it stopped where the speed head slowed, not 25 m before the line
+        assert x.max() + 3.9 > STOP_LINE - 15.0
+
+
+def test_a_red_light_the_speed_head_drives_towards_does_not_brake():
+    """A red light 25 m ahead with the speed head at cruise: the expert drives on, so does the controller."""
+    path = sample_by_spacing(straight(0, 120, 0.0), 2.0)
+    states, _ = _drive(path, steps=int(8 / DT), signal_at=_red_before_the_line, start_speed=8.0)
+    assert min(s.speed for s in states) > 6.0
 
 
 def test_stops_before_an_occupied_path_point():
@@ -109,7 +138,8 @@ def test_longitudinal_rules():
     assert go.throttle > 0 and go.brake == 0.0
     assert _one_step(road, speed=10.0, target=8.0).brake == 1.0  # too fast
     assert _one_step(road, speed=0.0, target=0.1).brake == 1.0  # told to stop
-    assert _one_step(road, signal=Signal.RED).brake == 1.0
+    assert _one_step(road, signal=Signal.RED, target=2.0).brake == 1.0  # red, and the speed head slows
+    assert _one_step(road, signal=Signal.RED, target=8.0).brake == 0.0  # red ahead, the expert would drive on
     assert _one_step(road, signal=Signal.YELLOW).brake == 0.0
     empty = PlannedPath(torch.zeros(0, 3), torch.zeros(0, dtype=torch.bool), 8.0, Signal.GREEN)
     assert PIDController().step(empty, 3.0) == VehicleControl(0.0, 0.0, 1.0)

@@ -13,10 +13,20 @@ defaults to 0. **CARLA's steer is positive to the right**, so
 
 Longitudinal: throttle = ``clip(PID(v* − v), 0, max_throttle)`` on the
 predicted target speed ``v*``. Brake = 1 (throttle 0) when the predicted
-signal is red, when an occupied path point lies ahead of the ego-frame
-origin within ``stop_min_distance + stop_time_gap · v`` metres of path, when the path is
-empty, when ``v* < brake_speed`` or when ``v > brake_ratio · v*`` (the last two
-as in TransFuser's controller). Yellow is not treated as red.
+signal is red and ``v* < red_light_speed``, when an occupied path point lies
+ahead of the ego-frame origin within ``stop_min_distance + stop_time_gap · v``
+metres of path, when the path is empty, when ``v* < brake_speed`` or when
+``v > brake_ratio · v*`` (the last two as in TransFuser's controller). Yellow
+is not treated as red.
+
+Why a red light needs the speed head's agreement: the signal label (and so
+the signal head) names the state of the next light on the route within 45 m
+(``simtown.traffic``), while the expert keeps driving towards a red light and
+stops only at its line. Braking on the signal alone stops the car up to 45 m
+early, where a light a few pixels high must then be read as green again. The
+speed head learned where the expert slows; the signal keeps a car that slowed
+at a red light from creeping (below). ``red_light_speed=None`` brakes on every
+predicted red.
 
 Creeping (``creep_after_s``, TransFuser's stuck detector in spirit): a
 model that reads the ego's own speed learns that a standing car keeps
@@ -24,7 +34,8 @@ standing (the expert's next speed is mostly its current one), so at a
 standstill its target speed stays near 0 with nothing in the way. When the
 ego has stood (``v < 0.1`` m/s) for ``creep_after_s`` seconds and only the
 predicted speed says stop — no red signal, no occupied point ahead, a
-non-empty path — the target speed becomes ``creep_speed`` until the ego moves.
+non-empty path, no predicted red light — the target speed becomes
+``creep_speed`` until the ego moves.
 ``creep_after_s=None`` turns this off.
 
 Pure pursuit steers the rear axle. ``rear_axle_x`` is the rear axle's x in
@@ -103,6 +114,7 @@ class PIDController:
         rear_axle_x: float = -1.45,
         creep_after_s: float | None = 4.0,
         creep_speed: float = 2.0,
+        red_light_speed: float | None = 3.0,
     ) -> None:
         if not 0 < lookahead_min <= lookahead_max:
             raise ValueError(
@@ -127,6 +139,9 @@ class PIDController:
                 f"{creep_speed}"
             )
         self.creep_after_s, self.creep_speed, self.dt = creep_after_s, creep_speed, dt
+        if red_light_speed is not None and red_light_speed < 0:
+            raise ValueError(f"PIDController: red_light_speed must be >= 0 m/s or None, got {red_light_speed}")
+        self.red_light_speed = red_light_speed
         self._standing_steps = 0  # control steps the ego has stood still
 
     def reset(self) -> None:
@@ -147,7 +162,8 @@ class PIDController:
         if self._must_stop(plan, path, ego_s, speed):
             return VehicleControl(steer=steer, throttle=0.0, brake=1.0)
         target = max(plan.speed, 0.0)
-        if self.creep_after_s is not None and self._standing_steps * self.dt >= self.creep_after_s:
+        creeping = self.creep_after_s is not None and self._standing_steps * self.dt >= self.creep_after_s
+        if creeping and plan.signal != Signal.RED:
             target = max(target, self.creep_speed)
         if target < self.brake_speed or speed > self.brake_ratio * target:
             return VehicleControl(steer=steer, throttle=0.0, brake=1.0)
@@ -167,7 +183,7 @@ class PIDController:
         return float(np.clip(-left, -1.0, 1.0))
 
     def _must_stop(self, plan: PlannedPath, path: np.ndarray, ego_s: float, speed: float) -> bool:
-        if plan.signal == Signal.RED:
+        if plan.signal == Signal.RED and (self.red_light_speed is None or plan.speed < self.red_light_speed):
             return True
         occupied = plan.occupied.cpu().numpy()
         if not occupied.any():
