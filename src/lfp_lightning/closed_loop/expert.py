@@ -84,7 +84,8 @@ class RouteExpertAgent:
         for name, value in positive.items():
             if not value > 0:
                 raise ValueError(f"RouteExpertAgent: {name} must be > 0, got {value}")
-        self.controller = controller or PIDController(rear_axle_x=rear_axle_x)
+        # its signal is privileged and binding (red only within its stopping distance): brake on every red
+        self.controller = controller or PIDController(rear_axle_x=rear_axle_x, red_light_speed=None)
         self.cruise_speed, self.max_lateral_accel = cruise_speed, max_lateral_accel
         self.horizon_m, self.margin, self.half_width = horizon_m, occupancy_margin_m, ego_half_width_m
         self.decel = comfortable_decel
