@@ -258,7 +258,7 @@ def run_worker(
     dead = fail_dead_trials(study, max_retry=config.max_retry)
     if dead:
         print(f"sweeps: marked dead trials {dead} as FAIL and re-queued them", flush=True)
-    if config.search == "loss":
+    if config.search == "loss" and worker_index == 0:  # one queuer: two racing workers could both queue it
         enqueue_paper_weights(study)
     target = target_trials if target_trials is not None else config.grid_size()
     if target is None:

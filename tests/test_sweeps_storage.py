@@ -23,7 +23,7 @@ from pathlib import Path
 import optuna
 import pytest
 from optuna.trial import TrialState
-from sweeps.loss_sweep import FINISHED, SweepConfig, open_study, run_worker
+from sweeps.loss_sweep import FINISHED, SweepConfig, enqueue_paper_weights, open_study, run_worker
 from sweeps.plots import save_study_plots
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, get_profile
 from sweeps.storage import fail_dead_trials, open_storage
@@ -115,8 +115,8 @@ def _load(storage: str, study: str = "s") -> optuna.Study:
 
 def test_two_workers_make_distinct_trials_none_lost(tmp_path: Path, shared_storage: str) -> None:
     storage = shared_storage
-    study = open_study(_config(storage))  # the parent creates the study first, as main() does
-    workers = [_worker(tmp_path, storage, "s", 6, i, n_workers=2) for i in range(2)]
+    enqueue_paper_weights(open_study(_config(storage)))  # the parent creates the study and queues the baseline,
+    workers = [_worker(tmp_path, storage, "s", 6, i, n_workers=2) for i in range(2)]  # as main() does
     outputs = [w.communicate(timeout=180)[0] for w in workers]
     assert [w.returncode for w in workers] == [0, 0], outputs
     study = _load(storage)
