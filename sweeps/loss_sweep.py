@@ -392,6 +392,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.workers < 1:
         print(f"sweeps.loss_sweep: --workers: expected >= 1, got {args.workers}", file=sys.stderr)
         return 2
+    if args.trials is not None and args.trials < 1:
+        print(f"sweeps.loss_sweep: --trials: expected >= 1 finished trials, got {args.trials}", file=sys.stderr)
+        return 2
     if args.trials is None and args.search == "loss":
         args.trials = 20
     study_name = args.study or f"lfp-{args.search}" + ("-latency" if args.multi_objective else "")

@@ -115,3 +115,12 @@ def test_lfp_debug_keeps_the_traceback(files: dict[str, Path], monkeypatch: pyte
     monkeypatch.chdir(files["root"])
     with pytest.raises(ValueError, match="dataset folder does not exist"):
         main([*FIT, "--data.data_dir", str(files["root"] / "nope")])
+
+
+@pytest.mark.parametrize(("argv", "fragment"), [(["--trials", "-1"], "--trials: expected >= 1"),
+                                                (["--workers", "0"], "--workers: expected >= 1")])  # fmt: skip
+def test_sweep_cli_refuses_nonsense_counts(argv: list[str], fragment: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from sweeps.loss_sweep import main as sweep_main
+
+    assert sweep_main(argv) == 2
+    assert fragment in capsys.readouterr().err
