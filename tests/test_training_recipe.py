@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import signal
+import subprocess
 import sys
 from pathlib import Path
 
@@ -76,6 +79,24 @@ def test_cpu_recipe_resumes_exactly(cpu_sized_data: Path, tmp_path: Path, monkey
         assert torch.equal(value, b["state_dict"][name]), name
     minutes = b["callbacks"]["WallClockCallback"]["seconds"]
     assert minutes > 0  # the resumed run counted on from the first part's time
+
+    # killed mid-epoch (SIGKILL at step 4 of 9, inside the second epoch), then `--ckpt_path last`
+    (tmp_path / "c").mkdir()
+    args = ["fit", "--config", str(CPU_CONFIG), f"--data.init_args.data_dir={cpu_sized_data}"]
+    args += ["--data.init_args.batch_size=1", "--trainer.max_epochs=3", "--trainer.limit_val_batches=1"]
+    args += ["--trainer.enable_progress_bar=false", "--model.warmup_steps=2", "--model.max_steps=9"]
+    args += ["--model.train_metrics_every_n_steps=2", "--trainer.callbacks+=kill_helpers.KillAtStep",
+             "--trainer.callbacks.step=4"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")])}
+    code = "import sys; from lfp_lightning.cli import main; sys.exit(main(sys.argv[1:]))"
+    killed = subprocess.run([sys.executable, "-c", code, *args], cwd=tmp_path / "c", env=env, capture_output=True)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr.decode()[-2000:]
+    partial = torch.load(tmp_path / "c" / "runs" / "cpu" / "checkpoints" / "last.ckpt", weights_only=True)
+    assert partial["global_step"] == 3  # the last checkpoint is the end of the first epoch
+    again = torch.load(_fit(tmp_path / "c", cpu_sized_data, 3, True, monkeypatch), weights_only=True)
+    assert again["global_step"] == 9
+    for name, value in a["state_dict"].items():
+        assert torch.equal(value, again["state_dict"][name]), name
 
 
 class CountUpdates(Metric):
