@@ -104,23 +104,29 @@ def test_cli_rejects_bad_arguments(capsys):
 
 
 def test_cli_quick_latency_writes_results(tmp_path):
-    code = cli.main(
-        [
-            "--quick",
-            "--configs",
-            "tiny",
-            "--variants",
-            "C,D",
-            "--only",
-            "latency",
-            "--repeats",
-            "1",
-            "--warmup",
-            "0",
-            "--out",
-            str(tmp_path),
-        ]
-    )
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        code = cli.main(
+            [
+                "--quick",
+                "--configs",
+                "tiny",
+                "--variants",
+                "C,D",
+                "--only",
+                "latency",
+                "--repeats",
+                "1",
+                "--warmup",
+                "0",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        assert torch.get_num_threads() == 2  # the caller's thread count comes back
+    finally:
+        torch.set_num_threads(threads)
     assert code == 0
     run = json.loads((tmp_path / "bench.json").read_text())["runs"]["cpu"]
     assert run["errors"] == {} and "latency" in run and run["machine"]["torch_threads"] == 1

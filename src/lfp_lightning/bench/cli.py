@@ -180,11 +180,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         print(f"lfp bench: error: {err}", file=sys.stderr)
         return 2
+    device = torch.device(args.device)
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(args.threads)
+    try:
+        return _run_all(args, device)
+    finally:  # called in-process (tests, notebooks), the caller keeps its own thread count
+        torch.set_num_threads(threads_before)
+
+
+def _run_all(args: argparse.Namespace, device: torch.device) -> int:
     from lfp_lightning.bench.machine import machine_info
     from lfp_lightning.bench.report import write_results
 
-    device = torch.device(args.device)
-    torch.set_num_threads(args.threads)
     run: dict[str, Any] = {"machine": machine_info(device), "arguments": vars(args), "errors": {}, "seconds": {}}
     inputs = _Inputs(args)
     run_key = device.type + ("-compile" if args.compile else "")  # a compiled run sits beside the eager one
