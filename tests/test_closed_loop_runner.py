@@ -51,8 +51,11 @@ def test_always_braking_gets_no_completion_and_times_out(town, short_routes):
     route = short_routes[1]
     score = ClosedLoopRunner(town, config=EMPTY).run_route(route, AlwaysBrakeAgent())
     assert score.route_completion < 2.0
-    assert score.status == RouteStatus.TIMED_OUT  # 0.8 s/m x ~70 m + 5 s comes before 180 s of blocking
-    assert score.duration_s == pytest.approx(0.8 * score.route_length_m + 5.0, abs=0.1)
+    assert score.status == RouteStatus.TIMED_OUT  # int(0.8 s/m x ~70 m + 5 s) comes before 180 s of blocking
+    # the first step with more than int(0.8 L + 5) s elapsed, L the dense route (route_scenario.py:272, timer.py:103);
+    # SUMO's clock minus the start time is a float sum, so that step may read T plus a rounding error
+    budget = int(0.8 * score.meta["dense_route_length"] + 5.0)
+    assert score.meta["timeout"] == budget and budget < score.duration_s <= budget + 0.05 + 1e-6
 
 
 class _Reckless(RouteExpertAgent):

@@ -136,7 +136,7 @@ def test_timeout_ends_the_route_and_keeps_partial_completion():
     t = drive(scorer, xs, speed=0.0)
     score = scorer.finish()
     assert score.status == RouteStatus.TIMED_OUT
-    assert t == pytest.approx(85.0, abs=DT)
+    assert t == pytest.approx(85.0 + DT)  # the first tick with more than 85 s elapsed (timer.py:103)
     assert score.route_completion == pytest.approx(50.0)
     assert score.count(InfractionKind.ROUTE_TIMEOUT) == 1
     assert score.penalty == 1.0 and score.driving_score == pytest.approx(50.0)
@@ -196,12 +196,12 @@ def test_results_document_and_global_means(tmp_path):
     record = loaded["_checkpoint"]["global_record"]
     assert record["scores"]["score_composed"] == pytest.approx(60.0)
     assert record["status"] == "Failed"
-    assert loaded["_checkpoint"]["progress"] == [2, 2] and loaded["entry_status"] == "Finished"
+    assert loaded["_checkpoint"]["progress"] == [2, 2] and loaded["entry_status"] == "Finished with agent errors"
     routes = loaded["_checkpoint"]["records"]
     assert [r["status"] for r in routes] == ["Completed", "Failed - Agent timed out"]
     assert len(routes[0]["infractions"]["red_light"]) == 1 and routes[1]["infractions"]["route_timeout"]
-    km = 0.1 + 0.05  # RC × length driven, in km
-    assert record["infractions"]["red_light"] == pytest.approx(1 / km)
+    # statistics_manager.py:240-241: the sum of per-route rates, 1 red light over route a's 0.1 km
+    assert record["infractions"]["red_light"] == pytest.approx(1 / 0.1)
     assert not list((tmp_path / "out").glob("*.tmp"))
 
     again = read_results(path)  # what --resume reads back
@@ -224,4 +224,6 @@ def test_bad_inputs_raise():
         scorer.update(StepObservation(0.0, (float("nan"), 0.0), 0.0))
     with pytest.raises(ValueError, match="summary"):
         summary([])
-    assert route_timeout_s(1000.0) == pytest.approx(805.0)
+    with pytest.raises(ValueError, match="total_routes"):
+        summary([scorer.finish()], total_routes=0)
+    assert route_timeout_s(1000.0) == 805.0 and route_timeout_s(99.9) == 84.0  # int(84.92)

@@ -131,7 +131,7 @@ def reference(batches, moving=0.5, tol=1.0, radius=1.0, ttc=1.0, spacing=0.25, m
         return {k: float("nan") for k in KEYS}
     out = dict.fromkeys(KEYS, 0.0)
     for rc, veh, ped, red, share in rows:
-        penalty = (1 - 0.35 * share) * (0.6 if veh else 1) * (0.5 if ped else 1) * (0.7 if red else 1)
+        penalty = (1 - share) * (0.6 if veh else 1) * (0.5 if ped else 1) * (0.7 if red else 1)
         for key, value in zip(KEYS, (rc, penalty, rc * penalty, veh, ped, red, share > 0, share), strict=True):
             out[key] += float(value) / len(rows)
     return out
@@ -226,7 +226,7 @@ def test_shifted_path_is_off_lane_and_uncovered():
     )
     result = _metric([(shifted, batch)])
     assert result["RC_proxy"] == 0.0 and result["off_lane_share"] == 1.0
-    assert result["IS_proxy"] == pytest.approx(0.65) and result["DS_proxy"] == 0.0
+    assert result["IS_proxy"] == 0.0 and result["DS_proxy"] == 0.0  # all of the path off lane: 1 − 1
 
 
 def test_edge_cases_match_reference():

@@ -57,7 +57,8 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 @dataclass(frozen=True)
 class RouteSource:
-    """Which routes: ``long`` / ``short`` on the held-out town, or a leaderboard XML file on network ``net``."""
+    """Which routes: ``long`` / ``short`` on the held-out town, or a leaderboard XML file on network ``net``
+    (a SUMO ``.net.xml``, or an OpenDRIVE ``.xodr`` map converted as ``lfp generate --towns`` does)."""
 
     suite: str
     net: str | None = None
@@ -80,28 +81,41 @@ class RouteSource:
 
         An XML route whose waypoints the network does not cover (CARLA maps have parts their SUMO networks leave
         out) is skipped, with the reason, instead of ending the evaluation; if none fits, ``ValueError``."""
+        town, routes, skipped, _ = self.load_with_trajectories()
+        return town, routes, skipped
+
+    def load_with_trajectories(self) -> tuple[Any, list[Any], dict[str, str], dict[str, Any]]:
+        """``load()`` plus ``{route id: [W, 3] waypoints}`` (SUMO frame) of each XML route: the leaderboard's
+        ``config.trajectory``, whose length the results record as ``route_length`` (empty for generated suites)."""
         from lfp_lightning.closed_loop.routes import generate_suite, load_route_xml, xml_waypoints
-        from lfp_lightning.simtown.towns import EVAL_TOWN, load_network_town, load_town
+        from lfp_lightning.simtown.towns import EVAL_TOWN, load_network_town, load_opendrive_town, load_town
 
         skipped: dict[str, str] = {}
+        trajectories: dict[str, Any] = {}
         if self.is_xml:
             assert self.net is not None
             path = self.suite.removeprefix("xml:")
-            town = load_network_town(self.net)
-            if not town.net.getTrafficLights():
-                town = load_network_town(self.net, guess_traffic_lights=True)
+            if self.net.lower().endswith(".xodr"):
+                town = load_opendrive_town(self.net)  # converted and cached as lfp generate --towns does
+            else:
+                town = load_network_town(self.net)
+                if not town.net.getTrafficLights():
+                    town = load_network_town(self.net, guess_traffic_lights=True)
             routes = []
-            for route_id in xml_waypoints(path, town):
+            for route_id, waypoints in xml_waypoints(path, town).items():
                 try:
-                    routes += load_route_xml(path, town, [route_id])
+                    loaded = load_route_xml(path, town, [route_id])
                 except ValueError as err:
                     skipped[route_id] = str(err)
+                    continue
+                routes += loaded
+                trajectories.update({r.route_id: waypoints for r in loaded})
             if not routes:
                 raise ValueError(f"--suite {self.suite}: no route fits the network {self.net}: {skipped}")
         else:
             town = load_town(EVAL_TOWN)
             routes = generate_suite(town, self.suite)
-        return town, routes[: self.limit] if self.limit is not None else routes, skipped
+        return town, routes[: self.limit] if self.limit is not None else routes, skipped, trajectories
 
 
 @dataclass(frozen=True)
@@ -220,7 +234,7 @@ class _ProcessState:
     """Town, routes and runner of one setup, built once per process."""
 
     def __init__(self, setup: EvaluationSetup) -> None:
-        self.town, self.routes, self.skipped = setup.routes.load()
+        self.town, self.routes, self.skipped, self.trajectories = setup.routes.load_with_trajectories()
         self.rig = load_rig(setup.rig)
         self.runner = ClosedLoopRunner(self.town, rig=self.rig, config=setup.config)
         self._lanes: Any = None
@@ -270,7 +284,12 @@ def run_job(
     progress = (lambda steps, _scorer: on_step(steps)) if on_step is not None else None
     try:
         score = state.runner.run_route(
-            route, agent, index, on_step=progress, motion=spec.make_motion(state.runner.vehicle)
+            route,
+            agent,
+            index,
+            on_step=progress,
+            motion=spec.make_motion(state.runner.vehicle),
+            trajectory=state.trajectories.get(route.route_id),
         )
     except BaseException:
         if recorder is not None:

@@ -8,12 +8,28 @@ Shape of ``carla-simulator/leaderboard`` 1.0 checkpoints::
 A route record holds ``index``, ``route_id``, ``status``, ``infractions``
 (lists of messages per key), ``scores`` (``score_route`` = RC %,
 ``score_penalty`` in [0, 1], ``score_composed`` = DS %) and ``meta``
-(``route_length``, ``duration_game``, ``duration_system``). The global record
-holds the mean scores over routes, their sample standard deviation and the
-infractions per kilometre driven. Per-kilometre rates here are
-(all infractions of a key) / (all kilometres driven, RC × length summed over
-routes, at least 1 m per route), a pooled rate; leaderboard 1.0 instead sums
-per-route rates (a known quirk), which over-weights short routes.
+(``route_length``: the length of the route's trajectory, ``duration_game``,
+``duration_system``). The global record follows ``compute_global_statistics``
+and ``save_global_record`` of ``leaderboard/utils/statistics_manager.py``
+(branch ``leaderboard-1.0``, read at 2165f5e; lines 208-265 and 286-344):
+
+* scores: sums over the recorded routes divided by the number of routes of
+  the suite (``total_routes``), so a missing route counts as 0; the standard
+  deviation sums the recorded routes' squared differences over
+  ``total_routes − 1`` ("NaN" for a suite of one route);
+* infractions per km: for each key, the sum over routes of that route's count
+  / (RC / 100 × ``route_length`` / 1000 km), routes with RC = 0 left out
+  (240-241). This sum of per-route rates over-weights short routes; the
+  project's pooled rate (all counts over all km driven, ``pooled_rates``) is
+  what ``table.md`` shows;
+* ``status`` "Failed" when a route is not "Completed" (the route's
+  ``(route_id, index, status)`` listed in ``meta.exceptions``); ``meta`` sums
+  ``total_length``, ``duration_game`` and ``duration_system``;
+* ``entry_status``: "Finished with missing data" and ``eligible`` false when
+  fewer routes are recorded than the suite has; else "Finished with agent
+  errors" when a route's status names the agent ("Failed - Agent ...")
+  (eligible), else "Finished". A document written while routes are still
+  running says "Finished with missing data" too.
 """
 
 from __future__ import annotations
@@ -30,7 +46,10 @@ from lfp_lightning.atomic import atomic_write_text
 from lfp_lightning.closed_loop.scoring import Infraction, InfractionKind, RouteScore, RouteStatus
 
 __all__ = [
+    "entry_status",
     "global_record",
+    "infraction_rates",
+    "pooled_rates",
     "read_results",
     "results_document",
     "route_record",
@@ -135,11 +154,19 @@ def read_results(path: str | os.PathLike[str]) -> list[RouteScore]:
     return [score_from_record(r) for r in records]
 
 
-def summary(scores: Sequence[RouteScore]) -> dict[str, float]:
-    """``{"DS", "RC", "IS"}``: means over routes (DS, RC in percent; IS in [0, 1])."""
+def _total(scores: Sequence[RouteScore], total_routes: int | None) -> int:
+    total = len(scores) if total_routes is None else total_routes
+    if total < len(scores) or total < 1:
+        raise ValueError(f"total_routes: expected at least the {len(scores)} route(s) scored and 1, got {total}")
+    return total
+
+
+def summary(scores: Sequence[RouteScore], total_routes: int | None = None) -> dict[str, float]:
+    """``{"DS", "RC", "IS"}``: sums over the routes scored / ``total_routes`` (default: those scored), as
+    statistics_manager.py:251-252 (DS, RC in percent; IS in [0, 1])."""
     if not scores:
         raise ValueError("summary: no route scores")
-    n = len(scores)
+    n = _total(scores, total_routes)
     return {
         "DS": sum(s.driving_score for s in scores) / n,
         "RC": sum(s.route_completion for s in scores) / n,
@@ -147,58 +174,91 @@ def summary(scores: Sequence[RouteScore]) -> dict[str, float]:
     }
 
 
-def global_record(scores: Sequence[RouteScore]) -> dict[str, Any]:
-    """Mean scores, their standard deviation and infractions per km over all routes."""
-    means = summary(scores)
-    mean = {"score_composed": means["DS"], "score_route": means["RC"], "score_penalty": means["IS"]}
+def infraction_rates(scores: Sequence[RouteScore]) -> dict[str, float]:
+    """Infractions per km by leaderboard 1.0's rule: per key, the sum over routes with RC > 0 of the route's
+    count / (RC / 100 × route length / 1000) (statistics_manager.py:229-241)."""
+    rates = {kind.value: 0.0 for kind in InfractionKind}
+    for score in scores:
+        if score.route_completion == 0:
+            continue
+        km = score.route_completion / 100 * score.route_length_m / 1000.0
+        for kind in InfractionKind:
+            rates[kind.value] += score.count(kind) / km
+    return rates
+
+
+def pooled_rates(scores: Sequence[RouteScore]) -> dict[str, float]:
+    """This project's infractions per km: all counts of a key over all km driven (RC × length summed over
+    routes, at least 1 m per route), which does not over-weight short routes as ``infraction_rates`` does."""
+    km = sum(max(s.route_completion / 100.0 * s.route_length_m / 1000.0, 0.001) for s in scores)
+    return {kind.value: sum(s.count(kind) for s in scores) / km for kind in InfractionKind}
+
+
+def global_record(scores: Sequence[RouteScore], total_routes: int | None = None) -> dict[str, Any]:
+    """The leaderboard's global record of ``scores`` in a suite of ``total_routes`` (default: those scored)."""
+    total = _total(scores, total_routes)
+    means = summary(scores, total)
+    mean = {"score_route": means["RC"], "score_penalty": means["IS"], "score_composed": means["DS"]}
     values = {
-        "score_composed": [s.driving_score for s in scores],
         "score_route": [s.route_completion for s in scores],
         "score_penalty": [s.penalty for s in scores],
+        "score_composed": [s.driving_score for s in scores],
     }
-    if len(scores) > 1:
+    if total > 1:
         std: dict[str, Any] = {
-            k: math.sqrt(sum((v - mean[k]) ** 2 for v in vs) / (len(vs) - 1)) for k, vs in values.items()
+            k: math.sqrt(sum((v - mean[k]) ** 2 for v in vs) / (total - 1)) for k, vs in values.items()
         }
     else:
         std = dict.fromkeys(values, "NaN")
-    km = sum(max(s.route_completion / 100.0 * s.route_length_m / 1000.0, 0.001) for s in scores)
-    infractions = {kind.value: sum(s.count(kind) for s in scores) / km for kind in InfractionKind}
-    failed = [s for s in scores if s.status != RouteStatus.COMPLETED]
-    meta: dict[str, Any] = {"km_driven": km, "routes": len(scores)}
+    meta: dict[str, Any] = {
+        "total_length": sum(s.route_length_m for s in scores),
+        "duration_game": sum(s.duration_s for s in scores),
+        "duration_system": sum(float(s.meta.get("duration_system", 0.0)) for s in scores),
+    }
+    failed = [(s.route_id, i, s.status.value) for i, s in enumerate(scores) if s.status != RouteStatus.COMPLETED]
     if failed:
-        meta["exceptions"] = [(s.route_id, i, s.status.value) for i, s in enumerate(scores) if s in failed]
+        meta["exceptions"] = failed
     return {
         "index": -1,
         "route_id": -1,
         "status": "Failed" if failed else "Completed",
-        "infractions": infractions,
+        "infractions": infraction_rates(scores),
         "scores": mean,
         "scores_std_dev": std,
         "meta": meta,
     }
 
 
+def entry_status(scores: Sequence[RouteScore], total_routes: int) -> tuple[str, bool]:
+    """``(entry_status, eligible)`` as statistics_manager.py:322-339 sets them."""
+    if len(scores) != total_routes:
+        return "Finished with missing data", False
+    if any("Agent" in s.status.value for s in scores):
+        return "Finished with agent errors", True
+    return "Finished", True
+
+
 def results_document(
     scores: Sequence[RouteScore], total_routes: int | None = None, sensors: Sequence[str] = ()
 ) -> dict[str, Any]:
-    """The whole results file (see module docstring)."""
-    record = global_record(scores)
+    """The whole results file (see module docstring) of ``scores`` in a suite of ``total_routes``."""
+    total = _total(scores, total_routes)
+    record = global_record(scores, total)
     values = [
         f"{record['scores']['score_composed']:.3f}",
         f"{record['scores']['score_route']:.3f}",
         f"{record['scores']['score_penalty']:.3f}",
         *[f"{record['infractions'][k.value]:.3f}" for k in _VALUE_KEYS],
     ]
-    total = len(scores) if total_routes is None else total_routes
+    status, eligible = entry_status(scores, total)
     return {
         "_checkpoint": {
             "global_record": record,
             "progress": [len(scores), total],
             "records": [route_record(i, s) for i, s in enumerate(scores)],
         },
-        "entry_status": "Finished" if len(scores) == total else "Started",
-        "eligible": True,
+        "entry_status": status,
+        "eligible": eligible,
         "labels": LABELS,
         "values": values,
         "sensors": list(sensors),

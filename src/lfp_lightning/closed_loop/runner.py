@@ -296,12 +296,15 @@ class ClosedLoopRunner:
         index: int = 0,
         on_step: Callable[[int, RouteScorer], None] | None = None,
         motion: EgoMotion | None = None,
+        trajectory: NDArray[np.float64] | None = None,
     ) -> RouteScore:
         """Drive ``route`` with ``agent`` until the scorer ends it (or ``config.max_steps``); return its score.
 
         ``motion`` moves the ego (``ego_motion``): the agent's controls through the vehicle model by default,
         or SUMO's own driver (``SumoDriverMotion``). ``index`` seeds the route's traffic
         (``config.seed * 1000 + index``), so a route's run does not depend on which routes ran before it.
+        ``trajectory`` ``[W, 3]`` (SUMO frame): the waypoints the route was built from (a leaderboard XML route's),
+        whose length the score records as ``route_length_m``; default: the dense route.
         """
         cfg = self.config
         motion = motion or KinematicMotion(self.vehicle)
@@ -309,7 +312,7 @@ class ClosedLoopRunner:
         suite = self._sensor_suite(set(t for t in (s.get("type") for s in specs) if t))
         needs_scene = bool(suite.check(specs) & {"sensor.camera.rgb", "sensor.lidar.ray_cast"})
         route_arc = cumulative_length(route.points)
-        scorer = RouteScorer(route.route_id, route.points)
+        scorer = RouteScorer(route.route_id, route.points, trajectory=trajectory)
         traffic = TrafficConfig(
             step_s=CONTROL_DT_S,
             warmup_s=cfg.warmup_s,

@@ -1,37 +1,58 @@
 """CARLA leaderboard-1.0 scoring of one closed-loop route (paper Sec. IV, Table I/II metrics).
 
-The rules follow ``carla-simulator/leaderboard`` 1.0 (``statistics_manager.py``)
-and the scenario-runner criteria it uses:
+The rules are those of the ``leaderboard-1.0`` branches of ``carla-simulator/leaderboard`` (read at 2165f5e) and
+``carla-simulator/scenario_runner`` (read at b9c342e); file:line below refer to those versions. ``route_scenario.py``
+is ``leaderboard/scenarios/route_scenario.py``, ``atomic_criteria.py`` is
+``srunner/scenariomanager/scenarioatomics/atomic_criteria.py``.
 
-* **Route completion** (``RouteCompletionTest``): the route is a dense polyline
-  (``ROUTE_POINT_SPACING_M`` apart). A route point counts as passed when the ego
-  is past it along the point's forward direction; only the next
-  ``COMPLETION_WINDOW + 1`` points are examined each step. RC = 100 × route
-  length up to the last passed point / route length. RC becomes exactly 100
-  (route completed) when RC > 99 and the ego is within ``COMPLETION_DISTANCE_M``
-  of the last point.
-* **Penalties**, multiplied per event: pedestrian collision 0.50, vehicle
-  0.60, static (layout) 0.65, red light 0.70, stop sign 0.80.
-* **Collision de-duplication** (``CollisionTest``): a contact is ignored when
-  it is with the same actor as the last counted collision and that collision
-  happened less than ``COLLISION_ID_MEMORY_S`` (5 s) ago, or when the ego is
-  within ``COLLISION_MIN_AREA_M`` (3 m) of a counted collision location; a
-  location is forgotten once the ego is farther than ``COLLISION_MAX_AREA_M``
-  (5 m) from it.
-* **Outside route lanes** (``OutsideRouteLanesTest``): route progress made
-  while the ego is off the route's lanes (or on a wrong-direction lane) over
-  all route progress made; the penalty is multiplied by ``1 − share``.
-* **Route deviation** (``InRouteTest``): the route ends (``Failed - Agent
-  deviated from the route``) when the ego is more than ``DEVIATION_MAX_M``
-  (30 m) from every route point of the window ahead of its progress.
-* **Blocked** (``ActorSpeedAboveThresholdTest``): below ``BLOCKED_SPEED_MPS``
-  (0.1 m/s) for more than ``BLOCKED_TIME_S`` (180 s) ends the route.
-* **Timeout**: ``0.8 s/m × route length + 5 s`` of simulated time.
-* DS per route = RC × penalty (RC in percent, so DS in percent); the global
-  DS, RC and IS are means over routes (``results.py``).
+One ``RouteScorer.update`` is one leaderboard tick. The scenario tree ticks the timeout and then every criterion,
+in route_scenario.py:553-559's order, each tick, and the route ends after the tick in which one of them stopped
+it (``basic_scenario.py``:237-258, a parallel tree that ends on the first success or failure; leaderboard
+``scenario_manager.py``:164-173). Each criterion keeps its own route index, as in the source:
 
-The runner feeds one ``StepObservation`` per simulation step into
-``RouteScorer.update``; tests feed hand-made trajectories.
+* **Route completion** (``RouteCompletionTest``, atomic_criteria.py:1587-1687): the route is dense
+  (``ROUTE_POINT_SPACING_M`` apart). Each tick the points from the current one to ``COMPLETION_WINDOW`` (2) ahead
+  are examined; a point is passed when the ego is past it along the point's forward direction (the source uses
+  the map lane's direction at the point; here the route's). RC = 100 × route length up to the last passed point
+  / route length. When RC > 99 and the ego is less than ``COMPLETION_DISTANCE_M`` (10 m, horizontal here) from
+  the last point, RC becomes 100 and the route is completed; the criterion reports success on the *next* tick
+  (1665-1673), so the route runs one more tick and what happens in it (collisions, red lights, the timeout)
+  counts. A completed route is ``Completed`` whatever else fired (statistics_manager.py:183-185, 199-200).
+* **Outside route lanes** (``OutsideRouteLanesTest``, 1039-1231): its own index; each tick the next
+  ``LANES_WINDOW`` (3) points are examined (1106-1128) and each passed one adds the straight-line distance from
+  the previously passed point; that distance is also off-lane when the ego is off the route's lanes (or on a
+  wrong-direction lane: ``StepObservation.off_route_lanes``) at this tick. At the end, percentage = 100 × off /
+  total and the penalty is multiplied by ``1 − percentage / 100`` (1211-1225; statistics_manager.py:163-165).
+* **Collisions** (``CollisionTest``, 285-436), penalties 0.50 pedestrian / 0.60 vehicle / 0.65 layout
+  (statistics_manager.py:22-24). Each tick, counted locations farther than ``COLLISION_MAX_AREA_M`` (5 m) are
+  forgotten (335-345) and the last actor is forgotten ``COLLISION_ID_MEMORY_S`` (5 s) after the last counted
+  collision (347-348). A contact is then ignored when it is with the last actor (376-377) or when the ego is
+  within ``COLLISION_MIN_AREA_M`` (3 m) of a counted location (394-400); otherwise it counts, its location is
+  remembered and its actor becomes the last one, except ``MAP_OBJECT_ID`` (CARLA's id 0, map objects), which
+  never does (434-436). The source counts in the sensor callback, which stamps a contact with the previous tick's
+  cached location and time; here a contact is counted at the position and time of the step that reports it.
+* **Red lights** (``RunningRedLightTest``, 1690-1827), penalty 0.70: a light is never counted when it is the
+  last light counted (1771-1772, 1819); stop signs 0.80 per reported sign (statistics_manager.py:25-26).
+* **Route deviation** (``InRouteTest``, 1456-1584, ``offroad_max`` 30 m in route_scenario.py:534-537): its own
+  index; the closest point (horizontal distance, the later one on ties) among the current one and
+  ``DEVIATION_WINDOW`` (5) ahead becomes the current one. The ego is off route unless that distance is
+  < ``DEVIATION_MAX_M`` (30 m); and when the index advances while the distance is ≥ ``DEVIATION_SAFE_M``
+  (15 m, half of 30), the route length advanced is added up, and more than ``DEVIATION_MAX_SHARE`` (30 %) of
+  the route so driven is a deviation too (1541-1558). A deviation ends the route (``Failed - Agent deviated
+  from the route``).
+* **Blocked** (``ActorSpeedAboveThresholdTest``, 439-489; 0.1 m/s and 180 s in route_scenario.py:547-551): the
+  route ends (``Failed - Agent got blocked``) on a tick below ``BLOCKED_SPEED_MPS`` more than
+  ``BLOCKED_TIME_S`` after the last tick at or above it (or after the first tick).
+* **Timeout** (route_scenario.py:260-272, ``timer.py``:83-158): ``int(0.8 s/m × L + 5 s)`` with L the dense
+  route's length; the clock starts at the first tick and the route ends (``Failed - Agent timed out``) on the
+  first tick whose elapsed time is strictly greater.
+* When several fire in one tick, the status is the last one statistics_manager.py:143-181 sets: blocked over
+  deviated over timed out. DS per route = RC × penalty (RC in percent, so DS in percent); the means over routes
+  are in ``results.py``.
+
+Route lengths sum 3-D distances between points when they have a z (as CARLA's ``Location.distance``); the ego's
+position, its distance to the route and the passing test are horizontal. The runner feeds one
+``StepObservation`` per simulation step into ``RouteScorer.update``; tests feed hand-made trajectories.
 """
 
 from __future__ import annotations
@@ -45,6 +66,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "MAP_OBJECT_ID",
     "PENALTIES",
     "CollisionKind",
     "ContactEvent",
@@ -59,8 +81,12 @@ __all__ = [
 
 ROUTE_POINT_SPACING_M = 1.0
 COMPLETION_WINDOW = 2
+COMPLETION_SHARE = 99.0  # percent
 COMPLETION_DISTANCE_M = 10.0
+LANES_WINDOW = 3
 DEVIATION_MAX_M = 30.0
+DEVIATION_SAFE_M = DEVIATION_MAX_M / 2
+DEVIATION_MAX_SHARE = 30.0  # percent
 DEVIATION_WINDOW = 5
 BLOCKED_SPEED_MPS = 0.1
 BLOCKED_TIME_S = 180.0
@@ -69,6 +95,7 @@ TIMEOUT_DELAY_S = 5.0
 COLLISION_MIN_AREA_M = 3.0
 COLLISION_MAX_AREA_M = 5.0
 COLLISION_ID_MEMORY_S = 5.0
+MAP_OBJECT_ID = "0"  # CARLA's actor id of map objects (buildings, poles): never remembered as the last actor
 
 
 class InfractionKind(str, enum.Enum):
@@ -120,7 +147,7 @@ class RouteStatus(str, enum.Enum):
 
 @dataclass(frozen=True)
 class ContactEvent:
-    """The ego touches actor ``actor_id`` of ``kind`` at this step."""
+    """The ego touches actor ``actor_id`` of ``kind`` at this step (``MAP_OBJECT_ID`` for map objects)."""
 
     actor_id: str
     kind: CollisionKind
@@ -128,13 +155,12 @@ class ContactEvent:
 
 @dataclass(frozen=True)
 class StepObservation:
-    """What the world reports after one simulation step.
+    """What the world reports after one simulation step (one leaderboard tick).
 
-    ``position`` is the ego's reference point (world metres, x/y); ``speed`` m/s;
-    ``contacts`` the actors its footprint overlaps now; ``red_lights`` ids of red
-    lights whose stop line the ego crossed during this step (``stop_signs``
-    likewise for stop signs run without stopping); ``off_route_lanes`` whether the
-    ego is outside the route's lanes or on a wrong-direction lane.
+    ``time_s`` simulated seconds; ``position`` is the ego's reference point (world metres, x/y); ``speed`` m/s;
+    ``contacts`` the actors its footprint overlaps now; ``red_lights`` ids of red lights whose stop line the ego
+    crossed during this step (``stop_signs`` likewise for stop signs run without stopping); ``off_route_lanes``
+    whether the ego is outside the route's lanes or on a wrong-direction lane.
     """
 
     time_s: float
@@ -156,7 +182,11 @@ class Infraction:
 
 @dataclass
 class RouteScore:
-    """Final (or current) score of one route; RC and DS in percent, penalty in [0, 1]."""
+    """Final (or current) score of one route; RC and DS in percent, penalty in [0, 1].
+
+    ``route_length_m`` is the leaderboard's ``meta.route_length``: the length of the route's trajectory (the
+    waypoints of its XML file, else its dense points; statistics_manager.py:63-76), which the per-km rates use.
+    """
 
     route_id: str
     status: RouteStatus
@@ -177,52 +207,179 @@ class RouteScore:
 
 
 def route_timeout_s(route_length_m: float) -> float:
-    """Leaderboard-1.0 time budget: ``0.8 s/m × length + 5 s``."""
-    return TIMEOUT_S_PER_M * route_length_m + TIMEOUT_DELAY_S
+    """Leaderboard-1.0 time budget, s: ``int(0.8 s/m × length + 5 s)`` (route_scenario.py:51-52, 272)."""
+    return float(int(TIMEOUT_S_PER_M * route_length_m + TIMEOUT_DELAY_S))
 
 
-def _as_route(points: ArrayLike) -> NDArray[np.float64]:
+def _as_route(points: ArrayLike, what: str) -> NDArray[np.float64]:
     route = np.asarray(points, dtype=np.float64)
-    if route.ndim != 2 or route.shape[1] < 2 or route.shape[0] < 2:
-        raise ValueError(f"RouteScorer: route_points must be [K>=2, 2|3] metres, got shape {list(route.shape)}")
+    if route.ndim != 2 or route.shape[1] not in (2, 3) or route.shape[0] < 2:
+        raise ValueError(f"RouteScorer: {what} must be [K>=2, 2|3] metres, got shape {list(route.shape)}")
     if not np.isfinite(route).all():
-        raise ValueError("RouteScorer: route_points contain NaN or inf")
-    return route[:, :2]
+        raise ValueError(f"RouteScorer: {what} contain NaN or inf")
+    return route
+
+
+def _accumulated(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Length (m) from the first point to each point, summing 3-D distances between neighbours."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
+class _RouteCompletion:
+    """``RouteCompletionTest``: passed points (dot product), RC, completion (atomic_criteria.py:1631-1677)."""
+
+    def __init__(self, points: NDArray[np.float64], forward: NDArray[np.float64], accum: NDArray[np.float64]):
+        self.points, self.forward, self.accum = points, forward, accum
+        self.index = 0
+        self.percentage = 0.0
+        self.completed = False
+
+    def update(self, position: NDArray[np.float64]) -> None:
+        last = self.points.shape[0] - 1
+        for index in range(self.index, min(self.index + COMPLETION_WINDOW + 1, last + 1)):
+            if float((position - self.points[index, :2]) @ self.forward[index]) > 0:
+                self.index = index
+                self.percentage = 100.0 * float(self.accum[index]) / float(self.accum[-1])
+        near_end = float(np.linalg.norm(position - self.points[last, :2])) < COMPLETION_DISTANCE_M
+        if self.percentage > COMPLETION_SHARE and near_end:
+            self.completed = True
+            self.percentage = 100.0
+
+
+class _OutsideRouteLanes:
+    """``OutsideRouteLanesTest``: distance driven, and driven off the route's lanes (atomic_criteria.py:1079-1132)."""
+
+    def __init__(self, points: NDArray[np.float64], forward: NDArray[np.float64]) -> None:
+        self.points, self.forward = points, forward
+        self.index = 0
+        self.total_m = 0.0
+        self.wrong_m = 0.0
+
+    def update(self, position: NDArray[np.float64], off_lanes: bool) -> None:
+        count = self.points.shape[0]
+        for index in range(self.index + 1, min(self.index + LANES_WINDOW + 1, count)):
+            if float((position - self.points[index, :2]) @ self.forward[index]) > 0:
+                gained = float(np.linalg.norm(self.points[index] - self.points[self.index]))
+                self.index = index
+                self.total_m += gained
+                if off_lanes:
+                    self.wrong_m += gained
+
+    @property
+    def percentage(self) -> float:
+        """Off-lane distance in percent of the distance driven (atomic_criteria.py:1213)."""
+        return self.wrong_m / self.total_m * 100 if self.wrong_m > 0 else 0.0
+
+
+class _InRoute:
+    """``InRouteTest``: closest point ahead, the 30 m and the 15 m / 30 % rules (atomic_criteria.py:1509-1584)."""
+
+    def __init__(self, points: NDArray[np.float64], accum: NDArray[np.float64]) -> None:
+        self.points, self.accum = points[:, :2], accum
+        self.index = 0
+        self.out_route_m = 0.0
+        self.in_safe_route = True
+
+    def update(self, position: NDArray[np.float64]) -> bool:
+        """``True`` when this tick is a deviation."""
+        stop = min(self.index + DEVIATION_WINDOW + 1, self.points.shape[0])
+        shortest, closest = math.inf, -1
+        for index in range(self.index, stop):
+            distance = math.hypot(*(position - self.points[index]))
+            if distance <= shortest:
+                shortest, closest = distance, index
+        off_route = True
+        if shortest < DEVIATION_MAX_M:
+            off_route = False
+            self.in_safe_route = shortest < DEVIATION_SAFE_M
+        if closest != self.index:
+            if not self.in_safe_route:
+                self.out_route_m += float(self.accum[closest] - self.accum[self.index])
+                if 100 * self.out_route_m / float(self.accum[-1]) > DEVIATION_MAX_SHARE:
+                    off_route = True
+            self.index = closest
+        return off_route
+
+
+class _Collisions:
+    """``CollisionTest``: de-duplicated contacts (atomic_criteria.py:322-436)."""
+
+    def __init__(self) -> None:
+        self.places: list[NDArray[np.float64]] = []
+        self.last_actor: str | None = None
+        self.last_time = -math.inf
+
+    def update(self, step: StepObservation, position: NDArray[np.float64]) -> list[ContactEvent]:
+        """Forget far places and an old last actor, then return the contacts of this step that count."""
+        self.places = [p for p in self.places if math.hypot(*(position - p)) <= COLLISION_MAX_AREA_M]
+        if self.last_actor is not None and step.time_s - self.last_time > COLLISION_ID_MEMORY_S:
+            self.last_actor = None
+        counted = []
+        for contact in step.contacts:
+            if contact.actor_id == self.last_actor:
+                continue
+            if any(math.hypot(*(position - p)) <= COLLISION_MIN_AREA_M for p in self.places):
+                continue
+            counted.append(contact)
+            self.last_time = step.time_s
+            self.places.append(position.copy())
+            if contact.actor_id != MAP_OBJECT_ID:
+                self.last_actor = contact.actor_id
+        return counted
+
+
+class _Blocked:
+    """``ActorSpeedAboveThresholdTest`` (atomic_criteria.py:463-489)."""
+
+    def __init__(self) -> None:
+        self.last_valid_s: float | None = None
+
+    def update(self, step: StepObservation) -> bool:
+        """``True`` when the ego is blocked at this tick."""
+        if step.speed < BLOCKED_SPEED_MPS and self.last_valid_s is not None:
+            return step.time_s - self.last_valid_s > BLOCKED_TIME_S
+        self.last_valid_s = step.time_s
+        return False
 
 
 class RouteScorer:
-    """Apply the leaderboard-1.0 criteria step by step (see module docstring).
+    """Apply the leaderboard-1.0 criteria tick by tick (see module docstring).
 
     Args:
         route_id: name used in the record.
-        route_points: ``[K, 2|3]`` world metres, the dense route (≈1 m apart).
-        timeout_s: overrides ``route_timeout_s(length)``.
+        route_points: ``[K, 2|3]`` world metres, the dense route (≈1 m apart) the criteria follow.
+        timeout_s: overrides ``route_timeout_s(dense length)``.
+        trajectory: ``[W, 2|3]`` world metres, the route's waypoints as given (a leaderboard XML route's
+            ``<waypoint>``s), whose length is the record's ``route_length``; default: ``route_points``.
     """
 
-    def __init__(self, route_id: str, route_points: ArrayLike, timeout_s: float | None = None) -> None:
+    def __init__(
+        self,
+        route_id: str,
+        route_points: ArrayLike,
+        timeout_s: float | None = None,
+        trajectory: ArrayLike | None = None,
+    ) -> None:
         self.route_id = route_id
-        self.points = _as_route(route_points)
-        steps = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        self.accum = np.concatenate([[0.0], np.cumsum(steps)])
+        self.points = _as_route(route_points, "route_points")
+        self.accum = _accumulated(self.points)
         self.length = float(self.accum[-1])
         if self.length <= 0:
             raise ValueError(f"RouteScorer: route {route_id!r} has zero length")
-        forward = np.diff(self.points, axis=0)
+        waypoints = self.points if trajectory is None else _as_route(trajectory, "trajectory")
+        self.trajectory_length = float(_accumulated(waypoints)[-1])
+        forward = np.diff(self.points[:, :2], axis=0)
         forward = np.concatenate([forward, forward[-1:]], axis=0)
-        norms = np.linalg.norm(forward, axis=1, keepdims=True)
-        self.forward = forward / np.maximum(norms, 1e-9)
+        self.forward = forward / np.maximum(np.linalg.norm(forward, axis=1, keepdims=True), 1e-9)
         self.timeout_s = route_timeout_s(self.length) if timeout_s is None else float(timeout_s)
-        self.index = 0
-        self.completed = False
         self.status = RouteStatus.RUNNING
         self.infractions: list[Infraction] = []
-        self.penalty = 1.0
-        self._progress_total = 0.0
-        self._progress_off = 0.0
-        self._collision_places: list[NDArray[np.float64]] = []
-        self._last_actor: str | None = None
-        self._last_collision_time = -math.inf
-        self._slow_since: float | None = None
+        self._completion = _RouteCompletion(self.points, self.forward, self.accum)
+        self._lanes = _OutsideRouteLanes(self.points, self.forward)
+        self._in_route = _InRoute(self.points, self.accum)
+        self._collisions = _Collisions()
+        self._blocked = _Blocked()
+        self._last_red_light: str | None = None
         self._start_time: float | None = None
         self._time = 0.0
 
@@ -232,122 +389,110 @@ class RouteScorer:
         return self.status != RouteStatus.RUNNING
 
     @property
+    def completed(self) -> bool:
+        """The destination was reached (the route still runs the tick after)."""
+        return self._completion.completed
+
+    @property
+    def index(self) -> int:
+        """Index of the last route point passed (route completion's own index)."""
+        return self._completion.index
+
+    @property
     def route_completion(self) -> float:
-        if self.completed:
-            return 100.0
-        return 100.0 * float(self.accum[self.index]) / self.length
+        return self._completion.percentage
+
+    @property
+    def outside_lanes_share(self) -> float:
+        """Off-lane distance over distance driven, in [0, 1] (``OutsideRouteLanesTest``'s percentage / 100)."""
+        return self._lanes.percentage / 100
+
+    @property
+    def penalty(self) -> float:
+        """Product of the penalty factors so far, in statistics_manager.py:147-177's order: off-lane share, then
+        collisions, red lights and stop signs (the criteria's order, route_scenario.py:553-559)."""
+        penalty = 1.0
+        if self._lanes.percentage > 0:
+            penalty *= 1 - self._lanes.percentage / 100
+        for kinds in (set(_COLLISION_INFRACTION.values()), {InfractionKind.RED_LIGHT}, {InfractionKind.STOP_SIGN}):
+            for infraction in self.infractions:
+                if infraction.kind in kinds:
+                    penalty *= PENALTIES[infraction.kind]
+        return penalty
 
     def update(self, step: StepObservation) -> bool:
-        """Score one step; returns ``True`` once the route has ended (completed or failed)."""
+        """Score one tick; returns ``True`` once the route has ended (completed or failed)."""
         if self.done:
             return True
-        if self._start_time is None:
-            self._start_time = step.time_s
-        self._time = step.time_s
         position = np.array(step.position, dtype=np.float64)
         if position.shape != (2,) or not np.isfinite(position).all():
             raise ValueError(f"StepObservation.position: expected finite (x, y), got {step.position}")
-        self._collisions(step, position)
+        if self._start_time is None:
+            self._start_time = step.time_s
+        self._time = step.time_s
+        timed_out = step.time_s - self._start_time > self.timeout_s  # timer.py:103, 121-123; greaterThan
+        completed_before = self._completion.completed  # its success shows on the tick after (1672-1673)
+        if not completed_before:
+            self._completion.update(position)
+        self._lanes.update(position, step.off_route_lanes)
+        for contact in self._collisions.update(step, position):
+            kind = _COLLISION_INFRACTION[CollisionKind(contact.kind)]
+            self._add(kind, f"Agent collided with {contact.kind.value} id={contact.actor_id}", position)
         for light in step.red_lights:
-            self._add(InfractionKind.RED_LIGHT, f"Agent ran a red light {light}", position)
+            if light != self._last_red_light:
+                self._add(InfractionKind.RED_LIGHT, f"Agent ran a red light {light}", position)
+                self._last_red_light = light
         for sign in step.stop_signs:
             self._add(InfractionKind.STOP_SIGN, f"Agent ran a stop sign {sign}", position)
-        self._advance(position, step.off_route_lanes)
-        if self.completed:
-            self.status = RouteStatus.COMPLETED
-            return True
-        if self._deviated(position):
-            self._add(InfractionKind.ROUTE_DEVIATION, "Agent deviated from the route", position)
-            self.status = RouteStatus.DEVIATED
-            return True
-        if self._blocked(step):
-            self._add(InfractionKind.VEHICLE_BLOCKED, "Agent got blocked", position)
-            self.status = RouteStatus.BLOCKED
-            return True
-        if step.time_s - self._start_time >= self.timeout_s:
+        deviated = self._in_route.update(position)
+        blocked = self._blocked.update(step)
+        if timed_out:
             self._add(InfractionKind.ROUTE_TIMEOUT, "Route timeout.", position)
+        if deviated:
+            self._add(InfractionKind.ROUTE_DEVIATION, "Agent deviated from the route", position)
+        if blocked:
+            self._add(InfractionKind.VEHICLE_BLOCKED, "Agent got blocked", position)
+        if not (completed_before or timed_out or deviated or blocked):
+            return False
+        if self._completion.completed:
+            self.status = RouteStatus.COMPLETED
+        elif blocked:
+            self.status = RouteStatus.BLOCKED
+        elif deviated:
+            self.status = RouteStatus.DEVIATED
+        else:
             self.status = RouteStatus.TIMED_OUT
-            return True
-        return False
+        return True
 
     def finish(self, failure: RouteStatus | None = None) -> RouteScore:
         """Close the route (``failure`` marks a route stopped from outside, e.g. a crash) and score it."""
         if self.status == RouteStatus.RUNNING:
-            self.status = failure or RouteStatus.FAILED
-        penalty = self.penalty
-        share = self.outside_lanes_share
-        if share > 0:
-            penalty *= 1.0 - share
+            self.status = RouteStatus.COMPLETED if self.completed else failure or RouteStatus.FAILED
         infractions = list(self.infractions)
-        if share > 0:
+        percentage = self._lanes.percentage
+        if percentage > 0:
             infractions.append(
                 Infraction(
                     InfractionKind.OUTSIDE_ROUTE_LANES,
                     self._time,
-                    f"Agent went outside its route lanes for about {self._progress_off:.3f} meters "
-                    f"({100 * share:.2f}% of the completed route)",
-                    tuple(self.points[self.index]),  # type: ignore[arg-type]
+                    f"Agent went outside its route lanes for about {self._lanes.wrong_m:.3f} meters "
+                    f"({percentage:.2f}% of the completed route)",
+                    tuple(self.points[self._lanes.index, :2]),  # type: ignore[arg-type]
                 )
             )
         return RouteScore(
             route_id=self.route_id,
             status=self.status,
             route_completion=self.route_completion,
-            penalty=penalty,
-            route_length_m=self.length,
+            penalty=self.penalty,
+            route_length_m=self.trajectory_length,
             duration_s=self._time - (self._start_time or 0.0),
             infractions=infractions,
-            outside_lanes_share=share,
+            outside_lanes_share=self.outside_lanes_share,
+            meta={"dense_route_length": self.length, "timeout": self.timeout_s},
         )
 
-    @property
-    def outside_lanes_share(self) -> float:
-        return self._progress_off / self._progress_total if self._progress_total > 0 else 0.0
-
-    # --- criteria -------------------------------------------------------------------------------------------
+    # --- events ---------------------------------------------------------------------------------------------
     def _add(self, kind: InfractionKind, message: str, position: NDArray[np.float64]) -> None:
         text = f"{message} at (x={position[0]:.3f}, y={position[1]:.3f}), time={self._time:.2f}"
         self.infractions.append(Infraction(kind, self._time, text, (float(position[0]), float(position[1]))))
-        self.penalty *= PENALTIES.get(kind, 1.0)
-
-    def _collisions(self, step: StepObservation, position: NDArray[np.float64]) -> None:
-        self._collision_places = [
-            p for p in self._collision_places if np.linalg.norm(position - p) <= COLLISION_MAX_AREA_M
-        ]
-        if self._last_actor is not None and step.time_s - self._last_collision_time > COLLISION_ID_MEMORY_S:
-            self._last_actor = None
-        for contact in step.contacts:
-            if contact.actor_id == self._last_actor:
-                continue
-            if any(np.linalg.norm(position - p) <= COLLISION_MIN_AREA_M for p in self._collision_places):
-                continue
-            kind = _COLLISION_INFRACTION[CollisionKind(contact.kind)]
-            self._add(kind, f"Agent collided with {contact.kind.value} id={contact.actor_id}", position)
-            self._collision_places.append(position.copy())
-            self._last_actor = contact.actor_id
-            self._last_collision_time = step.time_s
-
-    def _advance(self, position: NDArray[np.float64], off_lanes: bool) -> None:
-        last = self.points.shape[0] - 1
-        for index in range(self.index, min(self.index + COMPLETION_WINDOW + 1, last + 1)):
-            if float((position - self.points[index]) @ self.forward[index]) > 0:
-                gained = float(self.accum[index] - self.accum[self.index])
-                self._progress_total += gained
-                if off_lanes:
-                    self._progress_off += gained
-                self.index = index
-        near_end = float(np.linalg.norm(position - self.points[last])) < COMPLETION_DISTANCE_M
-        if 100.0 * self.accum[self.index] / self.length > 99.0 and near_end:
-            self.completed = True
-
-    def _deviated(self, position: NDArray[np.float64]) -> bool:
-        window = self.points[self.index : self.index + DEVIATION_WINDOW + 1]
-        return bool(np.linalg.norm(window - position, axis=1).min() > DEVIATION_MAX_M)
-
-    def _blocked(self, step: StepObservation) -> bool:
-        if step.speed >= BLOCKED_SPEED_MPS:
-            self._slow_since = None
-            return False
-        if self._slow_since is None:
-            self._slow_since = step.time_s
-        return step.time_s - self._slow_since > BLOCKED_TIME_S

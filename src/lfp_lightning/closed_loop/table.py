@@ -1,8 +1,10 @@
 """The closed-loop comparison table: one row per agent, leaderboard columns (paper Table I layout).
 
-DS, RC (percent) and IS are means over routes (``results.summary``), with the
-sample standard deviation of DS over routes; infraction columns are counts per
-kilometre driven (``results.global_record``); ``Routes`` counts those scored;
+DS, RC (percent) and IS are means over routes (``results.global_record``), with the
+sample standard deviation of DS over routes; infraction columns are this project's
+pooled rate, all infractions of a kind over all kilometres driven
+(``results.pooled_rates``; the results JSON holds leaderboard 1.0's sum of per-route
+rates instead, ``results.infraction_rates``); ``Routes`` counts those scored;
 ``Steps/s`` is closed-loop steps per second of loop wall time (sensor
 rendering, the agent, SUMO and scoring; no SUMO warm-up).
 """
@@ -13,7 +15,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from lfp_lightning.closed_loop.results import global_record
+from lfp_lightning.closed_loop.results import global_record, pooled_rates
 from lfp_lightning.closed_loop.scoring import InfractionKind, RouteScore
 
 __all__ = ["markdown_table", "steps_per_second", "table_rows"]
@@ -27,6 +29,12 @@ _INFRACTION_COLUMNS = {
     "Timeout/km": InfractionKind.ROUTE_TIMEOUT,
     "Blocked/km": InfractionKind.VEHICLE_BLOCKED,
 }
+
+
+_RATE_NOTE = (
+    "Per-km columns: this project's pooled rate (infractions over all km driven); the results JSON gives "
+    "leaderboard 1.0's sum of per-route rates."
+)
 
 
 def table_rows(results: Mapping[str, Sequence[RouteScore]], descriptions: Mapping[str, str]) -> list[dict[str, Any]]:
@@ -46,7 +54,8 @@ def table_rows(results: Mapping[str, Sequence[RouteScore]], descriptions: Mappin
             "RC": record["scores"]["score_route"],
             "IS": record["scores"]["score_penalty"],
         }
-        row.update({column: record["infractions"][kind.value] for column, kind in _INFRACTION_COLUMNS.items()})
+        rates = pooled_rates(scores)
+        row.update({column: rates[kind.value] for column, kind in _INFRACTION_COLUMNS.items()})
         row["routes"] = len(scores)
         row["steps_per_second"] = steps_per_second(scores)
         rows.append(row)
@@ -65,7 +74,7 @@ def _number(value: float, digits: int) -> str:
 
 
 def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """The rows as a Markdown table (DS as ``mean ± std``)."""
+    """The rows as a Markdown table (DS as ``mean ± std``), with a note on the per-km columns."""
     head = ["Agent", "DS", "RC", "IS", *_INFRACTION_COLUMNS, "Routes", "Steps/s", "What"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
     for row in rows:
@@ -81,4 +90,5 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
             str(row["description"]),
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", _RATE_NOTE]
     return "\n".join(lines) + "\n"

@@ -25,7 +25,10 @@ point. Then, per frame:
     label names the light governing the lane *ahead*, at any distance; the
     expert's stop marks the frames where that light binds, so approaching a
     distant red light at the expert's speed is not an infraction.
-  - off-lane / wrong direction, ``1 − (1 − 0.65) · share``: ``share`` is the
+  - off-lane / wrong direction, ``1 − share``, the closed loop's factor
+    (``closed_loop.scoring``: leaderboard 1.0's ``OutsideRouteLanesTest``
+    multiplies the penalty by 1 − the share of the driven distance spent off
+    the route's lanes): ``share`` is the
     fraction of predicted-path samples (every ``sample_spacing`` m) outside
     every valid GT lane that runs with the ego (``direction``); a lane's area
     is the polygon of its left edge and reversed right edge, and a sample
@@ -62,7 +65,6 @@ __all__ = ["DrivingScoreProxy", "FrameDrivingScore"]
 PENALTY_VEHICLE = 0.60
 PENALTY_PEDESTRIAN = 0.50
 PENALTY_RED_LIGHT = 0.70
-PENALTY_OFF_LANE = 0.65
 
 _KEYS = ("RC_proxy", "IS_proxy", "DS_proxy", "rate_collision_vehicle", "rate_collision_pedestrian",
          "rate_red_light", "rate_off_lane", "off_lane_share")  # fmt: skip
@@ -80,7 +82,7 @@ class FrameDrivingScore:
 
     @property
     def infraction_score(self) -> float:
-        score = 1.0 - (1.0 - PENALTY_OFF_LANE) * self.off_lane_share
+        score = 1.0 - self.off_lane_share
         score *= PENALTY_VEHICLE if self.collision_vehicle else 1.0
         score *= PENALTY_PEDESTRIAN if self.collision_pedestrian else 1.0
         score *= PENALTY_RED_LIGHT if self.red_light else 1.0
