@@ -21,6 +21,7 @@ from lfp_lightning.simtown.towns import EVAL_TOWN, load_network_town, load_town
 CARLA_DIR = Path(__file__).resolve().parents[2] / "shared" / "carla"
 TOWN05_NET = CARLA_DIR / "Town05.net.xml"
 TOWN05_LONG = CARLA_DIR / "routes_town05_long.xml"
+TOWN05_SHORT = CARLA_DIR / "routes_town05_short.xml"
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +134,7 @@ def test_xml_routes_off_the_network_are_skipped_with_a_reason(eval_town, tmp_pat
     path.write_text(f"<routes>{route_xml('7', good)}{route_xml('8', far)}</routes>")
     _town, routes, skipped = RouteSource(f"xml:{path}", str(eval_town.net_file)).load()
     assert [r.route_id for r in routes] == ["xml_7"] and list(skipped) == ["8"]
-    assert "not within 12 m of a lane" in skipped["8"]
+    assert "the network leaves this part of the town out" in skipped["8"] and "\n" not in skipped["8"]
     path.write_text(f"<routes>{route_xml('8', far)}</routes>")
     with pytest.raises(ValueError, match="no route fits"):
         RouteSource(f"xml:{path}", str(eval_town.net_file)).load()
@@ -156,3 +157,156 @@ def test_xml_waypoint_nearer_the_opposite_lane_still_follows_the_route(eval_town
     (rebuilt,) = load_route_xml(path, eval_town)
     assert rebuilt.edges[0] == route.edges[0] and rebuilt.edges[-1] == route.edges[-1]
     assert rebuilt.length_m == pytest.approx(route.length_m, abs=5.0)
+
+
+# ------------------------------------------------------------------ rebuilding routes whose waypoints lie on lanes
+def _xml(path: Path, routes: dict[str, np.ndarray], offset: tuple[float, float]) -> Path:
+    """Write ``routes`` (SUMO-frame waypoints ``[W, 3]``) as a leaderboard route file in CARLA coordinates."""
+    parts = []
+    for route_id, points in routes.items():
+        carla = sumo_to_carla(points, offset)
+        waypoints = "".join(f'<waypoint x="{x:.4f}" y="{y:.4f}" z="{z:.4f}"/>' for x, y, z in carla)
+        parts.append(f'<route id="{route_id}" town="t">{waypoints}</route>')
+    path.write_text(f"<routes>{''.join(parts)}</routes>")
+    return path
+
+
+@pytest.fixture(scope="module")
+def grid_town(tmp_path_factory):
+    """A 3 × 3 grid of 100 m blocks, two lanes each way, no U-turns (SUMO's netgenerate)."""
+    import subprocess
+
+    from lfp_lightning.simtown.towns import sumo_binary
+
+    net = tmp_path_factory.mktemp("grid") / "grid.net.xml"
+    cmd = [str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3", "--grid.length", "100"]
+    cmd += ["--default.lanenumber", "2", "--no-turnarounds", "--no-warnings", "--output-file", str(net)]
+    subprocess.run(cmd, check=True, capture_output=True)
+    return load_network_town(net)
+
+
+def _mid(town, lane_id: str) -> np.ndarray:
+    lane = town.lanes[lane_id]
+    return lane.position_at(lane.sumo_length / 2)
+
+
+def test_waypoints_on_connected_lanes_rebuild_on_a_synthetic_network(grid_town, tmp_path):
+    """Waypoints on the lanes of a chain of connected edges (one in a junction) rebuild along exactly that chain."""
+    from lfp_lightning.closed_loop.routes import net_offset
+
+    net = grid_town.net
+    edges = [e for e in net.getEdges(withInternal=False) if e.allows("passenger")]
+    pairs = [(a, b) for a in edges for b in edges if a is not b]
+    a, b = max(pairs, key=lambda p: len(net.getShortestPath(p[0], p[1], vClass="passenger")[0] or []))
+    path = [e.getID() for e in net.getShortestPath(a, b, vClass="passenger")[0]]
+    assert len(path) >= 4
+    waypoints = [_mid(grid_town, f"{edge}_0") for edge in path]
+    conns = net.getEdge(path[1]).getOutgoing()[net.getEdge(path[2])]  # plus one inside the junction between them
+    conn = min(conns, key=lambda c: c.getFromLane().getIndex())
+    waypoints.insert(2, _mid(grid_town, conn.getViaLaneID()))
+    points = np.array(waypoints)
+    file = _xml(tmp_path / "chain.xml", {"chain": points}, net_offset(grid_town))
+    (route,) = load_route_xml(file, grid_town)
+    _check_route(grid_town, route)
+    assert list(route.edges) == path
+    assert conn.getViaLaneID() in route.lane_ids()
+    misses, arcs = project_to_polyline(points[:, :2], route.points[:, :2])
+    # through the junction waypoint's own lane; elsewhere on each waypoint's lane or its neighbour (lanes of one
+    # edge are one road to the route planner: before a left turn, taken from the inner lane, the route keeps to it)
+    assert misses[2] < 0.1 and misses.max() < 3.2 + 0.1 and np.all(np.diff(arcs) > 0)
+    assert arcs[0] < 1.0 and route.length_m - arcs[-1] < 1.0  # trimmed to the first and the last waypoint
+
+
+def test_a_destination_on_the_opposite_lane_rebuilds_as_a_loop(grid_town, tmp_path):
+    """As CARLA's route planner does, a waypoint on the other direction's lane is reached the long way round
+    (no U-turns here): the drive is far longer than the 10 m between the waypoints, and the route still rebuilds."""
+    from lfp_lightning.closed_loop.routes import net_offset
+
+    net = grid_town.net
+    edge = next(e for e in net.getEdges(withInternal=False) if e.getID() == "A1B1")
+    back = net.getEdge("B1A1")
+    points = np.array([_mid(grid_town, f"{edge.getID()}_0"), _mid(grid_town, f"{back.getID()}_0")])
+    file = _xml(tmp_path / "loop.xml", {"loop": points}, net_offset(grid_town))
+    (route,) = load_route_xml(file, grid_town)
+    _check_route(grid_town, route)
+    assert route.edges[0] == edge.getID() and route.edges[-1] == back.getID()
+    assert np.linalg.norm(points[1, :2] - points[0, :2]) < 12.0 and route.length_m > 250.0
+    misses, _ = project_to_polyline(points[:, :2], route.points[:, :2])
+    assert misses.max() < 3.2 + 0.1  # on the waypoint's lane or its neighbour of the same edge
+
+
+needs_town05 = pytest.mark.skipif(
+    not (TOWN05_NET.is_file() and TOWN05_SHORT.is_file()),
+    reason=f"CARLA Town05 network/routes not present in {CARLA_DIR} (public data, not shipped with the package)",
+)
+
+
+@needs_town05
+def test_town05_short_rebuilds_28_of_32_routes_and_says_why_not_the_rest():
+    """Through ``lfp evaluate``'s loader (lights guessed): the 4 routes left out have a waypoint where the SUMO
+    export has no road (README of ../shared/carla: routes 0, 4, 19, 29); every other route rebuilds, near its
+    waypoints (most sit on sidewalks or in junction centres, 4–14 m from a driving lane) and short."""
+    from lfp_lightning.closed_loop.evaluation import RouteSource
+
+    town, routes, skipped = RouteSource(f"xml:{TOWN05_SHORT}", str(TOWN05_NET)).load()
+    assert len(routes) >= 28 and len(routes) + len(skipped) == 32
+    assert sorted(skipped, key=int) == ["0", "4", "19", "29"]
+    for reason in skipped.values():
+        assert "\n" not in reason and "the network leaves this part of the town out" in reason
+    waypoints = xml_waypoints(TOWN05_SHORT, town)
+    for route in routes:
+        _check_route(town, route)
+        misses, _ = project_to_polyline(waypoints[route.route_id.removeprefix("xml_")][:, :2], route.points[:, :2])
+        assert misses.max() < 30.0
+        assert 60.0 < route.length_m < 500.0
+
+
+@needs_town05
+def test_routes_drawn_on_town05_lanes_all_rebuild(tmp_path):
+    """A held-out set: 12 routes of about 1 km generated on the network, a waypoint every 100 m (and the end),
+    each moved up to 1.5 m sideways: every route rebuilds, along the waypoints' lanes or their neighbours."""
+    from lfp_lightning.closed_loop.routes import net_offset
+
+    town = load_network_town(TOWN05_NET)
+    rng = np.random.default_rng(0)
+    drawn = {}
+    for route in generate_suite(town, "long", count=12, seed=13):
+        points = route.points[np.unique(np.r_[np.arange(0, len(route.points), 100), len(route.points) - 1])].copy()
+        heading = np.gradient(route.points[:, :2], axis=0)[np.unique(np.r_[np.arange(0, len(route.points), 100), -1])]
+        normal = np.stack([-heading[:, 1], heading[:, 0]], axis=1) / np.linalg.norm(heading, axis=1, keepdims=True)
+        points[:, :2] += normal * rng.uniform(-1.5, 1.5, (len(points), 1))
+        drawn[route.route_id] = points
+    file = _xml(tmp_path / "drawn.xml", drawn, net_offset(town))
+    routes = load_route_xml(file, town)
+    assert len(routes) == 12
+    misses = []
+    for route, points in zip(routes, drawn.values(), strict=True):
+        _check_route(town, route)
+        misses.append(project_to_polyline(points[:, :2], route.points[:, :2])[0])
+        assert misses[-1].max() < 1.5 + 3.5 + 0.1, route.route_id  # Town05's lanes are 3.5 m wide
+    assert (np.concatenate(misses) < 1.6).mean() > 0.9
+
+
+TOWN02_XODR = CARLA_DIR / "opendrive" / "Town02.xodr"
+
+
+@pytest.mark.skipif(
+    not TOWN02_XODR.is_file(), reason=f"CARLA's OpenDRIVE maps not present in {CARLA_DIR / 'opendrive'} (public data)"
+)
+def test_xml_routes_on_an_opendrive_network(tmp_path, monkeypatch):
+    """``lfp evaluate --net Town02.xodr``: the map is converted as ``lfp generate --towns`` does, and a route file
+    in CARLA coordinates rebuilds on it (here: two short routes drawn on its lanes)."""
+    from lfp_lightning.closed_loop.evaluation import RouteSource
+    from lfp_lightning.closed_loop.routes import net_offset
+    from lfp_lightning.simtown.towns import load_opendrive_town
+
+    monkeypatch.setenv("LFP_CACHE_DIR", str(tmp_path / "cache"))
+    town = load_opendrive_town(TOWN02_XODR)
+    drawn = {r.route_id: r.points[:: max(1, len(r.points) // 4)] for r in generate_suite(town, "short", count=2)}
+    file = _xml(tmp_path / "town02.xml", drawn, net_offset(town))
+    loaded, routes, skipped = RouteSource(f"xml:{file}", str(TOWN02_XODR)).load()
+    assert loaded.name == "Town02" and loaded.net.getTrafficLights() and not skipped
+    assert [r.route_id for r in routes] == [f"xml_{rid}" for rid in drawn]
+    for route, points in zip(routes, drawn.values(), strict=True):
+        _check_route(loaded, route)
+        assert project_to_polyline(points[:, :2], route.points[:, :2])[0].max() < 3.6

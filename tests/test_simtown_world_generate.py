@@ -12,6 +12,9 @@ from lfp_lightning.data.format import read_dataset_info, read_frame
 from lfp_lightning.simtown.cli import generate_main
 from lfp_lightning.simtown.generate import RouteJob, dataset_splits, plan_routes
 
+OPENDRIVE = Path(__file__).resolve().parents[2] / "shared" / "carla" / "opendrive"  # CARLA's maps, read in place
+TOWN02_XODR = OPENDRIVE / "Town02.xodr"
+
 TINY = ["--towns", "town_grid", "--weathers", "ClearNoon", "WetCloudySunset", "--frames-per-route", "2"]
 TINY += ["--width", "64", "--height", "32", "--seed", "7", "--no-progress"]
 
@@ -105,3 +108,61 @@ def test_route_plan_is_stable_and_split_keeps_the_eval_town_for_test() -> None:
     assert len(splits["val"]) == 2 and len(splits["train"]) + len(splits["val"]) + len(splits["test"]) == 30
     net = RouteJob("route_0000", "/data/nets/Town05.net.xml", "ClearNoon", 1, 5)
     assert dataset_splits([net], test_towns=["Town05"])["test"] == ["route_0000"]
+
+
+@pytest.mark.skipif(
+    not TOWN02_XODR.is_file(),
+    reason=f"CARLA's OpenDRIVE maps not present in {OPENDRIVE} (public data, read in place, not shipped)",
+)
+def test_generate_from_an_opendrive_map(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--towns Town02.xodr``: converted once with netconvert into the cache (atomically, keyed by content),
+    the map's own traffic lights kept, sidewalks and crossings added, and a world generated around it."""
+    from lfp_lightning.simtown.towns import convert_opendrive, load_opendrive_town
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("LFP_CACHE_DIR", str(cache))
+    out = tmp_path / "ds"
+    args = ["--out", str(out), "--towns", str(TOWN02_XODR), "--test-towns", "Town02", "--routes", "1"]
+    args += ["--frames-per-route", "2", "--width", "32", "--height", "16", "--weathers", "ClearNoon", "--no-progress"]
+    assert generate_main(args) == 0
+    info = read_dataset_info(out)
+    assert [(r["town"], r["num_frames"]) for r in info.routes] == [("Town02", 2)]
+    assert info.splits["test"] == ["route_0000"]  # --test-towns names the map by its label
+    for index in range(2):
+        frame = read_frame(info, "route_0000", index)
+        assert frame.images["front"].shape == (16, 32, 3) and frame.images["front"].std() > 5
+        assert frame.lidar.shape[0] > 1000 and frame.valid.any()
+    (network,) = (cache / "networks").iterdir()  # one converted network, no temp file left behind
+    assert network.name.startswith("Town02-") and network.name.endswith(".net.xml")
+    built = network.stat().st_mtime_ns
+    assert convert_opendrive(TOWN02_XODR) == network and network.stat().st_mtime_ns == built  # a cache hit
+    town = load_opendrive_town(TOWN02_XODR, work_dir=tmp_path / "work")
+    assert town.name == "Town02" and town.net_file == network
+    assert len(town.net.getTrafficLights()) >= 10  # the OpenDRIVE signals' programs (14), none guessed
+    kinds = {lane.kind for lane in town.lanes.values()}
+    assert {"vehicle", "sidewalk", "crossing"} <= kinds
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ('<OpenDRIVE><header revMajor="1" revMinor="4"/><road id="1"', "invalid XML"),
+        ("<routes/>", "its root element is <routes>, not <OpenDRIVE>"),
+        ('<OpenDRIVE><header revMajor="1" revMinor="4"/></OpenDRIVE>', "has no <road>"),
+        ('<OpenDRIVE><header revMajor="1"/><road id="1" length="x"/></OpenDRIVE>', "netconvert could not convert"),
+    ],
+)
+def test_a_corrupt_opendrive_file_is_a_one_line_error_naming_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys, content: str, message: str
+) -> None:
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("LFP_CACHE_DIR", str(cache))
+    broken = tmp_path / "Broken.xodr"
+    broken.write_text(content)
+    assert generate_main(["--out", str(tmp_path / "d"), "--towns", str(broken), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(broken) in err and message in err, err
+    assert not (tmp_path / "d").exists()
+    assert not any(p.is_file() for p in cache.rglob("*"))  # no partial network in the cache
+    assert generate_main(["--out", str(tmp_path / "d"), "--towns", str(tmp_path / "Missing.xodr")]) == 2
+    assert "Missing.xodr does not exist" in capsys.readouterr().err

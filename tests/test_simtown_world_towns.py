@@ -141,3 +141,23 @@ def test_a_network_without_light_programs_gets_guessed_ones(tmp_path: Path) -> N
     town = load_network_town(bare, guess_traffic_lights=True, work_dir=tmp_path / "new" / "cache")  # made if absent
     assert town.name == "bare" and len(town.net.getTrafficLights()) > 0
     assert not load_network_town(bare).net.getTrafficLights()  # the original is untouched
+
+
+def test_a_network_with_light_programs_keeps_its_own(tmp_path: Path) -> None:
+    """``lfp generate --towns X.net.xml`` guesses lights only where there are none: a CARLA map's signals stay
+    as they are (``netconvert --tls.guess`` would add lights at junctions CARLA leaves unsignalised)."""
+    import subprocess
+
+    from lfp_lightning.simtown.generate import resolve_town
+
+    nets = {}
+    for kind in ("traffic_light", "priority"):
+        nets[kind] = tmp_path / f"{kind}.net.xml"
+        cmd = [str(sumo_binary("netgenerate")), "--grid", "--grid.number", "3", "--grid.length", "120"]
+        cmd += ["--default-junction-type", kind, "-o", str(nets[kind])]
+        subprocess.run(cmd, check=True, capture_output=True)
+    own = resolve_town(str(nets["traffic_light"]), tmp_path / "cache")
+    assert own.net_file == nets["traffic_light"]  # loaded as it is, not rewritten
+    assert len(own.net.getTrafficLights()) == len(load_network_town(nets["traffic_light"]).net.getTrafficLights())
+    guessed = resolve_town(str(nets["priority"]), tmp_path / "cache")
+    assert guessed.net_file.parent == tmp_path / "cache" and guessed.net.getTrafficLights()

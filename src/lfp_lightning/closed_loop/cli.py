@@ -15,8 +15,10 @@ reference ``--agent``: ``expert`` (privileged route follower driving the
 vehicle model), ``sumo`` (SUMO's own driver moves the ego) or ``brake``.
 ``--suite long|short`` generates the suite on the held-out town
 (``towns.EVAL_TOWN``); ``xml:PATH`` loads a leaderboard route file on the SUMO
-network given by ``--net`` (lights guessed with ``netconvert --tls.guess``
-when the network has none). ``--out DIR`` receives ``<row>.json`` per row
+network given by ``--net``, a ``.net.xml`` or an OpenDRIVE ``.xodr`` map
+(converted with netconvert and cached, as ``lfp generate --towns`` does;
+lights guessed with ``netconvert --tls.guess`` when the network has none).
+``--out DIR`` receives ``<row>.json`` per row
 (shaped like the leaderboard's checkpoint, rewritten atomically after every
 route), ``table.md``, ``summary.json`` and ``setup.json`` (``--resume`` keeps the
 routes already scored there by the same setup and rows); ``--record DIR`` one MP4 per row and
@@ -48,7 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--untrained", action="append", default=[], metavar="VARIANT", help="untrained tiny VARIANT (speed checks)"
     )
     parser.add_argument("--suite", required=True, help="long | short | xml:ROUTES.xml (or ROUTES.xml)")
-    parser.add_argument("--net", help="SUMO network for an xml: suite (e.g. CARLA's Town05.net.xml)")
+    parser.add_argument(
+        "--net", help="network of an xml: suite: SUMO .net.xml (e.g. CARLA's Town05.net.xml) or OpenDRIVE .xodr"
+    )
     parser.add_argument("--routes", type=int, help="evaluate only the first N routes")
     parser.add_argument("--out", required=True, help="results folder: <row>.json, table.md, summary.json")
     parser.add_argument("--workers", type=int, default=1, help="routes driven in parallel (one process each)")

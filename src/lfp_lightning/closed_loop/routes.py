@@ -16,7 +16,9 @@ is a window around one junction crossing.
 
 ``load_route_xml`` reads leaderboard route files (CARLA world coordinates,
 left-handed) on any SUMO network: CARLA ``(x, y)`` → SUMO
-``(x + off_x, −y + off_y)`` with the network's ``netOffset``.
+``(x + off_x, −y + off_y)`` with the network's ``netOffset``, and joins the
+waypoints by shortest paths as the leaderboard's ``GlobalRoutePlanner`` does
+(``_route_through`` says how the lanes are matched and where that differs).
 """
 
 from __future__ import annotations
@@ -358,81 +360,125 @@ def generate_suite(town: Town, suite: str, count: int | None = None, seed: int |
 
 
 # ------------------------------------------------------------------------------------------ XML
-class _LaneIndex:
-    """KD-tree over the centre points of a town's non-internal passenger lanes (lanes near a point)."""
+COVER_M = 12.0  # a waypoint farther than this (planar) from every lane of any kind lies where the network has no road
+SNAP_M = 25.0  # the farthest driving lane (3-D distance) a waypoint off every driving lane may be matched to
+_INSIDE_MARGIN_M = 0.5  # a waypoint within half its nearest lane's width plus this lies on that lane
+_MAX_CANDIDATES = 10  # places (the nearest one per edge) considered per waypoint
+_OFF_LANE_WEIGHT = 4.0  # metres of driving worth one metre between a waypoint and its lane
 
-    def __init__(self, town: Town) -> None:
-        lanes = [
-            lane
-            for lane in town.lanes.values()
-            if not lane.internal and town.net.getLane(lane.lane_id).allows("passenger")
-        ]
+
+class _LaneIndex:
+    """KD-tree over the centre points of some of a town's lanes (lanes near a point)."""
+
+    def __init__(self, lanes: list[Any]) -> None:
+        if not lanes:
+            raise ValueError("lane index: the network has no lanes of the kind asked for")
         self.lanes = lanes
         self.owner = np.concatenate([np.full(len(lane.centre), k) for k, lane in enumerate(lanes)])
         self.tree = cKDTree(np.concatenate([lane.centre[:, :2] for lane in lanes]))
 
-    def candidates(self, xy: NDArray[np.float64], radius: float) -> list[tuple[str, float, float]]:
-        """``(lane id, planar distance m, arc m along the lane)`` of every lane within ``radius``, nearest first."""
-        owners = sorted({int(self.owner[i]) for i in self.tree.query_ball_point(xy, radius + LANE_STEP_M)})
+    def candidates(self, point: NDArray[np.float64], radius: float) -> list[tuple[str, float, float, float]]:
+        """``(lane id, 3-D distance m, planar distance m, arc m along the lane)`` of every lane within ``radius``
+        (3-D: ``point [3]`` against the lane's height at its nearest planar point), nearest first."""
+        owners = sorted({int(self.owner[i]) for i in self.tree.query_ball_point(point[:2], radius + LANE_STEP_M)})
         found = []
         for k in owners:
-            distances, arcs = project_to_polyline(xy[None], self.lanes[k].centre)
-            if float(distances[0]) <= radius:
-                found.append((self.lanes[k].lane_id, float(distances[0]), float(arcs[0])))
+            lane = self.lanes[k]
+            planar, arcs = project_to_polyline(point[None, :2], lane.centre)
+            height = float(np.interp(arcs[0], lane.arc, lane.centre[:, 2])) - float(point[2])
+            distance = math.hypot(float(planar[0]), height)
+            if distance <= radius:
+                found.append((lane.lane_id, distance, float(planar[0]), float(arcs[0])))
         return sorted(found, key=lambda c: c[1])
 
+    def nearest_planar(self, xy: NDArray[np.float64]) -> float:
+        """Planar distance (m) from ``xy`` to the nearest of the lanes' centre lines."""
+        distance, _ = self.tree.query(xy)
+        owners = {int(self.owner[i]) for i in self.tree.query_ball_point(xy, float(distance) + LANE_STEP_M)}
+        return min(float(project_to_polyline(xy[None], self.lanes[k].centre)[0][0]) for k in owners)
 
-_LANE_INDEX: dict[int, tuple[Town, _LaneIndex]] = {}
+
+@dataclass(frozen=True)
+class _RouteGraph:
+    """A town's driving lanes (normal and junction-internal), all its lanes, and each internal lane's connection."""
+
+    town: Town
+    driving: _LaneIndex
+    every: _LaneIndex
+    connection_of: dict[str, Any]  # internal lane id -> the sumolib connection whose via chain holds it
 
 
-def _lane_index(town: Town) -> _LaneIndex:
-    cached = _LANE_INDEX.get(id(town))
-    if cached is None or cached[0] is not town:
-        cached = (town, _LaneIndex(town))
-        _LANE_INDEX[id(town)] = cached
-    return cached[1]
+_GRAPHS: dict[int, _RouteGraph] = {}
+
+
+def _route_graph(town: Town) -> _RouteGraph:
+    cached = _GRAPHS.get(id(town))
+    if cached is not None and cached.town is town:
+        return cached
+    net = town.net
+    connection_of: dict[str, Any] = {}
+    for edge in net.getEdges(withInternal=False):
+        for lane in edge.getLanes():
+            for conn in lane.getOutgoing():
+                if conn.getFromLane().allows("passenger") and conn.getToLane().allows("passenger"):
+                    for via in via_chain(town, conn):
+                        connection_of.setdefault(via, conn)
+    driving = [
+        lane
+        for lane in town.lanes.values()
+        if net.getLane(lane.lane_id).allows("passenger") and (not lane.internal or lane.lane_id in connection_of)
+    ]
+    graph = _RouteGraph(town, _LaneIndex(driving), _LaneIndex(list(town.lanes.values())), connection_of)
+    _GRAPHS[id(town)] = graph
+    return graph
+
+
+def _read_routes(file: Path) -> list[tuple[str, NDArray[np.float64]]]:
+    """``[(route id, CARLA waypoints [W, 3])]`` of a leaderboard route file; ``ValueError`` naming the file."""
+    if not file.is_file():
+        raise ValueError(f"route file {file} does not exist")
+    try:
+        root = ET.parse(file).getroot()
+    except ET.ParseError as err:
+        raise ValueError(f"route file {file}: not valid XML ({err})") from None
+    routes = []
+    for element in root.iter("route"):
+        rid = element.get("id", str(len(routes)))
+        try:
+            carla = np.array([[float(w.get(k, 0)) for k in "xyz"] for w in element.iter("waypoint")])
+        except ValueError as err:
+            raise ValueError(f"route file {file}: route {rid!r} has a waypoint that is not numeric ({err})") from None
+        routes.append((rid, carla.reshape(-1, 3)))
+    return routes
 
 
 def load_route_xml(path: str | os.PathLike[str], town: Town, route_ids: list[str] | None = None) -> list[Route]:
     """Routes of a leaderboard XML file (``<route id town><waypoint x y z .../>``) on ``town``'s network.
 
     Waypoints are CARLA world coordinates; they are converted with the
-    network's ``netOffset`` and joined by shortest paths. Each route's ``meta``
-    is not kept; the original waypoints (SUMO frame) are ``waypoints(route)``.
-    Raises ``ValueError`` when a waypoint is farther than 12 m from every lane.
+    network's ``netOffset`` and joined by shortest paths on the network's edge
+    graph, as the leaderboard joins them with CARLA's ``GlobalRoutePlanner``
+    (see ``_route_through``). Each route's ``meta`` is not kept; the original
+    waypoints (SUMO frame) are ``xml_waypoints``. Raises ``ValueError`` with a
+    one-line reason when a route cannot be rebuilt, e.g. a waypoint farther
+    than ``COVER_M`` from every lane (a part of the town the network leaves out).
     """
     file = Path(path)
-    if not file.is_file():
-        raise ValueError(f"route file {file} does not exist")
-    root = ET.parse(file).getroot()
     offset = net_offset(town)
     routes: list[Route] = []
-    for element in root.iter("route"):
-        rid = element.get("id", str(len(routes)))
+    for rid, carla in _read_routes(file):
         if route_ids is not None and rid not in route_ids:
             continue
-        carla = np.array(
-            [[float(w.get("x", 0)), float(w.get("y", 0)), float(w.get("z", 0))] for w in element.iter("waypoint")]
-        )
         if carla.shape[0] < 2:
             raise ValueError(f"route file {file}: route {rid!r} has {carla.shape[0]} waypoints, need >= 2")
-        routes.append(_route_through(town, f"xml_{rid}", carla_to_sumo(carla, offset)))
+        routes.append(_route_through(town, f"xml_{rid}", carla_to_sumo(carla, offset), carla))
     return routes
 
 
 def xml_waypoints(path: str | os.PathLike[str], town: Town) -> dict[str, NDArray[np.float64]]:
     """``{route id: [W, 3]}`` waypoints of a leaderboard XML file in the SUMO frame of ``town``."""
-    root = ET.parse(Path(path)).getroot()
     offset = net_offset(town)
-    out: dict[str, NDArray[np.float64]] = {}
-    for element in root.iter("route"):
-        carla = np.array([[float(w.get(k, 0)) for k in "xyz"] for w in element.iter("waypoint")])
-        out[element.get("id", str(len(out)))] = carla_to_sumo(carla, offset)
-    return out
-
-
-_MAX_CANDIDATES = 6  # lanes (one per edge) considered per waypoint
-_OFF_LANE_WEIGHT = 4.0  # metres of driving worth one metre between a waypoint and its lane
+    return {rid: carla_to_sumo(carla, offset) for rid, carla in _read_routes(Path(path))}
 
 
 def _shortest_path(net: Any, start: Any, goal: Any) -> tuple[list[Any], float]:
@@ -452,82 +498,203 @@ def _shortest_path(net: Any, start: Any, goal: Any) -> tuple[list[Any], float]:
     return path, cost
 
 
-def _route_through(town: Town, route_id: str, waypoints: NDArray[np.float64]) -> Route:
-    """The route joining ``waypoints [W, 3]`` (SUMO frame) along the network.
+@dataclass(frozen=True)
+class _Place:
+    """Where a waypoint may lie: on a normal lane at a SUMO lane position, or on a junction's connection.
 
-    Each waypoint may lie on any lane within 12 m (leaderboard files put some in junction centres, where the
-    nearest lane is often the wrong road); the lanes are chosen jointly (Viterbi over the candidates, nearest per
-    edge) to minimise the driven length between consecutive waypoints plus ``_OFF_LANE_WEIGHT`` × the waypoints'
-    distances to their lanes, then joined by shortest paths."""
+    The path reaches it at ``entry`` and leaves it from ``exit`` (``(edge id, SUMO position m, lane index)``):
+    the same point for a normal lane; the end of the connection's from-edge and the start of its to-edge for
+    an internal lane (``inner_m``: the driving length from entry to the waypoint's point on the connection)."""
+
+    lane_id: str
+    distance: float  # 3-D metres from the waypoint
+    planar: float  # planar metres from the waypoint
+    along: float  # arc metres along the lane (densified centre line)
+    entry: tuple[str, float, int]
+    exit: tuple[str, float, int]
+    inner_m: float = 0.0
+
+    @property
+    def internal(self) -> bool:
+        """On a junction's connection (entered at one place, left at another)."""
+        return self.entry != self.exit
+
+
+def _places(graph: _RouteGraph, route_id: str, k: int, wp: NDArray[np.float64], where: str) -> list[_Place]:
+    """Candidate places of waypoint ``k`` (see ``_route_through``), nearest first, the nearest one per edge."""
+    town, net = graph.town, graph.town.net
+    cover = graph.every.nearest_planar(wp[:2])
+    if cover > COVER_M:
+        raise ValueError(
+            f"route {route_id!r}: {where} is {cover:.1f} m from the nearest lane (> {COVER_M:.0f} m): "
+            "the network leaves this part of the town out"
+        )
+    found = graph.driving.candidates(wp, SNAP_M)
+    if not found:
+        raise ValueError(
+            f"route {route_id!r}: {where} has no driving lane within {SNAP_M:.0f} m (3-D; its z is {wp[2]:.1f} m)"
+        )
+    nearest = town.lanes[found[0][0]]
+    inside = found[0][1] <= nearest.width / 2 + _INSIDE_MARGIN_M
+    radius = found[0][1] + nearest.width if inside else SNAP_M
+    per_edge: dict[str, _Place] = {}
+    for lane_id, distance, planar, along in found:
+        lane = town.lanes[lane_id]
+        if distance > radius or lane.edge_id in per_edge:
+            continue
+        if lane.internal:
+            conn = graph.connection_of[lane_id]
+            chain = via_chain(town, conn)
+            inner = sum(town.lanes[v].arc[-1] for v in chain[: chain.index(lane_id)]) + along
+            a, b = conn.getFromLane(), conn.getToLane()
+            entry = (a.getEdge().getID(), float(a.getEdge().getLength()), int(a.getIndex()))
+            exit_ = (b.getEdge().getID(), 0.0, int(b.getIndex()))
+            place = _Place(lane_id, distance, planar, along, entry, exit_, float(inner))
+        else:
+            pos = along / max(lane.arc[-1], 1e-9) * lane.sumo_length
+            spot = (lane.edge_id, float(pos), int(net.getLane(lane_id).getIndex()))
+            place = _Place(lane_id, distance, planar, along, spot, spot)
+        per_edge[lane.edge_id] = place
+    return list(per_edge.values())[:_MAX_CANDIDATES]
+
+
+def _route_through(
+    town: Town, route_id: str, waypoints: NDArray[np.float64], carla: NDArray[np.float64] | None = None
+) -> Route:
+    """The route joining ``waypoints [W, 3]`` (SUMO frame; ``carla`` the same in CARLA's frame, for messages).
+
+    The leaderboard's ``interpolate_trajectory`` snaps each waypoint to its
+    nearest driving lane (``Map.get_waypoint``: 3-D distance, junction lanes
+    included) and joins consecutive ones by the shortest path on the lane graph
+    (``GlobalRoutePlanner``: A* on lengths, lane changes free). Here the same
+    runs on SUMO's graph with sumolib's shortest paths: an edge holds the
+    parallel lanes of one direction, so lane changes are free too, and a
+    waypoint on a junction lane pins the route to that lane's connection.
+
+    One departure, for files whose waypoints are not on lane centres: each
+    waypoint's lane is chosen among a few candidates, jointly for the whole
+    route (Viterbi), minimising the driven length plus ``_OFF_LANE_WEIGHT``
+    (4) × the 3-D distances from the waypoints to their lanes. A waypoint that
+    lies on a driving lane (within half its width + 0.5 m; Town05 Long's all
+    do) may take that lane or one at most a lane width farther (the neighbour,
+    or the opposite direction's first lane when it sits near the centre line).
+    A waypoint on no driving lane may take any driving lane within ``SNAP_M``:
+    Town05 Short puts waypoints on sidewalks 4–14 m from the nearest driving
+    lane, which is often the other direction's, and the nearest-lane snap then
+    loops round blocks (on ``Town05.net.xml`` 20 of the 28 routes it covers
+    become 180–1521 m long; chosen jointly, the 28 are 68–443 m). A waypoint
+    farther than ``COVER_M`` (planar) from every lane of any kind marks a part
+    of the town the network leaves out; that and any other reason the route
+    cannot be rebuilt is a one-line ``ValueError``.
+    """
     net = town.net
-    index = _lane_index(town)
-    options: list[list[tuple[str, float, float]]] = []  # per waypoint: (lane id, distance m, SUMO lane position m)
-    for k, wp in enumerate(waypoints):
-        per_edge: dict[str, tuple[str, float, float]] = {}
-        for lane_id, distance, along in index.candidates(wp[:2], 12.0):
-            lane = town.lanes[lane_id]
-            per_edge.setdefault(lane.edge_id, (lane_id, distance, along / max(lane.arc[-1], 1e-9) * lane.sumo_length))
-        if not per_edge:
-            raise ValueError(f"route {route_id!r}: waypoint {k} at SUMO {wp[:2].tolist()} is not within 12 m of a lane")
-        options.append(list(per_edge.values())[:_MAX_CANDIDATES])
+    graph = _route_graph(town)
+    carla = sumo_to_carla(waypoints, net_offset(town)) if carla is None else carla
+    wheres = [f"waypoint {k} (CARLA x={carla[k, 0]:.1f}, y={carla[k, 1]:.1f})" for k in range(len(waypoints))]
+    options = [_places(graph, route_id, k, wp, wheres[k]) for k, wp in enumerate(waypoints)]
     paths: dict[tuple[str, str], tuple[list[str], float]] = {}
 
-    def joining(a: tuple[str, float, float], b: tuple[str, float, float]) -> tuple[list[str], float]:
-        """Edges from lane ``a``'s edge to lane ``b``'s (inclusive) and the length driven from ``a`` to ``b``."""
-        ea, eb = net.getLane(a[0]).getEdge(), net.getLane(b[0]).getEdge()
-        if ea is eb and b[2] >= a[2]:
-            return [ea.getID()], b[2] - a[2]
-        key = (ea.getID(), eb.getID())
+    def joining(a: _Place, b: _Place) -> tuple[list[str], float]:
+        """Edges from ``a``'s exit edge to ``b``'s entry edge (inclusive) and the length driven from ``a`` to ``b``."""
+        if a.internal and b.internal and a.entry == b.entry and a.exit == b.exit and b.inner_m >= a.inner_m:
+            return [], b.inner_m - a.inner_m  # both on one connection
+        (ea_id, pa, _), (eb_id, pb, _) = a.exit, b.entry  # the rest of ``a``'s connection is not counted
+        if ea_id == eb_id and pb >= pa:
+            return [ea_id], pb - pa + b.inner_m
+        key = (ea_id, eb_id)
         if key not in paths:
-            found, cost = _shortest_path(net, ea, eb)
+            found, cost = _shortest_path(net, net.getEdge(ea_id), net.getEdge(eb_id))
             paths[key] = ([e.getID() for e in found], cost) if found else ([], math.inf)
         edges, cost = paths[key]
-        return edges, cost - a[2] - (eb.getLength() - b[2])  # sumolib's cost counts both end edges whole
+        return edges, cost - pa - (net.getEdge(eb_id).getLength() - pb) + b.inner_m
 
     # Viterbi: best[k][j] = (cost, previous option) of reaching option j of waypoint k
-    best: list[list[tuple[float, int]]] = [[(_OFF_LANE_WEIGHT * o[1], -1) for o in options[0]]]
+    best: list[list[tuple[float, int]]] = [[(_OFF_LANE_WEIGHT * o.distance, -1) for o in options[0]]]
     for k in range(1, len(options)):
-        row = []
-        for b in options[k]:
-            row.append(
+        best.append(
+            [
                 min(
-                    (best[k - 1][i][0] + joining(a, b)[1] + _OFF_LANE_WEIGHT * b[1], i)
+                    (best[k - 1][i][0] + joining(a, b)[1] + _OFF_LANE_WEIGHT * b.distance, i)
                     for i, a in enumerate(options[k - 1])
                 )
-            )
-        best.append(row)
+                for b in options[k]
+            ]
+        )
     j = int(np.argmin([c for c, _ in best[-1]]))
     if not math.isfinite(best[-1][j][0]):
-        raise ValueError(f"route {route_id!r}: no path through its waypoints on this network")
+        raise ValueError(f"route {route_id!r}: no driving path joins its waypoints on this network")
     chosen = [j]
     for k in range(len(options) - 1, 0, -1):
         chosen.append(best[k][chosen[-1]][1])
     chosen.reverse()
     located = [options[k][i] for k, i in enumerate(chosen)]
-    edges = [net.getLane(located[0][0]).getEdge().getID()]
-    hints: dict[int, int] = {0: net.getLane(located[0][0]).getIndex()}
+
+    edges = [located[0].entry[0]]
+    hints: dict[int, int] = {0: located[0].entry[2]}
+    at_edge = [0]  # index in ``edges`` of each waypoint's entry edge
+    if located[0].internal:
+        edges.append(located[0].exit[0])
+        hints[1] = located[0].exit[2]
     for a, b in itertools.pairwise(located):
         path, _length = joining(a, b)
+        if not path:  # on the same connection as the previous waypoint
+            at_edge.append(at_edge[-1])
+            continue
         edges.extend(path[1:])
-        hints[len(edges) - 1] = net.getLane(b[0]).getIndex()
+        at_edge.append(len(edges) - 1)
+        hints[len(edges) - 1] = b.entry[2]
+        if b.internal:
+            edges.append(b.exit[0])
+            hints[len(edges) - 1] = b.exit[2]
     points, segments, stops = _lane_path(town, edges, hints)
-    arc = cumulative_length(points)
-    start = _project_arc(points, arc, waypoints[0, :2], 0.0, float(segments[0].end_m) + 1.0)
-    end = start
-    for k in range(1, waypoints.shape[0]):
-        gap = float(np.linalg.norm(waypoints[k, :2] - waypoints[k - 1, :2]))
-        end = _project_arc(points, arc, waypoints[k, :2], end - 1.0, end + 2.0 * gap + 60.0)
-    route = _trim(town, route_id, edges, points, segments, stops, start, max(end, start + 2.5 * POINT_SPACING_M))
-    chord = float(np.linalg.norm(np.diff(waypoints[:, :2], axis=0), axis=1).sum())
+    arcs = _waypoint_arcs(town, points, segments, located, at_edge, waypoints)
+    start, end = arcs[0], max(arcs[-1], arcs[0] + 2.5 * POINT_SPACING_M)
+    route = _trim(town, route_id, edges, points, segments, stops, start, end)
     misses, _ = project_to_polyline(waypoints[:, :2], route.points[:, :2])
-    last_miss = float(np.linalg.norm(route.points[-1, :2] - waypoints[-1, :2]))
-    if not route.edges or route.length_m < 0.5 * chord or misses.max() > 12.0 or last_miss > 12.0:
+    slack = misses - np.array([p.planar for p in located])
+    if slack.max() > 10.0:
+        k = int(np.argmax(slack))
         raise ValueError(
-            f"route {route_id!r}: the network's lanes do not join its waypoints ({route.length_m:.1f} m of lane "
-            f"path for {chord:.1f} m between waypoints, farthest waypoint {misses.max():.1f} m off the path, "
-            f"end {last_miss:.1f} m from the last waypoint; edges {list(route.edges)})"
+            f"route {route_id!r}: the rebuilt path passes {misses[k]:.1f} m from {wheres[k]}, whose lane "
+            f"{located[k].lane_id} is {located[k].planar:.1f} m from it; edges {list(route.edges)}"
         )
     return route
+
+
+def _waypoint_arcs(
+    town: Town,
+    points: NDArray[np.float64],
+    segments: list[RouteSegment],
+    located: list[_Place],
+    at_edge: list[int],
+    waypoints: NDArray[np.float64],
+) -> list[float]:
+    """Arc length (m) along ``points`` of each waypoint's place: its lane position on its edge's piece, or its
+    point on the junction lane (projected within the junction when the lane path took another connection)."""
+    normal: list[RouteSegment] = []
+    inner: dict[tuple[int, str], RouteSegment] = {}  # (index of the edge before the junction, lane id)
+    for s in segments:
+        if town.lanes[s.lane_id].internal:
+            inner.setdefault((len(normal) - 1, s.lane_id), s)
+        else:
+            normal.append(s)
+    arc = cumulative_length(points)
+    arcs: list[float] = []
+    for k, place in enumerate(located):
+        i = at_edge[k]
+        if place.internal:
+            segment = inner.get((i, place.lane_id))
+            if segment is not None:
+                value = segment.start_m + min(place.along, segment.end_m - segment.start_m)
+            else:
+                low, high = normal[i].end_m - 5.0, normal[min(i + 1, len(normal) - 1)].start_m + 5.0
+                value = _project_arc(points, arc, waypoints[k, :2], low, high)
+        else:
+            segment = normal[i]
+            share = min(max(place.along / max(town.lanes[place.lane_id].arc[-1], 1e-9), 0.0), 1.0)
+            value = segment.start_m + share * (segment.end_m - segment.start_m)
+        arcs.append(max(value, arcs[-1]) if arcs else value)
+    return arcs
 
 
 def _project_arc(
@@ -540,5 +707,7 @@ def _project_arc(
     nearest = points[:-1, :2] + t[:, None] * seg
     distance = np.linalg.norm(nearest - xy, axis=1)
     distance[(arc[:-1] < low) | (arc[:-1] > high)] = np.inf
+    if not np.isfinite(distance).any():
+        return float(np.clip(low, arc[0], arc[-1]))
     k = int(np.argmin(distance))
     return float(arc[k] + t[k] * np.linalg.norm(seg[k]))

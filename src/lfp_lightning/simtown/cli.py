@@ -29,7 +29,8 @@ def generate_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=list(TOWN_PRESETS),
         metavar="TOWN",
-        help=f"town presets ({', '.join(TOWN_PRESETS)}) or SUMO .net.xml files; default: all presets",
+        help=f"town presets ({', '.join(TOWN_PRESETS)}), SUMO .net.xml files or OpenDRIVE .xodr maps (e.g. "
+        "CARLA's; converted once with netconvert into ~/.cache/lfp_lightning/networks); default: all presets",
     )
     parser.add_argument(
         "--weathers",

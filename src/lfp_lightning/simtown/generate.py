@@ -39,7 +39,15 @@ from lfp_lightning.simtown.labels import (
     StationPlacement,
 )
 from lfp_lightning.simtown.perturb import PosePerturbation, perturb_snapshot
-from lfp_lightning.simtown.towns import EVAL_TOWN, TOWN_PRESETS, Town, load_network_town, load_town
+from lfp_lightning.simtown.towns import (
+    EVAL_TOWN,
+    TOWN_PRESETS,
+    Town,
+    convert_opendrive,
+    load_network_town,
+    load_opendrive_town,
+    load_town,
+)
 from lfp_lightning.simtown.traffic import TrafficConfig, TrafficSimulation
 from lfp_lightning.simtown.world_mesh import LightMount, build_static_mesh, traffic_light_mounts
 from lfp_lightning.worker_lifetime import exit_with_parent
@@ -57,19 +65,39 @@ __all__ = [
 
 
 def resolve_town(name: str, cache_dir: Path | None = None) -> Town:
-    """A preset town by name, or any SUMO network given as a path ending in ``.net.xml``."""
+    """A preset town by name, a SUMO network given as a path ending in ``.net.xml``, or an OpenDRIVE map
+    ``.xodr`` (converted once into ``towns.network_cache_dir()``). A network without traffic-light programs
+    gets them guessed (``netconvert --tls.guess``, into ``cache_dir``); one that has them keeps its own."""
+    if is_opendrive(name):
+        return load_opendrive_town(name, work_dir=cache_dir)
     if name.endswith(".net.xml"):
+        town = load_network_town(name)
+        if town.net.getTrafficLights():
+            return town
         return load_network_town(name, guess_traffic_lights=True, work_dir=cache_dir)
     return load_town(name, cache_dir)
 
 
+def is_opendrive(name: str) -> bool:
+    """Whether a town argument names an OpenDRIVE file (``.xodr``)."""
+    return name.lower().endswith(".xodr")
+
+
 def check_town_name(name: str) -> None:
-    """``ValueError`` unless ``name`` is a preset or an existing ``.net.xml`` file."""
-    if name.endswith(".net.xml"):
+    """``ValueError`` unless ``name`` is a preset, an existing ``.net.xml`` file or an OpenDRIVE file that
+    converts (the conversion is cached, so the workers find it done)."""
+    if is_opendrive(name):
+        try:
+            convert_opendrive(name)
+        except ValueError as err:
+            raise ValueError(f"--towns: {err}") from None
+    elif name.endswith(".net.xml"):
         if not Path(name).is_file():
             raise ValueError(f"--towns: SUMO network file {name!r} does not exist")
     elif name not in TOWN_PRESETS:
-        raise ValueError(f"--towns: unknown town {name!r}; known towns: {', '.join(TOWN_PRESETS)} (or a .net.xml path)")
+        raise ValueError(
+            f"--towns: unknown town {name!r}; known towns: {', '.join(TOWN_PRESETS)} (or a .net.xml / .xodr path)"
+        )
 
 
 MAX_ROUTES = 100_000
@@ -77,7 +105,9 @@ MAX_FRAMES = 10_000  # per route: 83 minutes of driving at 2 Hz
 
 
 def town_label(name: str) -> str:
-    """Name stored in the dataset for a town argument (a network path becomes its file stem)."""
+    """Name stored in the dataset for a town argument (a network or OpenDRIVE path becomes its file stem)."""
+    if is_opendrive(name):
+        return Path(name).stem
     return Path(name).name.removesuffix(".net.xml") if name.endswith(".net.xml") else name
 
 
@@ -283,8 +313,10 @@ class GenerateConfig:
         for name in self.weathers:
             if name not in WEATHERS:
                 raise ValueError(f"--weathers: unknown weather {name!r}; known: {', '.join(WEATHERS)}")
+        labels = {town_label(t) for t in self.towns}
         for name in self.test_towns:
-            check_town_name(name)
+            if name not in labels:  # a town of --towns may be named by its label (``Town05`` for .../Town05.xodr)
+                check_town_name(name)
         limits = (("--routes", self.routes, MAX_ROUTES), ("--frames-per-route", self.frames_per_route, MAX_FRAMES))
         for label, value, most in limits:
             if value <= 0:

@@ -7,6 +7,10 @@ or priority junctions; sidewalks and crossings for pedestrians), with fixed
 seeds so a preset always gives the same network. ``load_network_town`` turns
 any SUMO network (e.g. the CARLA towns of CARLA's SUMO co-simulation) into a
 town; its lane shapes keep their own z and the terrain is flat.
+``load_opendrive_town`` does the same for an OpenDRIVE map (a CARLA
+installation's ``.xodr`` files): ``convert_opendrive`` converts it once with
+SUMO's ``netconvert`` into a cache keyed by the file's content
+(``network_cache_dir``).
 
 A ``Town`` holds the sumolib network, the terrain, and every lane's centre
 line densified to ≤ 1 m and lifted to 3-D (``LaneShape``), which the world
@@ -23,6 +27,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,14 +40,18 @@ from lfp_lightning.simtown.terrain import Terrain
 
 __all__ = [
     "EVAL_TOWN",
+    "OPENDRIVE_OPTIONS",
     "TOWN_PRESETS",
     "TRAIN_TOWNS",
     "LaneShape",
     "Town",
     "TownPreset",
     "build_network",
+    "convert_opendrive",
     "load_network_town",
+    "load_opendrive_town",
     "load_town",
+    "network_cache_dir",
     "sumo_binary",
 ]
 
@@ -375,3 +384,94 @@ def load_network_town(
         path = out
     town_name = name or Path(net_file).name.removesuffix(".net.xml")
     return Town(town_name, path, _read_net(path), terrain if terrain is not None else Terrain.flat())
+
+
+# --------------------------------------------------------------------------------------------- OpenDRIVE
+OPENDRIVE_OPTIONS: tuple[str, ...] = (
+    "--no-turnarounds.except-deadend",  # as CARLA's maps were converted for ../shared/carla/towns (README there)
+    "--sidewalks.guess",  # CARLA's sidewalks are not driving lanes: SUMO's guessed ones carry the pedestrians
+    "--crossings.guess",
+)  # traffic lights: netconvert keeps the OpenDRIVE signals' programs (``load_opendrive_town`` guesses if none)
+
+
+def network_cache_dir() -> Path:
+    """Where converted networks are kept: ``$LFP_CACHE_DIR``, else ``$XDG_CACHE_HOME/lfp_lightning``, else
+    ``~/.cache/lfp_lightning``; each under ``networks/``."""
+    root = os.environ.get("LFP_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "lfp_lightning"
+    )
+    return Path(root) / "networks"
+
+
+def _sumo_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("eclipse-sumo")
+    except Exception:  # a SUMO from SUMO_HOME: key the cache on the binary instead
+        return str(sumo_binary("netconvert").stat().st_mtime_ns)
+
+
+def _check_opendrive(path: Path) -> None:
+    """``ValueError`` (one line, naming ``path``) unless it is an OpenDRIVE XML file with at least one road."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as err:
+        raise ValueError(f"{path}: not an OpenDRIVE file: invalid XML ({err})") from None
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read it ({err.strerror})") from None
+    tag = root.tag.rsplit("}", 1)[-1]  # ignore an XML namespace
+    if tag != "OpenDRIVE":
+        raise ValueError(f"{path}: not an OpenDRIVE file: its root element is <{tag}>, not <OpenDRIVE>")
+    if root.find("road") is None and root.find("{*}road") is None:
+        raise ValueError(f"{path}: the OpenDRIVE file has no <road>")
+
+
+def convert_opendrive(xodr: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None = None) -> Path:
+    """The SUMO network of the OpenDRIVE map ``xodr``, converted by ``netconvert`` with ``OPENDRIVE_OPTIONS``.
+
+    Cached in ``cache_dir`` (default ``network_cache_dir()``) as ``<stem>-<key>.net.xml``, the key hashing the
+    file's bytes, the options and the SUMO version; written to a temp file and renamed (atomic: concurrent
+    workers and interrupted runs never leave a partial network). ``ValueError`` (one line, naming the file)
+    when the file is missing, not OpenDRIVE, or netconvert cannot convert it; ~1 s for a CARLA town.
+    """
+    path = Path(xodr)
+    if not path.is_file():
+        raise ValueError(f"OpenDRIVE file {path} does not exist")
+    try:
+        content = path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read it ({err.strerror})") from None
+    key = hashlib.sha256(content + "\0".join(["", *OPENDRIVE_OPTIONS, _sumo_version()]).encode()).hexdigest()[:16]
+    out = Path(cache_dir if cache_dir is not None else network_cache_dir()) / f"{path.stem}-{key}.net.xml"
+    if out.is_file():
+        return out
+    _check_opendrive(path)
+    command = [str(sumo_binary("netconvert")), "--opendrive-files", str(path), *OPENDRIVE_OPTIONS]
+    try:
+        _run_network_tool([*command, "--no-warnings", "--output-file"], out, f"netconvert {path}")
+    except RuntimeError as err:
+        lines = [ln.strip() for ln in str(err).splitlines()]
+        reason = next((ln for ln in lines if ln.startswith("Error:")), lines[-1] if lines else "no output")
+        raise ValueError(f"{path}: netconvert could not convert this OpenDRIVE file ({reason})") from None
+    except OSError as err:
+        raise ValueError(f"{path}: cannot write its converted network to {out.parent} ({err})") from None
+    return out
+
+
+def load_opendrive_town(
+    xodr: str | os.PathLike[str],
+    cache_dir: str | os.PathLike[str] | None = None,
+    work_dir: str | os.PathLike[str] | None = None,
+) -> Town:
+    """A town on the OpenDRIVE map ``xodr`` (named after the file's stem, e.g. ``Town02``; flat terrain, the
+    map's own z kept): ``convert_opendrive`` into ``cache_dir``, then light programs guessed into ``work_dir``
+    only when the map has no signals (``load_network_town``). ``ValueError`` when it has no driving lane."""
+    net_file = convert_opendrive(xodr, cache_dir)
+    name = Path(xodr).stem
+    town = load_network_town(net_file, name=name)
+    if not any(lane.kind == "vehicle" and not lane.internal for lane in town.lanes.values()):
+        raise ValueError(f"{xodr}: the converted network has no lane for cars")
+    if not town.net.getTrafficLights():
+        town = load_network_town(net_file, name=name, guess_traffic_lights=True, work_dir=work_dir)
+    return town
