@@ -80,8 +80,12 @@ class ResNetBackbone(nn.Module):
         self.trunk = nn.Sequential(*stem, *stages)
 
     def forward(self, images: Tensor) -> Tensor:
-        """``[N, 3, H, W]`` normalised float -> ``[N, C, H/stride, W/stride]``."""
-        return self.trunk(images)
+        """``[N, 3, H, W]`` normalised float -> ``[N, C, H/stride, W/stride]`` (channels-last strides).
+
+        The trunk runs on channels-last tensors: the same arithmetic, and on a CPU about twice as fast in
+        training (the stem's max-pool alone is ~20x faster) as measured in docs/training_cpu.md.
+        """
+        return self.trunk(images.contiguous(memory_format=torch.channels_last))
 
 
 @dataclass
