@@ -1,12 +1,17 @@
-"""Watch the network's forward pass from a callback, without changing the module.
+"""Per-epoch evaluation callbacks, and timing the network's forward pass from a callback.
 
-``LFPModule.validation_step`` returns nothing, so a callback cannot read the
-``LFPOutput`` from ``outputs``. ``ForwardWatcher`` instead puts PyTorch
-forward hooks on the module's network (``pl_module.net`` when present, else
-the module itself) for the duration of a validation or test epoch, and hands
-every ``(sensors, output, seconds)`` to a function. The timing brackets the
-network's ``forward`` alone (CUDA is synchronised on both sides), so the loss
-and the metrics are not counted.
+``LFPModule``'s validation and test steps return a ``StepOutput`` (output,
+batch, pairing); callbacks that need the prediction read it from the
+``outputs`` of ``on_validation_batch_end``/``on_test_batch_end``
+(``step_output``). ``EvalEpochCallback`` is the shared epoch bookkeeping:
+reset at the epoch start, log the epoch's values at its end.
+
+Only timing needs more: ``ForwardWatcher`` puts PyTorch forward hooks on the
+module's network (``pl_module.net`` when present, else the module itself) for
+the duration of a validation or test epoch, and hands every ``(sensors,
+output, seconds)`` to a function. The timing brackets the network's
+``forward`` alone (CUDA is synchronised on both sides), so the loss and the
+metrics are not counted (``EvalForwardCallback``, ``LatencyCallback``).
 """
 
 from __future__ import annotations
@@ -20,7 +25,9 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from torch import nn
 from torch.utils.hooks import RemovableHandle
 
-__all__ = ["EvalForwardCallback", "ForwardWatcher", "network_of"]
+from lfp_lightning.structures import StepOutput
+
+__all__ = ["EvalEpochCallback", "EvalForwardCallback", "ForwardWatcher", "network_of", "step_output"]
 
 ForwardHandler = Callable[[Any, Any, float], None]
 
@@ -29,6 +36,11 @@ def network_of(pl_module: nn.Module) -> nn.Module:
     """The plain network inside a LightningModule (``.net`` for ``LFPModule``), else the module itself."""
     net = getattr(pl_module, "net", None)
     return net if isinstance(net, nn.Module) else pl_module
+
+
+def step_output(outputs: Any) -> StepOutput | None:
+    """The ``StepOutput`` a validation/test step returned (``outputs`` of ``on_*_batch_end``), else None."""
+    return outputs if isinstance(outputs, StepOutput) else None
 
 
 def _synchronize(module: nn.Module) -> None:
@@ -71,22 +83,18 @@ class ForwardWatcher:
         self._start = None
 
 
-class EvalForwardCallback(Callback):
-    """Base of callbacks that watch the network's forwards in validation (and test) epochs.
+class EvalEpochCallback(Callback):
+    """Base of callbacks that measure something over validation (and test) epochs.
 
-    A subclass implements ``_record(sensors, output, seconds)`` (one forward),
-    ``_reset()`` (start of an epoch) and ``_values(split)`` (the epoch's values
-    to log, or an empty dict when nothing was measured). The values are logged
-    per epoch (not during the sanity check) and kept in ``self.last``.
+    A subclass implements ``_reset()`` (start of an epoch) and ``_values(split)`` (the epoch's values to log,
+    or an empty dict when nothing was measured), and gathers its measurements in between (from the steps'
+    ``outputs``, or with a ``ForwardWatcher``). The values are logged per epoch (not during the sanity check)
+    and kept in ``self.last``.
     """
 
     def __init__(self, log_test: bool = True) -> None:
         self.log_test = log_test
         self.last: dict[str, float] = {}
-        self._watcher = ForwardWatcher(self._record)
-
-    def _record(self, sensors: Any, output: Any, seconds: float) -> None:
-        raise NotImplementedError
 
     def _reset(self) -> None:
         raise NotImplementedError
@@ -96,10 +104,8 @@ class EvalForwardCallback(Callback):
 
     def _start(self, pl_module: LightningModule) -> None:
         self._reset()
-        self._watcher.attach(pl_module)
 
     def _finish(self, trainer: Trainer, pl_module: LightningModule, split: str) -> None:
-        self._watcher.detach()
         if trainer.sanity_checking:
             return
         values = self._values(split)
@@ -122,6 +128,28 @@ class EvalForwardCallback(Callback):
     def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         if self.log_test:
             self._finish(trainer, pl_module, "test")
+
+
+class EvalForwardCallback(EvalEpochCallback):
+    """An ``EvalEpochCallback`` that times the network's forwards: ``_record(sensors, output, seconds)`` per call.
+
+    Hooks are for timing only; a callback that needs the prediction reads the steps' ``outputs`` instead.
+    """
+
+    def __init__(self, log_test: bool = True) -> None:
+        super().__init__(log_test)
+        self._watcher = ForwardWatcher(self._record)
+
+    def _record(self, sensors: Any, output: Any, seconds: float) -> None:
+        raise NotImplementedError
+
+    def _start(self, pl_module: LightningModule) -> None:
+        super()._start(pl_module)
+        self._watcher.attach(pl_module)
+
+    def _finish(self, trainer: Trainer, pl_module: LightningModule, split: str) -> None:
+        self._watcher.detach()
+        super()._finish(trainer, pl_module, split)
 
     def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
         self._watcher.detach()

@@ -1,6 +1,7 @@
 """``LanePlotCallback``: the paper-style lane figure during validation (cf. paper Fig. "exp_vis").
 
-Every ``every_n_batches`` validation batches, one frame of the batch is drawn:
+Every ``every_n_batches`` validation batches, one frame of the batch is drawn,
+from the ``StepOutput`` the validation step returns (``outputs``):
 
 * each camera with the *predicted* lane edges projected into it
   (ego -> camera with the inverse of the stored camera-to-ego extrinsics,
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from lfp_lightning.callbacks.capture import ForwardWatcher
+from lfp_lightning.callbacks.capture import step_output
 from lightning.pytorch import Callback, LightningModule, Trainer
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -205,19 +206,11 @@ class LanePlotCallback(Callback):
         self.exist_threshold = exist_threshold
         self.key = key
         self.saved: list[Path] = []
-        self._last: LFPOutput | None = None
-        self._watcher = ForwardWatcher(self._record)
-
-    def _record(self, sensors: Any, output: Any, seconds: float) -> None:
-        self._last = output if isinstance(output, LFPOutput) else None
 
     def _folder(self, trainer: Trainer) -> Path:
         if self.out_dir is not None:
             return self.out_dir
         return Path(trainer.log_dir or trainer.default_root_dir) / "lane_plots"
-
-    def on_validation_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        self._watcher.attach(pl_module)
 
     def on_validation_batch_end(
         self,
@@ -228,21 +221,13 @@ class LanePlotCallback(Callback):
         batch_idx: int,
         dataloader_idx: int = 0,
     ) -> None:
-        output, self._last = self._last, None
-        if trainer.sanity_checking or batch_idx % self.every_n_batches or output is None:
+        step = step_output(outputs)
+        if trainer.sanity_checking or batch_idx % self.every_n_batches or step is None or not trainer.is_global_zero:
             return
-        if not isinstance(batch, LFPBatch) or not trainer.is_global_zero:
-            return
-        index = min(self.sample_index, batch.batch_size - 1)
-        image = figure_to_array(lane_figure(batch, output, index, self.exist_threshold))
+        index = min(self.sample_index, step.batch.batch_size - 1)
+        image = figure_to_array(lane_figure(step.batch, step.output, index, self.exist_threshold))
         name = f"{self.key}_epoch{trainer.current_epoch:03d}_step{trainer.global_step:06d}_batch{batch_idx:04d}.png"
         path = self._folder(trainer) / name
         _write_png_atomically(image, path)
         self.saved.append(path)
         log_image_to_loggers(trainer, self.key, image)
-
-    def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        self._watcher.detach()
-
-    def on_exception(self, trainer: Trainer, pl_module: LightningModule, exception: BaseException) -> None:
-        self._watcher.detach()

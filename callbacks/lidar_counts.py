@@ -2,13 +2,14 @@
 
 The LFE's point (paper Sec. III-C) is that lane-level sampling keeps only
 ``N_d × N_p`` pillars out of every non-empty one in the sweep. This callback
-reads the counts the network itself reports in ``LFPOutput.aux`` (see
-``lfp_lightning.model.net``), per frame:
+reads the counts the network itself reports, ``LFPOutput.lidar``
+(``lfp_lightning.structures.LidarDiagnostics``), from the ``StepOutput`` each
+validation/test step returns, per frame:
 
-* ``lidar_points_in_range`` — points inside the BEV range;
-* ``lidar_pillars`` — non-empty pillars of the sweep (before sampling);
-* ``lidar_kept_pillars`` — ROI points that found a pillar (after sampling);
-* ``lidar_unique_pillars`` — distinct pillars among the kept ones.
+* ``points_in_range`` — points inside the BEV range;
+* ``pillars`` — non-empty pillars of the sweep (before sampling);
+* ``kept_pillars`` — ROI points that found a pillar (after sampling);
+* ``unique_pillars`` — distinct pillars among the kept ones.
 
 At the end of each validation (and test) epoch it logs their means over
 frames as ``{split}_lidar_points_in_range``, ``{split}_lidar_pillars_before``,
@@ -22,20 +23,21 @@ from __future__ import annotations
 
 from typing import Any
 
-from lfp_lightning.callbacks.capture import EvalForwardCallback
+from lfp_lightning.callbacks.capture import EvalEpochCallback, step_output
+from lightning.pytorch import LightningModule, Trainer
 
-__all__ = ["AUX_KEYS", "LidarFeatureCountCallback"]
+__all__ = ["LOGGED_NAMES", "LidarFeatureCountCallback"]
 
-# aux key written by LFPNet -> name of the logged value
-AUX_KEYS: dict[str, str] = {
-    "lidar_points_in_range": "lidar_points_in_range",
-    "lidar_pillars": "lidar_pillars_before",
-    "lidar_kept_pillars": "lidar_pillars_after",
-    "lidar_unique_pillars": "lidar_pillars_unique",
+# LidarDiagnostics field -> name of the logged value
+LOGGED_NAMES: dict[str, str] = {
+    "points_in_range": "lidar_points_in_range",
+    "pillars": "lidar_pillars_before",
+    "kept_pillars": "lidar_pillars_after",
+    "unique_pillars": "lidar_pillars_unique",
 }
 
 
-class LidarFeatureCountCallback(EvalForwardCallback):
+class LidarFeatureCountCallback(EvalEpochCallback):
     """Mean per-frame pillar counts before/after lane-level sampling, logged per epoch.
 
     Args:
@@ -47,13 +49,14 @@ class LidarFeatureCountCallback(EvalForwardCallback):
         self._sums: dict[str, float] = {}
         self._frames = 0
 
-    def _record(self, sensors: Any, output: Any, seconds: float) -> None:
-        aux = getattr(output, "aux", None) or {}
-        if not all(key in aux for key in AUX_KEYS):
+    def _record(self, outputs: Any) -> None:
+        step = step_output(outputs)
+        lidar = step.output.lidar if step is not None else None
+        if lidar is None:
             return
-        self._frames += int(aux["lidar_pillars"].numel())
-        for key in AUX_KEYS:
-            self._sums[key] = self._sums.get(key, 0.0) + float(aux[key].detach().float().sum())
+        self._frames += lidar.batch_size
+        for field in LOGGED_NAMES:
+            self._sums[field] = self._sums.get(field, 0.0) + float(getattr(lidar, field).detach().float().sum())
 
     def _reset(self) -> None:
         self._sums, self._frames = {}, 0
@@ -61,7 +64,30 @@ class LidarFeatureCountCallback(EvalForwardCallback):
     def _values(self, split: str) -> dict[str, float]:
         if self._frames == 0:
             return {}
-        values = {f"{split}_{name}": self._sums[key] / self._frames for key, name in AUX_KEYS.items()}
-        before = self._sums["lidar_pillars"]
-        values[f"{split}_lidar_pillars_kept_ratio"] = self._sums["lidar_kept_pillars"] / before if before else 0.0
+        values = {f"{split}_{name}": self._sums[field] / self._frames for field, name in LOGGED_NAMES.items()}
+        before = self._sums["pillars"]
+        values[f"{split}_lidar_pillars_kept_ratio"] = self._sums["kept_pillars"] / before if before else 0.0
         return values
+
+    def on_validation_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        self._record(outputs)
+
+    def on_test_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        if self.log_test:
+            self._record(outputs)

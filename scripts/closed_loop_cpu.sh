@@ -2,7 +2,7 @@
 # Closed-loop evaluation of the shipped cpu checkpoint beside the SUMO driver and the route expert
 # (docs/training_cpu.md). Stages run in this order, each resumable (rerun the script after an interruption;
 # finished routes are kept): short suite seed 0, two recorded short routes, long suite seed 0, short and long
-# at traffic seed 1, then CARLA's Town05 Long routes on CARLA's network when ../shared/carla is present.
+# at traffic seed 1, then CARLA's Town05 Long and Short routes on CARLA's network when ../shared/carla is present.
 #   scripts/closed_loop_cpu.sh [CKPT] [OUT]      # defaults: checkpoints/lfp_cpu.ckpt results/cpu/closed_loop
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,7 +27,9 @@ CARLA=../shared/carla
 if [ -f "$CARLA/routes_town05_long.xml" ] && [ -f "$CARLA/Town05.net.xml" ]; then
   run town05_long_seed0 --suite "xml:$CARLA/routes_town05_long.xml" --net "$CARLA/Town05.net.xml" --seed 0 \
     "${ROWS[@]}"
+  run town05_short_seed0 --suite "xml:$CARLA/routes_town05_short.xml" --net "$CARLA/Town05.net.xml" --seed 0 \
+    "${ROWS[@]}"
 else
-  stamp "skipped CARLA Town05 Long: $CARLA/routes_town05_long.xml or Town05.net.xml is not beside this checkout"
+  stamp "skipped CARLA Town05 Long and Short: $CARLA/routes_town05_*.xml or Town05.net.xml is not beside this checkout"
 fi
 stamp "done"

@@ -1,4 +1,4 @@
-"""Paper Table V on your data: ablation variants A–D × seeds, trained and tested.
+"""Paper Table V on your data: the ablation variants (A–D and any registered one) × seeds, trained and tested.
 
 ``python -m sweeps.ablations [--profile smoke|full] [--seeds N] [--data DIR] [--out results]``
 
@@ -40,14 +40,13 @@ from typing import Any
 from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
 
 from lfp_lightning.atomic import atomic_write, atomic_write_text
-from lfp_lightning.variants import VARIANTS
+from lfp_lightning.variants import PAPER_MODULES, VARIANTS, get_variant
 from sweeps.data import ensure_dataset
 from sweeps.loggers import finish_wandb, run_loggers
 from sweeps.profiles import PROFILES, Profile, get_profile
 from sweeps.training import RunSpec, train_and_evaluate
 
 __all__ = [
-    "COMPONENTS",
     "TABLE_METRICS",
     "Column",
     "aggregate",
@@ -59,14 +58,6 @@ __all__ = [
     "run_one",
     "table_values",
 ]
-
-# Paper Table V: which module each variant keeps (True) or replaces (False)
-COMPONENTS: dict[str, dict[str, bool]] = {
-    "A": {"CLM": False, "CQF": True, "LFE": True},
-    "B": {"CLM": True, "CQF": False, "LFE": True},
-    "C": {"CLM": True, "CQF": True, "LFE": False},
-    "D": {"CLM": True, "CQF": True, "LFE": True},
-}
 
 # the paper's closed-loop numbers (CARLA Town05 Long), for reference only
 PAPER_TABLE_V: dict[str, tuple[float, float, float]] = {
@@ -150,13 +141,13 @@ def render_markdown(summary: Mapping[str, Mapping[str, tuple[float, float, int]]
     """Table V's layout in Markdown, plus the paper's closed-loop numbers for reference."""
     mark = {True: "✓", False: "✗"}
     lines = [header, ""]
-    head = ["ID", "CLM", "CQF", "LFE", *(c.header for c in TABLE_METRICS), "seeds"]
+    head = ["ID", *PAPER_MODULES, *(c.header for c in TABLE_METRICS), "seeds"]
     lines += ["| " + " | ".join(head) + " |", "|" + "|".join([":-:"] * len(head)) + "|"]
     for variant, stats in summary.items():
-        parts = COMPONENTS[variant]
+        keeps = get_variant(variant).keeps
         seeds = max(n for _, _, n in stats.values())
         cells = [_cell(*stats[c.key], seeds, c) for c in TABLE_METRICS]
-        row = [f"**{variant}**" if variant == "D" else variant, *(mark[parts[k]] for k in ("CLM", "CQF", "LFE"))]
+        row = [f"**{variant}**" if variant == "D" else variant, *(mark[m in keeps] for m in PAPER_MODULES)]
         lines.append("| " + " | ".join([*row, *cells, str(seeds)]) + " |")
     lines += [
         "",
@@ -177,7 +168,7 @@ def plot_ablation(summary: Mapping[str, Mapping[str, tuple[float, float, int]]],
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    variants = list(summary)
+    variants, registered = list(summary), list(VARIANTS)
     fig = Figure(figsize=(2.6 * len(TABLE_METRICS), 3.2), dpi=100)
     FigureCanvasAgg(fig)
     colours = ["tab:gray", "tab:orange", "tab:purple", "tab:green"]
@@ -187,7 +178,7 @@ def plot_ablation(summary: Mapping[str, Mapping[str, tuple[float, float, int]]],
         stds = [summary[v][column.key][1] * column.scale for v in variants]
         errors = [s if math.isfinite(s) else 0.0 for s in stds]
         ax.bar(variants, [m if math.isfinite(m) else 0.0 for m in means], yerr=errors, capsize=3,
-               color=[colours[VARIANTS.index(v) % len(colours)] for v in variants])  # fmt: skip
+               color=[colours[registered.index(v) % len(colours)] for v in variants])  # fmt: skip
         ax.set_title(column.header, fontsize=9)
         ax.tick_params(labelsize=8)
     fig.tight_layout()
@@ -262,12 +253,14 @@ def run_ablation(
     data_dir: Path,
     out: Path,
     seeds: int,
-    variants: Sequence[str] = VARIANTS,
+    variants: Sequence[str] | None = None,
     use_wandb: bool = True,
     force: bool = False,
     save_checkpoints: bool = False,
 ) -> dict[str, Any]:
-    """All runs, then the CSVs, Markdown table and bar plot; returns the summary and file paths."""
+    """All runs of ``variants`` (default: every registered one), then the CSVs, Markdown table and bar plot;
+    returns the summary and file paths."""
+    variants = list(VARIANTS) if variants is None else list(variants)
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown or seeds < 1:
         raise ValueError(f"variants must be among {list(VARIANTS)} and seeds >= 1; got {list(variants)}, {seeds}")
@@ -287,7 +280,8 @@ def run_ablation(
     ]
     table_rows = []
     for variant, stats in summary.items():
-        row: dict[str, Any] = {"variant": variant, **COMPONENTS[variant]}
+        keeps = get_variant(variant).keeps
+        row: dict[str, Any] = {"variant": variant, **{m: m in keeps for m in PAPER_MODULES}}
         for column in TABLE_METRICS:
             mean, std, n = stats[column.key]
             row.update({f"{column.key}_mean": mean, f"{column.key}_std": std, "n_seeds": n})
@@ -312,7 +306,7 @@ def run_ablation(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sweeps.ablations", description="Paper Table V: variants A-D")
+    parser = argparse.ArgumentParser(prog="python -m sweeps.ablations", description="Paper Table V: the variants")
     parser.add_argument("--profile", choices=sorted(PROFILES), default="smoke", help="run sizes (default smoke)")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per variant (default: the profile's)")
     parser.add_argument("--data", type=Path, default=None, help="format-v1 dataset (default: generate SimTown data)")

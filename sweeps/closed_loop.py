@@ -32,9 +32,10 @@ from pathlib import Path
 from lfp_lightning.closed_loop.evaluation import REFERENCE_AGENTS, AgentSpec, EvaluationSetup, RouteSource, load_rig
 from lfp_lightning.closed_loop.report import run_and_report
 from lfp_lightning.closed_loop.runner import RunnerConfig
+from lfp_lightning.variants import VARIANTS
 from sweeps.ablations import run_dir_of, run_one
 from sweeps.data import ensure_dataset
-from sweeps.profiles import PROFILES, VARIANTS, get_profile
+from sweeps.profiles import PROFILES, get_profile
 
 __all__ = ["build_parser", "main"]
 

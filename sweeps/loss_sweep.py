@@ -58,7 +58,8 @@ from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
 from lfp_lightning.atomic import atomic_write_text
-from sweeps.profiles import PAPER_LOSS_WEIGHTS, PROFILES, VARIANTS, Profile, get_profile
+from lfp_lightning.variants import VARIANTS
+from sweeps.profiles import PAPER_LOSS_WEIGHTS, PROFILES, Profile, get_profile
 from sweeps.storage import claim_trial, fail_dead_trials, is_journal_url, open_storage
 
 # torch, Lightning and the model are imported where a trial trains, so that workers and tools start fast

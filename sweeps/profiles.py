@@ -20,10 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["PAPER_LOSS_WEIGHTS", "PROFILES", "VARIANTS", "Profile", "get_profile"]
-
-# the ablation ids of lfp_lightning.variants (kept here so that sweep tools start without torch)
-VARIANTS = ("A", "B", "C", "D")
+__all__ = ["PAPER_LOSS_WEIGHTS", "PROFILES", "Profile", "get_profile"]
 
 # Paper Sec. III-F, gamma:delta:epsilon:varepsilon:zeta:eta:theta:iota = 3:2:1:3:4:5:1:0.1 (LFPLoss arguments)
 PAPER_LOSS_WEIGHTS: dict[str, float] = {

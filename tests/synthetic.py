@@ -14,6 +14,9 @@ import numpy as np
 from lfp_lightning.data import DatasetWriter, FrameRecord, SensorRig
 from lfp_lightning.lanes import centerline_to_edges
 
+# one route per town: train on town_a, validate on town_b, test on town_c (the layout most end-to-end tests use)
+THREE_TOWN_SPLITS: dict[str, list[str]] = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
+
 
 def tiny_rig(width: int = 64, height: int = 32) -> SensorRig:
     return SensorRig.default(width=width, height=height)

@@ -12,6 +12,9 @@ import torch
 from lfp_lightning.agents.carla_io import GeoReference, compass_from_yaw, ego_to_carla_lidar, flip_y, rgb_to_bgra
 from lfp_lightning.agents.lfp_agent import LFPAgent, ego_pose_from_carla, get_entry_point, sensor_batch_from_carla
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.ego import REAR_AXLE_X_M
+from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController
+from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.variants import build
 
 GEO = GeoReference()
@@ -75,15 +78,22 @@ def test_lfp_agent_run_step_returns_valid_controls_and_targets_ahead():
     assert get_entry_point() == "LFPAgent"
     assert {s["id"] for s in agent.sensors()} >= {"rgb_front", "lidar", "gps", "imu", "speed"}
     # ego at (50, 20) heading north (yaw = pi/2); the route runs north
-    route = [(50.0, 20.0 + k) for k in range(0, 120)]
+    route = [(50.0, 20.0 + 0.7 * k) for k in range(0, 172)]  # points 0.7 m apart
     agent.set_global_plan(gnss_plan(route), None)
     rng = np.random.default_rng(2)
+    # the same steps done by hand with the documented parts: network -> interpreter -> controller (its own state)
+    interpreter, controller = DoubleEdgeInterpreter(), PIDController(rear_axle_x=REAR_AXLE_X_M)
     for step in range(2):
-        control = agent.run_step(carla_input(agent.rig, [50.0, 20.0 + step * 0.3], math.pi / 2, 1.0, rng), 0.05 * step)
-        assert -1.0 <= control.steer <= 1.0 and 0.0 <= control.throttle <= 1.0 and control.brake in (0.0, 1.0)
-        assert all(math.isfinite(v) for v in (control.steer, control.throttle, control.brake))
-    target = agent.last_target_ego
-    assert 30.0 < target[0] <= 50.0 and abs(target[1]) < 1e-3  # the next 40 m route waypoint, straight ahead
+        data = carla_input(agent.rig, [50.0, 20.0 + step * 0.3], math.pi / 2, 1.0, rng)
+        control = agent.run_step(data, 0.05 * step)
+        # waypoints are kept every 40 m of route: the first is the point 58 x 0.7 = 40.6 m on, straight ahead
+        assert agent.last_target_ego == pytest.approx([40.6 - 0.3 * step, 0.0], abs=1e-3)
+        sensors = sensor_batch_from_carla(data, agent.rig, agent.last_target_ego, 1.0)
+        with torch.no_grad():
+            output = agent.net(sensors)
+        expected = controller.step(interpreter(output, sensors.target_point)[0], 1.0)
+        assert (control.steer, control.throttle, control.brake) == (expected.steer, expected.throttle, expected.brake)
+        assert torch.equal(agent.last_output.lanes.points, output.lanes.points)
     assert agent.last_plan is not None and agent.last_output.lanes.points.shape[1] == 12
     agent.destroy()
     with pytest.raises(RuntimeError, match="set_global_plan"):
@@ -98,22 +108,43 @@ def test_lfp_agent_needs_a_network():
         agent.setup("/nonexistent/model.ckpt")
 
 
-@pytest.mark.slow
-def test_lfp_agent_drives_in_simtown_with_rendered_sensors():
-    from lfp_lightning.closed_loop.routes import generate_suite
-    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
-    from lfp_lightning.simtown.towns import EVAL_TOWN, load_town
+class _ControlLog(LFPAgent):
+    """LFPAgent that keeps the controls it returned."""
 
-    town = load_town(EVAL_TOWN)
-    route = generate_suite(town, "short")[0]
+    def __init__(self, net):
+        super().__init__(net=net)
+        self.controls = []
+
+    def run_step(self, input_data, timestamp):
+        control = super().run_step(input_data, timestamp)
+        self.controls.append(control)
+        return control
+
+
+@pytest.mark.slow
+def test_lfp_agent_drives_in_simtown_with_rendered_sensors(eval_town, short_suite):
+    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+    from lfp_lightning.closed_loop.vehicle import VehicleCommand
+
+    route = short_suite[0]
     torch.manual_seed(0)
-    agent = LFPAgent(net=build("D", "tiny"))
-    runner = ClosedLoopRunner(town, config=RunnerConfig(seed=0, warmup_s=2.0, max_steps=10))
+    agent = _ControlLog(build("D", "tiny"))
+    runner = ClosedLoopRunner(eval_town, config=RunnerConfig(seed=0, warmup_s=2.0, max_steps=10))
     started = time.perf_counter()
     score = runner.run_route(route, agent)
     runner.close()
-    assert score.meta["steps"] == 10
-    assert 0.0 <= score.route_completion <= 100.0
+    assert score.meta["steps"] == 10 and len(agent.controls) == 10
+    # the ego moved by the agent's controls alone: replay them through the vehicle model from the route's start
+    heading = route.points[1, :2] - route.points[0, :2]
+    state = runner.vehicle.from_centre(*route.points[0, :2], math.atan2(heading[1], heading[0]))
+    for control in agent.controls:
+        state = runner.vehicle.step(state, VehicleCommand(control.steer, control.throttle, control.brake))
+    assert score.meta["final_position"] == pytest.approx(list(runner.vehicle.centre(state)), abs=1e-9)
+    assert score.meta["final_speed"] == pytest.approx(state.speed, abs=1e-12)
+    # route completion from where the ego ended: its arc length along the dense route (points about 1 m apart)
+    _, along = project_to_polyline(np.asarray([score.meta["final_position"]]), route.points[:, :2])
+    length = float(np.linalg.norm(np.diff(route.points, axis=0), axis=1).sum())
+    assert score.route_completion == pytest.approx(100.0 * float(along[0]) / length, abs=100.0 * 1.5 / length)
     print(
         f"LFPAgent tiny closed loop: {score.meta['steps_per_second']:.2f} steps/s "
         f"({time.perf_counter() - started:.1f} s incl. setup)"
@@ -136,19 +167,17 @@ class _ProbeAgent(LFPAgent):
         return make_control(0.0, 0.0, 1.0)
 
 
-def test_runner_feeds_lfp_agent_carla_format_sensors():
-    from lfp_lightning.closed_loop.routes import generate_suite, net_offset
+def test_runner_feeds_lfp_agent_carla_format_sensors(eval_town, short_suite):
+    from lfp_lightning.closed_loop.routes import net_offset
     from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
-    from lfp_lightning.simtown.towns import EVAL_TOWN, load_town
 
-    town = load_town(EVAL_TOWN)
-    route = generate_suite(town, "short")[0]
+    route = short_suite[0]
     agent = _ProbeAgent()
-    runner = ClosedLoopRunner(town, config=RunnerConfig(seed=0, warmup_s=1.0, max_steps=2))
+    runner = ClosedLoopRunner(eval_town, config=RunnerConfig(seed=0, warmup_s=1.0, max_steps=2))
     runner.run_route(route, agent)
     runner.close()
     position, yaw, batch, raw = agent.seen[0]
-    start = route.points[0, :2] - np.asarray(net_offset(town))  # the agent's world is SUMO minus netOffset
+    start = route.points[0, :2] - np.asarray(net_offset(eval_town))  # the agent's world is SUMO minus netOffset
     assert position == pytest.approx(start, abs=1e-3)
     heading = route.points[1, :2] - route.points[0, :2]
     assert yaw == pytest.approx(math.atan2(heading[1], heading[0]), abs=1e-6)

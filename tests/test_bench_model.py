@@ -27,22 +27,30 @@ def sensors():
     return make_sensors(resolve_config(SMALL), 1, ring_scan(2000))
 
 
-def test_section_timer_adds_up_and_restores_the_model(sensors):
+def test_section_timer_times_every_section_and_restores_the_model(sensors):
     torch.manual_seed(0)
     net = build("D", SMALL).eval()
     with torch.inference_mode():
         before = net(sensors).lanes.points
         with SectionTimer(net, torch.device("cpu")) as timer:
-            start = time.perf_counter()
             during = net(sensors).lanes.points
-            wall = time.perf_counter() - start
         after = net(sensors).lanes.points
     assert torch.equal(before, during) and torch.equal(before, after)
     assert set(timer.seconds) == set(SECTIONS)
     assert all(timer.seconds[s] > 0 for s in ("backbone", "clm", "pillarisation", "sampling", "lfe_lidar_block"))
-    assert sum(timer.seconds.values()) == pytest.approx(wall, rel=0.05, abs=2e-3)
     assert "forward" not in vars(net) and "encode" not in vars(net.lidar_branch)
     assert lidar_branch_module.pillarize is pillarize
+
+
+@pytest.mark.slow  # a timing assertion: on a loaded machine the 5 % can fail without a bug
+def test_section_times_add_up_to_the_forward_wall_time(sensors):
+    torch.manual_seed(0)
+    net = build("D", SMALL).eval()
+    with torch.inference_mode(), SectionTimer(net, torch.device("cpu")) as timer:
+        start = time.perf_counter()
+        net(sensors)
+        wall = time.perf_counter() - start
+    assert sum(timer.seconds.values()) == pytest.approx(wall, rel=0.05, abs=2e-3)
 
 
 def test_latency_quick_structure():

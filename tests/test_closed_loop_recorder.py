@@ -14,22 +14,16 @@ from lfp_lightning.closed_loop import bev
 from lfp_lightning.closed_loop.bev import LaneIndex, render_bev
 from lfp_lightning.closed_loop.expert import RouteExpertAgent
 from lfp_lightning.closed_loop.recorder import RecordingAgent, VideoWriter
-from lfp_lightning.closed_loop.routes import generate_suite, net_offset
+from lfp_lightning.closed_loop.routes import net_offset
 from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
 from lfp_lightning.data.rig import CameraSpec, LidarSpec, SensorRig
 from lfp_lightning.planning import PlannedPath, VehicleControl
 from lfp_lightning.simtown.scene import ActorBox
-from lfp_lightning.simtown.towns import EVAL_TOWN, load_town
 from lfp_lightning.structures import Agent, Signal
 
 SIZE, RANGE = 200, 25.0  # 4 px/m
 SCALE = SIZE / (2 * RANGE)
 C = SIZE // 2
-
-
-@pytest.fixture(scope="module")
-def town():
-    return load_town(EVAL_TOWN)
 
 
 def _decode(path):
@@ -155,10 +149,10 @@ def test_bev_actors_heading_up_rotation():
     assert _mask(facing_north, bev.EGO_COLOR)[C - 12 : C + 12, C - 6 : C + 6].any()  # the ego box at the centre
 
 
-def test_bev_draws_route_and_nearby_lanes(town):
-    lanes = LaneIndex(town)
-    route = generate_suite(town, "short")[0]
-    xy = route.points[:, :2] - np.asarray(net_offset(town))
+def test_bev_draws_route_and_nearby_lanes(eval_town, short_suite):
+    lanes = LaneIndex(eval_town)
+    route = short_suite[0]
+    xy = route.points[:, :2] - np.asarray(net_offset(eval_town))
     yaw = math.atan2(xy[1, 1] - xy[0, 1], xy[1, 0] - xy[0, 0])
     near = lanes.near(xy[0], RANGE * math.sqrt(2))
     assert 0 < near.size < len(lanes) // 4  # only a few lanes are drawn
@@ -268,14 +262,14 @@ class _ExpertSeeing(RouteExpertAgent):
         return super().run_step(input_data, timestamp)
 
 
-def test_recorded_closed_loop_run(town, tmp_path):
+def test_recorded_closed_loop_run(eval_town, short_suite, tmp_path):
     rig = _tiny_rig(96, 48)
-    route = generate_suite(town, "short")[0]
+    route = short_suite[0]
     config = RunnerConfig(seed=0, warmup_s=1.0, vehicles_per_lane_km=0.0, pedestrians_per_km=0.0, max_steps=30)
-    runner = ClosedLoopRunner(town, rig=rig, config=config, work_dir=tmp_path / "sumo")
+    runner = ClosedLoopRunner(eval_town, rig=rig, config=config, work_dir=tmp_path / "sumo")
     expert = _ExpertSeeing()
     path = tmp_path / "videos" / f"{route.route_id}.mp4"
-    recorder = RecordingAgent(expert, path, rig=rig, town=town, bev_px=96, range_m=30.0)
+    recorder = RecordingAgent(expert, path, rig=rig, town=eval_town, bev_px=96, range_m=30.0)
     try:
         runner.run_route(route, recorder)
     finally:

@@ -16,17 +16,12 @@ from lfp_lightning.closed_loop.routes import (
     xml_waypoints,
 )
 from lfp_lightning.planning.polyline import project_to_polyline
-from lfp_lightning.simtown.towns import EVAL_TOWN, load_network_town, load_town
+from lfp_lightning.simtown.towns import load_network_town
 
 CARLA_DIR = Path(__file__).resolve().parents[2] / "shared" / "carla"
 TOWN05_NET = CARLA_DIR / "Town05.net.xml"
 TOWN05_LONG = CARLA_DIR / "routes_town05_long.xml"
 TOWN05_SHORT = CARLA_DIR / "routes_town05_short.xml"
-
-
-@pytest.fixture(scope="module")
-def eval_town():
-    return load_town(EVAL_TOWN)
 
 
 def _check_route(town, route):

@@ -7,23 +7,11 @@ import pytest
 
 from lfp_lightning.closed_loop.ego_motion import SumoDriverMotion
 from lfp_lightning.closed_loop.expert import AlwaysBrakeAgent, RouteExpertAgent, SumoPassengerAgent
-from lfp_lightning.closed_loop.routes import generate_suite
 from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig, boxes_overlap
 from lfp_lightning.closed_loop.scoring import InfractionKind, RouteStatus
-from lfp_lightning.simtown.towns import EVAL_TOWN, load_town
 from lfp_lightning.structures import Signal
 
 EMPTY = RunnerConfig(seed=0, warmup_s=1.0, vehicles_per_lane_km=0.0, pedestrians_per_km=0.0)
-
-
-@pytest.fixture(scope="module")
-def town():
-    return load_town(EVAL_TOWN)
-
-
-@pytest.fixture(scope="module")
-def short_routes(town):
-    return generate_suite(town, "short")
 
 
 def test_boxes_overlap_separating_axes():
@@ -35,9 +23,9 @@ def test_boxes_overlap_separating_axes():
     assert boxes_overlap(square, diamond - [0.4, 0.4])  # corner (1, 1) inside: 0.4 + 0.4 <= 1
 
 
-def test_expert_completes_a_short_route(town, short_routes):
-    route = short_routes[0]
-    runner = ClosedLoopRunner(town, config=EMPTY)
+def test_expert_completes_a_short_route(eval_town, short_suite):
+    route = short_suite[0]
+    runner = ClosedLoopRunner(eval_town, config=EMPTY)
     score = runner.run_route(route, RouteExpertAgent())
     assert score.status == RouteStatus.COMPLETED, score.infractions
     assert score.route_completion > 90.0 and score.driving_score >= 90.0
@@ -47,9 +35,9 @@ def test_expert_completes_a_short_route(town, short_routes):
     assert not runner.work_dir.exists()
 
 
-def test_always_braking_gets_no_completion_and_times_out(town, short_routes):
-    route = short_routes[1]
-    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, AlwaysBrakeAgent())
+def test_always_braking_gets_no_completion_and_times_out(eval_town, short_suite):
+    route = short_suite[1]
+    score = ClosedLoopRunner(eval_town, config=EMPTY).run_route(route, AlwaysBrakeAgent())
     assert score.route_completion < 2.0
     assert score.status == RouteStatus.TIMED_OUT  # int(0.8 s/m x ~70 m + 5 s) comes before 180 s of blocking
     # the first step with more than int(0.8 L + 5) s elapsed, L the dense route (route_scenario.py:272, timer.py:103);
@@ -86,9 +74,9 @@ class _RamsABlocker(_Reckless):
         api.vehicle.setSpeed("blocker", 0.0)
 
 
-def test_driving_through_a_standing_car_is_one_vehicle_collision(town, short_routes):
-    route = next(r for r in short_routes if r.segments[0].end_m > 30.0)  # a straight start of at least 30 m
-    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, _RamsABlocker())
+def test_driving_through_a_standing_car_is_one_vehicle_collision(eval_town, short_suite):
+    route = next(r for r in short_suite if r.segments[0].end_m > 30.0)  # a straight start of at least 30 m
+    score = ClosedLoopRunner(eval_town, config=EMPTY).run_route(route, _RamsABlocker())
     assert score.count(InfractionKind.COLLISION_VEHICLE) == 1, score.infractions
     assert score.penalty == pytest.approx(0.6)
 
@@ -101,16 +89,16 @@ class _RunsTheRed(_Reckless):
             view.api.trafficlight.setRedYellowGreenState(stop.tls_id, "r" * len(state))
 
 
-def test_crossing_a_red_stop_line_is_a_red_light_infraction(town, short_routes):
-    route = next(r for r in short_routes if len(r.stop_lines) == 1)
-    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, _RunsTheRed())
+def test_crossing_a_red_stop_line_is_a_red_light_infraction(eval_town, short_suite):
+    route = next(r for r in short_suite if len(r.stop_lines) == 1)
+    score = ClosedLoopRunner(eval_town, config=EMPTY).run_route(route, _RunsTheRed())
     assert score.count(InfractionKind.RED_LIGHT) == 1, score.infractions
     assert score.status == RouteStatus.COMPLETED
     assert score.penalty == pytest.approx(0.7)
 
 
-def test_the_expert_waits_at_the_same_red_light(town, short_routes):
-    route = next(r for r in short_routes if len(r.stop_lines) == 1)
+def test_the_expert_waits_at_the_same_red_light(eval_town, short_suite):
+    route = next(r for r in short_suite if len(r.stop_lines) == 1)
 
     class Expert(RouteExpertAgent):
         def attach_world(self, view):
@@ -120,22 +108,22 @@ def test_the_expert_waits_at_the_same_red_light(town, short_routes):
                 view.api.trafficlight.setRedYellowGreenState(stop.tls_id, "r" * len(state))
 
     config = RunnerConfig(seed=0, warmup_s=1.0, vehicles_per_lane_km=0.0, pedestrians_per_km=0.0, max_steps=600)
-    score = ClosedLoopRunner(town, config=config).run_route(route, Expert())
+    score = ClosedLoopRunner(eval_town, config=config).run_route(route, Expert())
     assert score.count(InfractionKind.RED_LIGHT) == 0
     assert 0.0 < score.route_completion < 100.0
 
 
 @pytest.mark.slow
-def test_expert_in_traffic_on_short_routes(town, short_routes):
-    runner = ClosedLoopRunner(town, config=RunnerConfig(seed=0))
-    scores = [runner.run_route(r, RouteExpertAgent(), i) for i, r in enumerate(short_routes[:6])]
+def test_expert_in_traffic_on_short_routes(eval_town, short_suite):
+    runner = ClosedLoopRunner(eval_town, config=RunnerConfig(seed=0))
+    scores = [runner.run_route(r, RouteExpertAgent(), i) for i, r in enumerate(short_suite[:6])]
     mean_ds = np.mean([s.driving_score for s in scores])
     assert mean_ds >= 75.0, [(s.status.value, s.driving_score) for s in scores]
 
 
-def test_same_seed_same_closed_loop_run(town, short_routes):
+def test_same_seed_same_closed_loop_run(eval_town, short_suite):
     config = RunnerConfig(seed=3, warmup_s=2.0, max_steps=120)
-    runs = [ClosedLoopRunner(town, config=config).run_route(short_routes[2], RouteExpertAgent()) for _ in range(2)]
+    runs = [ClosedLoopRunner(eval_town, config=config).run_route(short_suite[2], RouteExpertAgent()) for _ in range(2)]
     a, b = runs
     assert a.route_completion == b.route_completion and a.duration_s == b.duration_s
     assert [i.message for i in a.infractions] == [i.message for i in b.infractions]
@@ -153,19 +141,19 @@ class _DrivesOnTheLeft(_Reckless):
         self.route = self.route + 8.0 * left
 
 
-def test_driving_outside_the_route_lanes_scales_the_penalty(town, short_routes):
-    route = short_routes[0]
-    expert = ClosedLoopRunner(town, config=EMPTY).run_route(route, RouteExpertAgent())
+def test_driving_outside_the_route_lanes_scales_the_penalty(eval_town, short_suite):
+    route = short_suite[0]
+    expert = ClosedLoopRunner(eval_town, config=EMPTY).run_route(route, RouteExpertAgent())
     assert expert.outside_lanes_share == 0.0
-    score = ClosedLoopRunner(town, config=EMPTY).run_route(route, _DrivesOnTheLeft())
+    score = ClosedLoopRunner(eval_town, config=EMPTY).run_route(route, _DrivesOnTheLeft())
     assert score.outside_lanes_share > 0.5
     assert score.count(InfractionKind.OUTSIDE_ROUTE_LANES) == 1
     assert score.penalty == pytest.approx(1.0 - score.outside_lanes_share)
 
 
-def test_sumo_driver_completes_a_short_route_and_ignores_the_agents_controls(town, short_routes):
-    route = short_routes[0]
-    runner = ClosedLoopRunner(town, config=EMPTY)
+def test_sumo_driver_completes_a_short_route_and_ignores_the_agents_controls(eval_town, short_suite):
+    route = short_suite[0]
+    runner = ClosedLoopRunner(eval_town, config=EMPTY)
     score = runner.run_route(route, SumoPassengerAgent(), motion=SumoDriverMotion(runner.vehicle))
     assert score.status == RouteStatus.COMPLETED, score.infractions  # the passenger always brakes: SUMO drove
     assert score.driving_score >= 90.0

@@ -37,7 +37,7 @@ def test_constant_steer_drives_the_bicycle_circle():
     ux = ((a @ a) * (b[1] - c[1]) + (b @ b) * (c[1] - a[1]) + (c @ c) * (a[1] - b[1])) / d
     uy = ((a @ a) * (c[0] - b[0]) + (b @ b) * (a[0] - c[0]) + (c @ c) * (b[0] - a[0])) / d
     radius = math.hypot(a[0] - ux, a[1] - uy)
-    assert radius == pytest.approx(2.9 / math.tan(0.3 * 0.7), rel=1e-6)
+    assert radius == pytest.approx(params.wheelbase_m / math.tan(0.3 * params.max_steer_angle), rel=1e-6)
     assert np.linalg.norm(xy - [ux, uy], axis=1) == pytest.approx(radius, rel=1e-6)
     assert all(s.speed == pytest.approx(5.0) for s in states)
 

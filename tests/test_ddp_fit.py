@@ -46,7 +46,7 @@ from lfp_lightning.data import SensorRig
 from lfp_lightning.model.recording import component_config
 from lfp_lightning.variants import build
 from model_helpers import MICRO
-from synthetic import tiny_rig, write_dataset
+from synthetic import THREE_TOWN_SPLITS, tiny_rig, write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
@@ -124,8 +124,9 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("ddp_data")
     rig = tiny_rig()
     rig = SensorRig(cameras=rig.cameras[: MICRO.num_views], lidar=rig.lidar)
-    splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
-    write_dataset(root, rig=rig, n_lanes=MICRO.num_lanes, n_points=MICRO.points_per_lane, frames=FRAMES, splits=splits)
+    write_dataset(
+        root, rig=rig, n_lanes=MICRO.num_lanes, n_points=MICRO.points_per_lane, frames=FRAMES, splits=THREE_TOWN_SPLITS
+    )
     return root
 
 

@@ -69,7 +69,7 @@ def _example(learned: bool = True) -> tuple[LFPOutput, LFPBatch]:
         lane_weight=torch.tensor([[0.9, 0.5]]),
         speed=torch.tensor([3.0]),
         signal=torch.tensor([[1.0, 2.0, 0.0, 0.0]]),
-        aux={"lane_prior_learned": torch.tensor([learned])},
+        lane_prior_learned=torch.tensor([learned]),
     )
     return output, LFPBatch(sensors, labels).validate()
 
@@ -204,24 +204,15 @@ def test_loss_is_invariant_to_slot_permutations() -> None:
         assert float(gt_shuffled[name]) == pytest.approx(float(value), rel=1e-5), name
 
 
-def test_one_matching_serves_the_loss_and_the_metrics_of_a_step(monkeypatch) -> None:
-    import lfp_lightning.matching as matching
-    from lfp_lightning.metrics import AttributeF1, LanePointL1
+def test_the_loss_trains_with_the_pairing_it_is_given() -> None:
+    """``LFPLoss(output, batch, match)`` uses ``match``; without it the loss runs its own matcher."""
+    from lfp_lightning.matching import LaneMatch
 
-    calls = []
-    solve = matching.linear_sum_assignment
-    monkeypatch.setattr(matching, "linear_sum_assignment", lambda cost: calls.append(1) or solve(cost))
-    output, batch = _random_example(0)
-    LFPLoss()(output, batch)
-    once = len(calls)
-    LanePointL1().update(output, batch)
-    AttributeF1().update(output, batch)
-    assert once > 0 and len(calls) == once  # the same tensors, unmodified: solved once
-    with torch.no_grad():
-        output.lanes.points.add_(1.0)  # modified in place: solved again
-    LanePointL1().update(output, batch)
-    assert len(calls) == 2 * once
-    with torch.inference_mode():
-        inference_output, inference_batch = _random_example(1)
-    LanePointL1().update(inference_output, inference_batch)  # inference tensors: solved, never cached
-    assert len(calls) == 3 * once
+    output, batch = _example()
+    loss = LFPLoss()
+    own = loss.match(output, batch)
+    assert (own.batch.tolist(), own.pred.tolist(), own.gt.tolist()) == ([0], [1], [0])
+    assert float(loss(output, batch, own).total) == float(loss(output, batch).total)
+    far = LaneMatch(torch.tensor([0]), torch.tensor([0]), torch.tensor([0]))  # the far slot 0 instead
+    # L_edg of slot 0: |40-10| + |20-2| + |40-10| + |16+2| = 96 (sum over both edges' single points)
+    assert float(loss(output, batch, far).edge) == pytest.approx(96.0)

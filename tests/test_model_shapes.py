@@ -36,8 +36,9 @@ def test_tiny_output_shapes(variant: str) -> None:
         out = net(sensor_batch(config, batch=2))
     _check_shapes(out, 2, config.num_lanes, config.points_per_lane)
     if variant != "C":
-        assert out.aux["lidar_kept_pillars"].tolist() == [config.num_lanes * config.points_per_lane] * 2
-        assert not out.aux["lidar_empty"].any()
+        assert out.lidar is not None
+        assert out.lidar.kept_pillars.tolist() == [config.num_lanes * config.points_per_lane] * 2
+        assert not out.lidar.empty.any()
 
 
 def test_paper_lfe_keeps_exactly_600_pillars() -> None:
@@ -50,9 +51,9 @@ def test_paper_lfe_keeps_exactly_600_pillars() -> None:
     with torch.no_grad():
         features = branch.encode(sensors, prior)
     assert features.lane_features.shape == (2, 30, 20, 64)
-    assert features.aux["lidar_kept_pillars"].tolist() == [600, 600]
-    assert (features.aux["lidar_pillars"] > 600).all()  # many more non-empty pillars than kept ones
-    assert (features.aux["lidar_unique_pillars"] <= 600).all()
+    assert features.diagnostics.kept_pillars.tolist() == [600, 600]
+    assert (features.diagnostics.pillars > 600).all()  # many more non-empty pillars than kept ones
+    assert (features.diagnostics.unique_pillars <= 600).all()
     assert features.query.shape == features.memory.shape == (2, 600, config.embed_dim)
 
 
@@ -66,7 +67,7 @@ def test_paper_config_forward_batch_one() -> None:
         out = net(sensor_batch(config, batch=1, points=20000))
     elapsed = time.perf_counter() - start
     _check_shapes(out, 1, 30, 20)
-    assert out.aux["lidar_kept_pillars"].tolist() == [600]
+    assert out.lidar is not None and out.lidar.kept_pillars.tolist() == [600]
     assert elapsed < 60
 
 
@@ -81,8 +82,8 @@ def test_empty_lidar_is_valid_input(counts: str) -> None:
         sensors.lidar[0, :, 0] = 500.0  # every point of sample 0 far ahead of the BEV range
     with torch.no_grad():
         out = net(sensors)
-    assert out.aux["lidar_empty"].tolist() == [True, False]
-    assert int(out.aux["lidar_kept_pillars"][0]) == 0
+    assert out.lidar is not None and out.lidar.empty.tolist() == [True, False]
+    assert int(out.lidar.kept_pillars[0]) == 0
     assert all(torch.isfinite(t).all() for t in (out.lanes.points, out.lanes.exist, out.speed, out.signal))
 
 
@@ -109,8 +110,20 @@ def test_parts_that_disagree_on_shared_sizes_are_refused_together() -> None:
     image = ImageBranch(num_views=2, embed_dim=32, num_lanes=4, points_per_lane=8)
     lidar = LidarBranch(embed_dim=64, bev_min=(-20.0, -30.0, -4.0), bev_max=(40.0, 30.0, 4.0))
     expected = (
-        r"embed_dim: image_branch=32, heads=16, lidar_branch=64; num_lanes: image_branch=4, heads=6; "
+        r"embed_dim: image_branch=32, image_branch.lane_prior=32, lidar_branch=64, heads=16; "
+        r"num_lanes: image_branch=4, image_branch.lane_prior=4, heads=6; "
         r"bev_range: .*lidar_branch=\(\(-20.0, -30.0, -4.0\), \(40.0"
     )
     with pytest.raises(ValueError, match=expected):
         LFPNet(image, lidar, LFPFusion(), LFPHeads(embed_dim=16, num_lanes=6, points_per_lane=8))
+
+
+def test_a_lane_prior_of_another_embed_dim_is_refused_at_construction() -> None:
+    """A 32-vs-64 config (the prior's own ``embed_dim``) fails in ``LFPNet``, not deep inside the first forward."""
+    from lfp_lightning.model import CLMLanePrior, ImageBranch, LFPFusion, LFPHeads, LFPNet, LidarBranch
+
+    sizes = {"num_views": 2, "num_lanes": 4, "points_per_lane": 8}
+    image = ImageBranch(embed_dim=64, lane_prior=CLMLanePrior(embed_dim=32, **sizes), **sizes)
+    message = r"parts disagree on sizes they must share — embed_dim: image_branch=64, image_branch.lane_prior=32, "
+    with pytest.raises(ValueError, match=message + r"lidar_branch=64, heads=64$"):
+        LFPNet(image, LidarBranch(embed_dim=64), LFPFusion(), LFPHeads(embed_dim=64, num_lanes=4, points_per_lane=8))

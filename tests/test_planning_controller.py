@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from lfp_lightning.ego import REAR_AXLE_X_M
 from lfp_lightning.planning import BicycleState, KinematicBicycle, PIDController, PlannedPath, VehicleControl
 from lfp_lightning.planning.polyline import project_to_polyline, sample_by_spacing
 from lfp_lightning.structures import Signal
@@ -32,7 +33,7 @@ def _drive(
     signal_at=None,
     occupied_world=None,
     start_speed=0.0,
-    origin_x=1.45,
+    origin_x=-REAR_AXLE_X_M,
     red_light_speed=3.0,
 ):
     """Closed loop; the ego frame's origin is ``origin_x`` m ahead of the rear axle (default: footprint centre).
@@ -60,7 +61,7 @@ def _drive(
     return states, controls
 
 
-@pytest.mark.parametrize("origin_x", [1.45, 0.0])
+@pytest.mark.parametrize("origin_x", [-REAR_AXLE_X_M, 0.0])
 def test_tracks_a_curved_path_within_half_a_metre(origin_x):
     path = _s_curve()
     states, _ = _drive(path, steps=int(22 / DT), origin_x=origin_x)
@@ -112,7 +113,7 @@ def test_stops_before_an_occupied_path_point():
     path = sample_by_spacing(straight(0, 120, 0.0), 2.0)
     obstacle = np.array([70.0, 0.0])
     states, _ = _drive(path, steps=int(25 / DT), occupied_world=obstacle)
-    centre = np.array([s.x for s in states]) + 1.45  # the ego-frame origin (footprint centre)
+    centre = np.array([s.x for s in states]) - REAR_AXLE_X_M  # the ego-frame origin (footprint centre)
     assert centre.max() < obstacle[0] - 3.0 and states[-1].speed < 0.05
     assert centre.max() > obstacle[0] - 15.0  # it drove up to the obstacle
 

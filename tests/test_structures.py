@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lfp_lightning.structures import DoubleEdge, DrivingLabels, LFPBatch, SensorBatch, collate_frames
+from lfp_lightning.structures import Agent, DoubleEdge, DrivingLabels, LFPBatch, SensorBatch, Signal, collate_frames
 
 
 def make_sensors(b: int = 2, v: int = 4, n: int = 10) -> SensorBatch:
@@ -37,8 +37,23 @@ def make_labels(b: int = 2, n_d: int = 3, p: int = 4) -> DrivingLabels:
     )
 
 
-def test_valid_structures_pass() -> None:
-    LFPBatch(make_sensors(), make_labels()).validate()
+def test_valid_structures_pass_unchanged() -> None:
+    batch = LFPBatch(make_sensors(), make_labels())
+    fields = {name: getattr(batch.sensors, name) for name in batch.sensors.__dataclass_fields__}
+    copies = {name: value.clone() for name, value in fields.items()}
+    assert batch.validate() is batch and batch.batch_size == 2
+    for name, value in fields.items():  # validate() neither replaces nor changes a tensor
+        assert getattr(batch.sensors, name) is value and torch.equal(value, copies[name])
+
+
+def test_values_on_the_edges_of_their_ranges_are_valid() -> None:
+    sensors = make_sensors(n=10)
+    sensors.lidar_counts = torch.tensor([0, 10], dtype=torch.int32)  # no point and every padded slot, int32 too
+    labels = make_labels(n_d=3, p=4)
+    labels.signal = torch.tensor([0, int(max(Signal))])
+    labels.lanes.occ[1, 2, 1, 3] = True  # the last point of the last lane, with the largest agent class
+    labels.occ_agent[1, 2, 1, 3] = int(max(Agent))
+    assert LFPBatch(sensors, labels).validate().sensors.lidar_mask().sum().item() == 10
 
 
 @pytest.mark.parametrize(

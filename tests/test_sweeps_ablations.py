@@ -5,15 +5,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from sweeps import ablations
 from sweeps.ablations import aggregate, render_markdown, run_ablation, table_values
 from sweeps.profiles import get_profile
-
-from synthetic import tiny_rig, write_dataset
 
 KEYS = ("DS_proxy", "RC_proxy", "IS_proxy", "lane_l1", "f1_intersection", "f1_direction", "f1_occupancy", "f1_plan")
 
@@ -72,10 +70,10 @@ def test_missing_metric_is_a_clear_error() -> None:
 
 
 @pytest.mark.slow
-def test_real_ablation_writes_table_and_resumes(tmp_path: Path) -> None:
-    data = tmp_path / "data"
-    splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
-    write_dataset(data, frames=2, rig=tiny_rig(128, 64), n_lanes=4, n_points=8, splits=splits)
+def test_real_ablation_writes_table_and_resumes(
+    three_town_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = three_town_data
     out = tmp_path / "results"
     report = run_ablation(get_profile("test"), data, out, seeds=2, variants=("C", "D"), use_wandb=False)
     for path in report["files"].values():
@@ -91,9 +89,11 @@ def test_real_ablation_writes_table_and_resumes(tmp_path: Path) -> None:
     assert "| C | ✓ | ✓ | ✗ |" in markdown and "| **D** | ✓ | ✓ | ✓ |" in markdown
     assert list((out / "ablation_runs" / "test" / "D_seed0" / "lane_plots").glob("*.png"))
 
-    start = time.perf_counter()
+    def no_training(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a finished run was trained again")
+
+    monkeypatch.setattr(ablations, "train_and_evaluate", no_training)  # finished runs are loaded, not retrained
     again = run_ablation(get_profile("test"), data, out, seeds=2, variants=("C", "D"), use_wandb=False)
-    assert time.perf_counter() - start < 10  # finished runs are loaded, not retrained
     for variant, stats in report["summary"].items():
         for metric, values in stats.items():
             assert again["summary"][variant][metric] == pytest.approx(values, nan_ok=True)

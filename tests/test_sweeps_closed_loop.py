@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
+import pytest
+from sweeps import ablations
 from sweeps.closed_loop import main
 
-from synthetic import tiny_rig, write_dataset
 
-
-def test_variants_are_trained_saved_and_driven_beside_the_sumo_expert(tmp_path: Path) -> None:
-    data = tmp_path / "data"
-    splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
-    write_dataset(data, frames=2, rig=tiny_rig(128, 64), n_lanes=4, n_points=8, splits=splits)
+def test_variants_are_trained_saved_and_driven_beside_the_sumo_expert(
+    three_town_data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = three_town_data
     out = tmp_path / "results"
     args = ["--profile", "test", "--data", str(data), "--out", str(out), "--variants", "D"]
     args += ["--references", "sumo", "--routes", "1", "--max-steps", "40", "--traffic", "0", "--no-wandb"]
@@ -30,8 +29,10 @@ def test_variants_are_trained_saved_and_driven_beside_the_sumo_expert(tmp_path: 
     sumo = json.loads((table_dir / "sumo.json").read_text())["_checkpoint"]["records"][0]
     assert sumo["scores"]["score_route"] > 0.0  # SUMO's driver moved within 2 s
 
-    start = time.perf_counter()
+    def no_training(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a saved run was trained again")
+
+    monkeypatch.setattr(ablations, "train_and_evaluate", no_training)
     assert main(args) == 0  # the saved runs are reused, not retrained
     again = json.loads((table_dir / "summary.json").read_text())
-    assert time.perf_counter() - start < summary["wall_s"] + 15.0
     assert [r["DS"] for r in again["rows"]] == [r["DS"] for r in summary["rows"]]

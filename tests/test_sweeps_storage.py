@@ -34,25 +34,26 @@ ROOT = Path(__file__).resolve().parents[1]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
+# run with the repository root on PYTHONPATH (as pytest's pythonpath has it), so that ``import sweeps`` works
 WORKER = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    sys.path.insert(0, {root!r})
+
     from sweeps.loss_sweep import SweepConfig, run_worker
     from sweeps.profiles import get_profile
     from sweeps.profiles import PAPER_LOSS_WEIGHTS
 
     storage, study, target, index, hang = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
     barrier, n_workers = Path(sys.argv[6]), int(sys.argv[7])
-    (barrier / f"ready_{{index}}").touch()
+    (barrier / f"ready_{index}").touch()
     while len(list(barrier.glob("ready_*"))) < n_workers:  # start together, so that both run trials
         time.sleep(0.05)
     config = SweepConfig(study=study, storage=storage, data_dir=Path("."), out_dir=Path("."),
                          profile=get_profile("test"), use_wandb=False, sampler_seed=0)
 
     def objective(trial):
-        weights = {{k: trial.suggest_float(k, w / 4, w * 4, log=True) for k, w in PAPER_LOSS_WEIGHTS.items()}}
+        weights = {k: trial.suggest_float(k, w / 4, w * 4, log=True) for k, w in PAPER_LOSS_WEIGHTS.items()}
         if hang != "-":
             Path(hang).write_text(str(trial.number))
             time.sleep(120)  # killed here
@@ -104,9 +105,10 @@ def _worker(
     tmp_path: Path, storage: str, study: str, target: int, index: int, hang: str = "-", n_workers: int = 1
 ) -> subprocess.Popen:
     script = tmp_path / "worker.py"
-    script.write_text(WORKER.format(root=str(ROOT)))
+    script.write_text(WORKER)
     args = [sys.executable, str(script), storage, study, str(target), str(index), hang, str(tmp_path), str(n_workers)]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
 
 
 def _load(storage: str, study: str = "s") -> optuna.Study:

@@ -11,19 +11,10 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 from sweeps import loss_sweep
-from sweeps.profiles import PAPER_LOSS_WEIGHTS, VARIANTS
+from sweeps.profiles import PAPER_LOSS_WEIGHTS
 from sweeps.storage import open_storage
 
-from synthetic import tiny_rig, write_dataset
-
-SPLITS = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
-
-
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("sweep_data") / "ds"
-    write_dataset(root, frames=2, rig=tiny_rig(128, 64), n_lanes=4, n_points=8, splits=SPLITS)
-    return root
+from lfp_lightning.variants import VARIANTS
 
 
 @pytest.fixture
@@ -38,18 +29,12 @@ def _load(out: Path, study: str) -> optuna.Study:
     return optuna.load_study(study_name=study, storage=open_storage(str(out / f"{study}.journal")))
 
 
-def _args(data_dir: Path, out: Path, *extra: str) -> list[str]:
-    return ["--profile", "test", "--data", str(data_dir), "--out", str(out), *extra]
+def _args(data: Path, out: Path, *extra: str) -> list[str]:
+    return ["--profile", "test", "--data", str(data), "--out", str(out), *extra]
 
 
-def test_variant_ids_match_the_package() -> None:
-    from lfp_lightning.variants import VARIANTS as PACKAGE_VARIANTS
-
-    assert tuple(PACKAGE_VARIANTS) == VARIANTS
-
-
-def test_one_trial_objective_is_the_logged_validation_ds_proxy(data_dir: Path, tmp_path: Path) -> None:
-    assert loss_sweep.main(_args(data_dir, tmp_path, "--trials", "1", "--study", "one", "--no-wandb")) == 0
+def test_one_trial_objective_is_the_logged_validation_ds_proxy(three_town_data: Path, tmp_path: Path) -> None:
+    assert loss_sweep.main(_args(three_town_data, tmp_path, "--trials", "1", "--study", "one", "--no-wandb")) == 0
     (trial,) = _load(tmp_path, "one").get_trials()
     assert trial.state == TrialState.COMPLETE
     assert trial.params == pytest.approx(PAPER_LOSS_WEIGHTS)  # the paper's weights come first
@@ -62,8 +47,10 @@ def test_one_trial_objective_is_the_logged_validation_ds_proxy(data_dir: Path, t
 
 
 @pytest.mark.slow
-def test_two_trial_study_completes_and_resumes_to_a_third(data_dir: Path, tmp_path: Path, offline_wandb: None) -> None:
-    assert loss_sweep.main(_args(data_dir, tmp_path, "--trials", "2", "--study", "s")) == 0
+def test_two_trial_study_completes_and_resumes_to_a_third(
+    three_town_data: Path, tmp_path: Path, offline_wandb: None
+) -> None:
+    assert loss_sweep.main(_args(three_town_data, tmp_path, "--trials", "2", "--study", "s")) == 0
     first = _load(tmp_path, "s").get_trials()
     assert [t.state for t in first] == [TrialState.COMPLETE] * 2
     assert first[0].params == pytest.approx(PAPER_LOSS_WEIGHTS)
@@ -76,7 +63,7 @@ def test_two_trial_study_completes_and_resumes_to_a_third(data_dir: Path, tmp_pa
     for text in (b"D-trial0000", b"loss_weights", b"val_DS_proxy"):  # run name, config, logged metric
         assert text in record
 
-    assert loss_sweep.main(_args(data_dir, tmp_path, "--trials", "3", "--study", "s")) == 0
+    assert loss_sweep.main(_args(three_town_data, tmp_path, "--trials", "3", "--study", "s")) == 0
     again = _load(tmp_path, "s").get_trials()
     assert len(again) == 3 and again[2].state in loss_sweep.FINISHED  # the median pruner may stop the third
     assert [(t.number, t.value, t.params) for t in again[:2]] == [(t.number, t.value, t.params) for t in first]
@@ -88,8 +75,8 @@ def test_two_trial_study_completes_and_resumes_to_a_third(data_dir: Path, tmp_pa
 
 
 @pytest.mark.slow
-def test_cli_two_workers_share_the_journal(data_dir: Path, tmp_path: Path) -> None:
-    args = _args(data_dir, tmp_path, "--trials", "4", "--workers", "2", "--study", "par", "--no-wandb")
+def test_cli_two_workers_share_the_journal(three_town_data: Path, tmp_path: Path) -> None:
+    args = _args(three_town_data, tmp_path, "--trials", "4", "--workers", "2", "--study", "par", "--no-wandb")
     assert loss_sweep.main(args) == 0
     trials = _load(tmp_path, "par").get_trials()
     finished = [t for t in trials if t.state in loss_sweep.FINISHED]
@@ -99,8 +86,8 @@ def test_cli_two_workers_share_the_journal(data_dir: Path, tmp_path: Path) -> No
 
 
 @pytest.mark.slow
-def test_multi_objective_saves_the_pareto_front(data_dir: Path, tmp_path: Path) -> None:
-    args = _args(data_dir, tmp_path, "--trials", "2", "--multi-objective", "--study", "mo", "--no-wandb")
+def test_multi_objective_saves_the_pareto_front(three_town_data: Path, tmp_path: Path) -> None:
+    args = _args(three_town_data, tmp_path, "--trials", "2", "--multi-objective", "--study", "mo", "--no-wandb")
     assert loss_sweep.main(args) == 0
     study = _load(tmp_path, "mo")
     assert study.metric_names == ["DS_proxy", "latency_ms"]
@@ -113,8 +100,8 @@ def test_multi_objective_saves_the_pareto_front(data_dir: Path, tmp_path: Path) 
 
 
 @pytest.mark.slow
-def test_variant_study_trains_each_variant_once(data_dir: Path, tmp_path: Path) -> None:
-    args = _args(data_dir, tmp_path, "--search", "variant", "--study", "abl", "--no-wandb")
+def test_variant_study_trains_each_variant_once(three_town_data: Path, tmp_path: Path) -> None:
+    args = _args(three_town_data, tmp_path, "--search", "variant", "--study", "abl", "--no-wandb")
     assert loss_sweep.main(args) == 0
     trials = _load(tmp_path, "abl").get_trials()
     assert sorted(t.params["variant"] for t in trials) == list(VARIANTS)

@@ -30,7 +30,7 @@ from lfp_lightning.module import LFPModule
 from lfp_lightning.structures import LFPBatch, LFPOutput
 from lfp_lightning.variants import build
 from model_helpers import MICRO
-from synthetic import tiny_rig, write_dataset
+from synthetic import THREE_TOWN_SPLITS, tiny_rig, write_dataset
 
 CPU_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "cpu.yaml"
 
@@ -38,8 +38,7 @@ CPU_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "cpu.yaml"
 @pytest.fixture(scope="module")
 def cpu_sized_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("cpu_data")
-    splits = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}
-    write_dataset(root, rig=tiny_rig(width=128, height=64), n_lanes=8, n_points=20, frames=3, splits=splits)
+    write_dataset(root, rig=tiny_rig(width=128, height=64), n_lanes=8, n_points=20, frames=3, splits=THREE_TOWN_SPLITS)
     return root
 
 

@@ -68,4 +68,4 @@ def test_non_finite_output_stops_with_the_step_and_the_field(split: str) -> None
     with torch.no_grad():
         module.net.heads.speed[-1].weight.fill_(float("nan"))
     with pytest.raises(NonFiniteLossError, match=rf"{split} step 0: the network output is NaN or inf in \['speed'\]"):
-        module._step(labelled_batch(MICRO), split, None)
+        (module.training_step if split == "train" else module.validation_step)(labelled_batch(MICRO), 0)

@@ -7,6 +7,9 @@ The public API is importable from the top level::
 
     from lfp_lightning import LFPModule, LFPNet, LFPDataModule, LFPLoss, build_variant
 
+The ablation variants are a registry: ``VARIANTS`` (name -> ``Variant``), ``register_variant("E", Variant(...))``
+adds one (``lfp_lightning.variants``).
+
 Names are imported on first use, so ``import lfp_lightning`` (and ``lfp --help``) stays fast.
 """
 
@@ -30,9 +33,13 @@ _EXPORTS = {
     "DrivingLabels": "lfp_lightning.structures",
     "ModelConfig": "lfp_lightning.variants",
     "VARIANTS": "lfp_lightning.variants",
+    "Variant": "lfp_lightning.variants",
     "default_metrics": "lfp_lightning.metrics",
 }
-_RENAMED = {"build_variant": ("lfp_lightning.variants", "build")}
+_RENAMED = {
+    "build_variant": ("lfp_lightning.variants", "build"),
+    "register_variant": ("lfp_lightning.variants", "register"),
+}
 
 __all__ = [
     "VARIANTS",
@@ -46,9 +53,11 @@ __all__ = [
     "LFPOutput",
     "ModelConfig",
     "SensorBatch",
+    "Variant",
     "__version__",
     "build_variant",
     "default_metrics",
+    "register_variant",
 ]
 
 if TYPE_CHECKING:
@@ -59,8 +68,9 @@ if TYPE_CHECKING:
     from lfp_lightning.model.net import LFPNet
     from lfp_lightning.module import LFPModule
     from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput, SensorBatch
-    from lfp_lightning.variants import VARIANTS, ModelConfig
+    from lfp_lightning.variants import VARIANTS, ModelConfig, Variant
     from lfp_lightning.variants import build as build_variant
+    from lfp_lightning.variants import register as register_variant
 
 
 def __getattr__(name: str) -> Any:

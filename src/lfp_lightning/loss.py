@@ -4,12 +4,15 @@
 + w_exist L_exist + w_W L_W`` with the paper's weights ``3:2:1:3:4:5:1:0.1``.
 
 Ground-truth lanes are paired with predicted slots by the injected
-``matcher``: ``HungarianMatcher`` (the default, ``match_lanes`` as the
-metrics use it, weighted by ``match_point_weight``/``match_exist_weight``)
-or ``SlotOrderMatcher`` (GT slot ``j`` trains predicted slot ``j``); the
-paper's ``N_gt`` is the number of matched pairs in the batch, and every lane
-term is a sum over those pairs divided by ``N_gt`` (DETR style, so the loss
-does not grow with the batch size):
+``matcher``: ``HungarianMatcher`` (the default, ``match_lanes`` weighted by
+``match_point_weight``/``match_exist_weight``) or ``SlotOrderMatcher`` (GT
+slot ``j`` trains predicted slot ``j``). ``LFPModule`` matches once per step
+and passes the pairing in (``forward(output, batch, match)``); with the
+Hungarian matcher the metrics score that very pairing
+(``lfp_lightning.matching``). Called without ``match`` the loss runs its
+matcher itself. The paper's ``N_gt`` is the number of matched pairs in the
+batch, and every lane term is a sum over those pairs divided by ``N_gt``
+(DETR style, so the loss does not grow with the batch size):
 
 * ``L_roi`` and ``L_edg``: L1 (Manhattan) distance between the coarse prior
   ``R_lane`` (resp. the predicted points) and the ground-truth edge points,
@@ -27,7 +30,7 @@ does not grow with the batch size):
   over the four signal classes (both averaged over the batch).
 
 ``L_roi`` and ``L_W`` are zero for samples whose prior is not learned
-(``output.aux["lane_prior_learned"]`` False, ablation A).
+(``output.lane_prior_learned`` False, ablation A).
 
 Under ``torch.distributed`` (DDP) the counts that divide the lane terms
 (``N_gt``, and the learned pairs of ``L_W``) are summed over the processes
@@ -50,7 +53,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.ops import sigmoid_focal_loss
 
-from lfp_lightning.matching import HungarianMatcher, LaneMatch, SlotOrderMatcher
+from lfp_lightning.matching import HungarianMatcher, LaneMatch, SlotOrderMatcher, match_output
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput
 
@@ -80,7 +83,7 @@ class LFPLossTerms:
 
 
 class LFPLoss(RecordsInitArgs, nn.Module):
-    """Weighted LFP loss; ``forward(output, batch) -> LFPLossTerms`` (``batch.labels`` required)."""
+    """Weighted LFP loss; ``forward(output, batch, match=None) -> LFPLossTerms`` (``batch.labels`` required)."""
 
     def __init__(
         self,
@@ -144,10 +147,8 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         return [max(float(n), 1.0) / world for n in totals.tolist()]
 
     def match(self, output: LFPOutput, batch: LFPBatch) -> LaneMatch:
-        """The pairing used by this loss (the injected ``matcher``)."""
-        labels = _labels(batch)
-        # no grad inside; with the Hungarian matcher these are the tensors the metrics match, so the solve is shared
-        return self.matcher(output.lanes.points, labels.lanes.points, labels.lanes.valid, output.lanes.exist)
+        """The pairing this loss trains with: its ``matcher`` on ``output`` and ``batch.labels`` (no gradient)."""
+        return match_output(output, _labels(batch), self.matcher)
 
     def _point_l1(self, pred: Tensor, gt: Tensor) -> Tensor:
         """``[K, 2, P, 3]`` pairs -> ``[K]`` L1 per lane (sum or mean over points and x/y/z)."""
@@ -166,15 +167,17 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         distance = (gt_points[..., :2] - target_point[:, None, None, :]).norm(dim=-1)
         return (modulation * ce / distance.clamp(min=self.min_target_distance)).sum()
 
-    def forward(self, output: LFPOutput, batch: LFPBatch) -> LFPLossTerms:
+    def forward(self, output: LFPOutput, batch: LFPBatch, match: LaneMatch | None = None) -> LFPLossTerms:
+        """All terms for ``output`` against ``batch.labels``, with ``match`` as the pairing (``self.match`` if None)."""
         labels = _labels(batch)
         gt = labels.lanes
         pred = output.lanes
         b, n_d, _, p, _ = pred.points.shape
-        match = self.match(output, batch)
+        if match is None:
+            match = self.match(output, batch)
         k = match.num_matched
         mb, mp, mg = match.batch, match.pred, match.gt
-        learned = output.aux.get("lane_prior_learned")
+        learned = output.lane_prior_learned
         learned_pairs = torch.ones(k, dtype=torch.bool, device=pred.points.device) if learned is None else learned[mb]
         norm, learned_norm = self._normalisers((k, int(learned_pairs.sum())), pred.points.device)
         gt_points = gt.points[mb, mg].to(pred.points.dtype)

@@ -1,19 +1,28 @@
-"""Hungarian matching of predicted to ground-truth lanes (DETR style).
+"""Pairing predicted with ground-truth lanes.
 
-The one matching function shared by ``LFPLoss`` and the metrics, so training
-and evaluation pair lanes the same way. The cost of pairing prediction ``i``
-with ground-truth lane ``j`` is
+``match_lanes`` is the Hungarian (DETR style) matching of the paper. The cost
+of pairing prediction ``i`` with ground-truth lane ``j`` is
 
     point_weight * mean_k |p_i,k - g_j,k|_1  -  exist_weight * sigmoid(exist_i)
 
 (mean over both edges' points and x/y/z, metres), solved with
-``scipy.optimize.linear_sum_assignment``.
+``scipy.optimize.linear_sum_assignment``. ``HungarianMatcher`` fixes the two
+weights; ``SlotOrderMatcher`` pairs ground-truth slot ``j`` with predicted
+slot ``j``.
+
+One matching per step: ``LFPModule`` matches each step's output once and
+hands the pairing explicitly to the loss (``LFPLoss(output, batch, match)``)
+and to the metrics (``update(output, batch, match=...)``). With a
+``HungarianMatcher`` in the loss both get the same ``LaneMatch``, whatever its
+cost weights; with ``SlotOrderMatcher`` the loss trains by slot order and the
+metrics get ``match_lanes`` at the default costs, so models trained either way
+are scored alike. A metric updated without a ``match`` calls ``match_lanes``
+at the default costs itself.
 """
 
 from __future__ import annotations
 
-import weakref
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -21,25 +30,20 @@ from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
 from lfp_lightning.model.recording import RecordsInitArgs
+from lfp_lightning.structures import DrivingLabels, LaneMatch, LFPOutput
 
-__all__ = ["HungarianMatcher", "LaneMatch", "SlotOrderMatcher", "lane_cost", "match_lanes"]
+__all__ = [
+    "HungarianMatcher",
+    "LaneMatch",
+    "LaneMatcher",
+    "SlotOrderMatcher",
+    "lane_cost",
+    "match_lanes",
+    "match_output",
+]
 
-
-@dataclass(frozen=True)
-class LaneMatch:
-    """Matched pairs for one batch: flat indices into the ``[B, N_d]`` lane slots.
-
-    ``batch[k]``, ``pred[k]`` and ``gt[k]`` give the sample, the predicted slot
-    and the ground-truth slot of the ``k``-th matched pair (all ``[K]`` long).
-    """
-
-    batch: Tensor
-    pred: Tensor
-    gt: Tensor
-
-    @property
-    def num_matched(self) -> int:
-        return int(self.batch.numel())
+# (pred_points [B,N_d,2,P,3], gt_points [B,M,2,P,3], gt_valid [B,M] bool, pred_exist [B,N_d]) -> LaneMatch
+LaneMatcher = Callable[[Tensor, Tensor, Tensor, Tensor], LaneMatch]
 
 
 def lane_cost(
@@ -84,38 +88,7 @@ def match_lanes(
         ``LaneMatch`` with ``min(N_d, #valid)`` pairs per sample, ordered by
         sample then ground-truth slot. The result does not depend on the order
         of the predicted or ground-truth slots (up to the same permutation).
-        A call with the same tensor objects (unmodified) and weights as the
-        previous one returns the previous result.
     """
-    global _last
-    inputs = (pred_points, gt_points, gt_valid, pred_exist)
-    if any(t is not None and t.is_inference() for t in inputs):  # no version counter: nothing to check a hit by
-        return _match_lanes(pred_points, gt_points, gt_valid, pred_exist, point_weight, exist_weight)
-    key = (tuple(-1 if t is None else t._version for t in inputs), float(point_weight), float(exist_weight))
-    if _last is not None and _last[1] == key and all(_is(ref, t) for ref, t in zip(_last[0], inputs, strict=True)):
-        return _last[2]
-    match = _match_lanes(pred_points, gt_points, gt_valid, pred_exist, point_weight, exist_weight)
-    _last = (tuple(None if t is None else weakref.ref(t) for t in inputs), key, match)
-    return match
-
-
-# The last matching, reused while its very tensors are alive and unmodified (``Tensor._version``): the loss and
-# the lane metrics of one step match the same output, and the Hungarian solve then runs once, not three times.
-_last: tuple[tuple[weakref.ref[Tensor] | None, ...], tuple[object, ...], LaneMatch] | None = None
-
-
-def _is(ref: weakref.ref[Tensor] | None, tensor: Tensor | None) -> bool:
-    return tensor is None if ref is None else ref() is tensor
-
-
-def _match_lanes(
-    pred_points: Tensor,
-    gt_points: Tensor,
-    gt_valid: Tensor,
-    pred_exist: Tensor | None,
-    point_weight: float,
-    exist_weight: float,
-) -> LaneMatch:
     if gt_valid.dtype != torch.bool or gt_valid.shape != gt_points.shape[:2]:
         raise ValueError(
             f"match_lanes: gt_valid must be bool of shape {list(gt_points.shape[:2])}, "
@@ -163,9 +136,6 @@ class SlotOrderMatcher(RecordsInitArgs):
     slots beyond the prediction's ``N_d`` are not trained.
     """
 
-    def __init__(self) -> None:  # recorded (no arguments), so a checkpoint's loss names its matcher
-        super().__init__()
-
     def __call__(self, pred_points: Tensor, gt_points: Tensor, gt_valid: Tensor, pred_exist: Tensor) -> LaneMatch:
         n_pred = pred_points.shape[1]
         if gt_valid.dtype != torch.bool or gt_valid.shape != gt_points.shape[:2]:
@@ -176,3 +146,11 @@ class SlotOrderMatcher(RecordsInitArgs):
         valid = gt_valid[:, :n_pred]
         batch, slot = torch.nonzero(valid, as_tuple=True)
         return LaneMatch(batch, slot, slot.clone())
+
+
+def match_output(output: LFPOutput, labels: DrivingLabels, matcher: LaneMatcher | None = None) -> LaneMatch:
+    """Pair ``output.lanes`` with ``labels.lanes`` by ``matcher`` (``match_lanes`` at the default costs if None)."""
+    pred, gt = output.lanes, labels.lanes
+    if matcher is None:
+        return match_lanes(pred.points, gt.points, gt.valid, pred.exist)
+    return matcher(pred.points, gt.points, gt.valid, pred.exist)

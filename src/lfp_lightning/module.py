@@ -7,11 +7,23 @@ Lightning. This module adds the LFP loss, per-split metric collections
 then cosine decay, and logs every loss term as ``{split}_loss`` (total) and
 ``{split}_loss_{term}``.
 
+Each step matches the network's lanes to the labels once and passes the
+pairing explicitly to the loss and to the metrics (docs/model.md,
+"Matching"). ``validation_step`` and ``test_step`` return a ``StepOutput``
+(output, batch, pairing), which callbacks receive as ``outputs`` in
+``on_validation_batch_end``/``on_test_batch_end``.
+
 Hyper-parameters are stored as plain data (``class_path``/``init_args``
 dictionaries of the injected components), so ``LFPModule.load_from_checkpoint``
 rebuilds the exact model, and a checkpoint opens with
 ``torch.load(..., weights_only=True)``, whether the module was built by
-LightningCLI or in a user's script.
+LightningCLI (its parsed config) or in a user's script (the arguments each
+component recorded, ``lfp_lightning.model.RecordsInitArgs``). A component
+that recorded none (e.g. a plain ``nn.Module`` of the user's) cannot be
+rebuilt from data: the module warns, stores ``net``/``loss`` as None and names
+it under ``not_recorded``, the checkpoint keeps its weights, and loading needs
+the object back: ``LFPModule.load_from_checkpoint(path, net=<the same
+network>)``.
 """
 
 from __future__ import annotations
@@ -27,19 +39,22 @@ from typing import Any
 
 import torch
 from lightning.pytorch import LightningModule
+from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor
 from torchmetrics import MetricCollection
 
 from lfp_lightning.loss import LFPLoss, LFPLossTerms
+from lfp_lightning.matching import HungarianMatcher, match_output
 from lfp_lightning.metrics import default_metrics
 from lfp_lightning.model.net import LFPNet
-from lfp_lightning.model.recording import component_config
-from lfp_lightning.structures import LFPBatch, LFPOutput, SensorBatch
+from lfp_lightning.model.recording import ConfigNotRecordedError, component_config
+from lfp_lightning.structures import LaneMatch, LFPBatch, LFPOutput, SensorBatch, StepOutput
 from lfp_lightning.trusted import check_checkpoint_classes
 
-__all__ = ["LFPModule", "NonFiniteLossError", "warmup_cosine"]
+__all__ = ["LFPModule", "NonFiniteLossError", "StepOutput", "warmup_cosine"]
 
 _INSTANTIATOR = "lightning.pytorch.cli.instantiate_module"
+_NOT_RECORDED = "not_recorded"  # hparams key: components stored as None, to be passed back on loading
 
 
 def warmup_cosine(step: int, warmup_steps: int, total_steps: int | None, min_lr_ratio: float) -> float:
@@ -70,6 +85,18 @@ def _non_finite_fields(container: Any, prefix: str = "") -> list[str]:
         elif dataclasses.is_dataclass(value) or isinstance(value, dict):
             bad.extend(_non_finite_fields(value, f"{prefix}{name}."))
     return bad
+
+
+def _recorded_config(name: str, component: Any) -> Any:
+    """``component_config(component)``, or None (with a warning) for a component that recorded no arguments."""
+    try:
+        return component_config(component, name)
+    except ConfigNotRecordedError as err:
+        rank_zero_warn(
+            f"LFPModule: {err}. Checkpoints will hold the {name}'s weights but not its configuration; load them "
+            f"with LFPModule.load_from_checkpoint(path, {name}=<the same {name}>)"
+        )
+        return None
 
 
 class LFPModule(LightningModule):
@@ -139,8 +166,11 @@ class LFPModule(LightningModule):
             self.save_hyperparameters(frame=frame.f_back if frame is not None else None)
         if "_instantiator" in self.hparams:
             return
-        self.hparams["net"] = component_config(self.net)
-        self.hparams["loss"] = component_config(self.loss)
+        configs = {"net": _recorded_config("net", self.net), "loss": _recorded_config("loss", self.loss)}
+        self.hparams.update(configs)
+        not_recorded = [name for name, config in configs.items() if config is None]
+        if not_recorded:
+            self.hparams[_NOT_RECORDED] = not_recorded
         self.hparams["metrics"] = None  # a checkpoint gets default_metrics() back, not custom metric objects
         self.hparams["betas"] = list(self.betas)
         self.hparams["_instantiator"] = _INSTANTIATOR
@@ -151,9 +181,20 @@ class LFPModule(LightningModule):
         cls, checkpoint_path: Any, *args: Any, trusted_classes: Iterable[str] = (), **kwargs: Any
     ) -> LFPModule:
         """Lightning's loader, after checking that every ``class_path`` the checkpoint names is trusted
-        (``lfp_lightning.trusted``; ``trusted_classes`` adds prefixes). Nothing else is imported."""
+        (``lfp_lightning.trusted``; ``trusted_classes`` adds prefixes). Nothing else is imported.
+
+        A checkpoint whose ``net`` or ``loss`` could not be recorded as configuration needs it passed back as a
+        keyword (``net=...``); without it a ``ValueError`` says so.
+        """
         if isinstance(checkpoint_path, (str, os.PathLike)):
-            check_checkpoint_classes(checkpoint_path, trusted_classes)
+            hparams = check_checkpoint_classes(checkpoint_path, trusted_classes)
+            missing = [name for name in hparams.get(_NOT_RECORDED, ()) if kwargs.get(name) is None]
+            if missing:
+                raise ValueError(
+                    f"checkpoint {checkpoint_path}: it stores the weights of its {' and '.join(missing)} but not "
+                    "their configuration (a component recorded no constructor arguments); pass them back: "
+                    "LFPModule.load_from_checkpoint(path, " + ", ".join(f"{n}=..." for n in missing) + ")"
+                )
         return super().load_from_checkpoint(checkpoint_path, *args, **kwargs)  # type: ignore[return-value]
 
     def forward(self, sensors: SensorBatch) -> LFPOutput:
@@ -176,7 +217,8 @@ class LFPModule(LightningModule):
                 "dataset's range (bev_min/bev_max) or regenerate the data"
             )
 
-    def _step(self, batch: LFPBatch, split: str, metrics: MetricCollection | None) -> tuple[LFPOutput, LFPLossTerms]:
+    def _forward_and_loss(self, batch: LFPBatch, split: str) -> tuple[LFPOutput, LFPLossTerms, LaneMatch]:
+        """Network output, loss terms (logged) and the loss's pairing of one batch."""
         output = self.net(batch.sensors)
         bad = _non_finite_fields(output)
         if bad:
@@ -184,7 +226,8 @@ class LFPModule(LightningModule):
                 f"{split} step {self.global_step}: the network output is NaN or inf in {bad} (diverged: lower the "
                 f"learning rate, now {self.lr:g}, or check the input)"
             )
-        terms = self.loss(output, batch)
+        match = self.loss.match(output, batch)
+        terms = self.loss(output, batch, match)
         bad = [name for name, value in terms.as_dict().items() if not bool(torch.isfinite(value).all())]
         if bad:
             raise NonFiniteLossError(f"{split} step {self.global_step}: loss terms {bad} are NaN or inf")
@@ -193,10 +236,23 @@ class LFPModule(LightningModule):
         options: dict[str, Any] = {"batch_size": batch.batch_size, "on_epoch": True, "sync_dist": True}
         self.log(f"{split}_loss", terms.total, on_step=split == "train", prog_bar=True, **options)
         self.log_dict(logs, on_step=split == "train", **options)
-        if metrics is not None:
-            with torch.no_grad():
-                metrics.update(output, batch)
-        return output, terms
+        return output, terms, match
+
+    def _score(self, metrics: MetricCollection, output: LFPOutput, batch: LFPBatch, loss_match: LaneMatch) -> LaneMatch:
+        """Update ``metrics`` and return the pairing they scored with.
+
+        That is the loss's own pairing when its matcher is a ``HungarianMatcher`` (one solve per step; loss and
+        metrics pair lanes identically, whatever its cost weights), else ``match_lanes`` at the default costs
+        (a model trained by slot order is scored like any other).
+        """
+        if isinstance(self.loss.matcher, HungarianMatcher):
+            match = loss_match
+        else:
+            assert batch.labels is not None  # the loss checked
+            match = match_output(output, batch.labels)
+        with torch.no_grad():
+            metrics.update(output, batch, match=match)
+        return match
 
     def _log_epoch_metrics(self, metrics: MetricCollection | None) -> None:
         """Log ``metrics.compute()`` (already synced across processes by torchmetrics) and reset.
@@ -220,15 +276,22 @@ class LFPModule(LightningModule):
         self._log_epoch_metrics(self.test_metrics)
 
     def training_step(self, batch: LFPBatch, batch_idx: int) -> Tensor:
+        output, terms, match = self._forward_and_loss(batch, "train")
         every = self.train_metrics_every_n_steps
-        metrics = self.train_metrics if every and self.global_step % every == 0 else None
-        return self._step(batch, "train", metrics)[1].total
+        if every and self.global_step % every == 0:
+            self._score(self.train_metrics, output, batch, match)
+        return terms.total
 
-    def validation_step(self, batch: LFPBatch, batch_idx: int) -> None:
-        self._step(batch, "val", self.val_metrics)
+    # Lightning types step outputs as tensor, mapping or None, but hands any object on to the callbacks
+    def validation_step(self, batch: LFPBatch, batch_idx: int) -> StepOutput:  # type: ignore[override]
+        return self._evaluation_step(batch, "val", self.val_metrics)
 
-    def test_step(self, batch: LFPBatch, batch_idx: int) -> None:
-        self._step(batch, "test", self.test_metrics)
+    def test_step(self, batch: LFPBatch, batch_idx: int) -> StepOutput:  # type: ignore[override]
+        return self._evaluation_step(batch, "test", self.test_metrics)
+
+    def _evaluation_step(self, batch: LFPBatch, split: str, metrics: MetricCollection) -> StepOutput:
+        output, _, loss_match = self._forward_and_loss(batch, split)
+        return StepOutput(output=output, batch=batch, match=self._score(metrics, output, batch, loss_match))
 
     def predict_step(self, batch: LFPBatch, batch_idx: int, dataloader_idx: int = 0) -> LFPOutput:
         return self.net(batch.sensors)

@@ -28,6 +28,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from lfp_lightning.variants import VARIANTS
+
 __all__ = ["main"]
 
 SHIPPED = Path("checkpoints/lfp_cpu.ckpt")
@@ -38,7 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lfp quickstart", description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=Path("data/quickstart"), help="dataset folder (made if absent)")
     p.add_argument("--out", type=Path, default=Path("results/quickstart"), help="logs, checkpoint, metrics, videos")
-    p.add_argument("--variant", choices=("A", "B", "C", "D"), default="D", help="ablation variant (paper Table V)")
+    p.add_argument("--variant", choices=VARIANTS, default="D", help="a registered variant (paper Table V: A-D)")
     p.add_argument("--routes", type=int, default=18, help="routes to generate (round-robin over the towns)")
     p.add_argument("--frames-per-route", type=int, default=6, help="frames per generated route (2 Hz)")
     p.add_argument("--width", type=int, default=128, help="camera image width (pixels); the shipped model's: 128")

@@ -38,8 +38,11 @@ __all__ = [
     "DrivingLabels",
     "LFPBatch",
     "LFPOutput",
+    "LaneMatch",
+    "LidarDiagnostics",
     "SensorBatch",
     "Signal",
+    "StepOutput",
     "collate_frames",
 ]
 
@@ -275,6 +278,25 @@ class LFPBatch(_TensorContainer):
 
 
 @dataclass
+class LidarDiagnostics(_TensorContainer):
+    """What the LiDAR branch reports about each frame's sweep and its lane-level sampling (paper Sec. III-C).
+
+    ``kept_pillars`` is ``N_d*N_p`` unless the sweep has no point in range (then ``empty`` is True and it is 0).
+    """
+
+    empty: Tensor  # [B] bool, no point inside the BEV range
+    points_in_range: Tensor  # [B] long, points inside the BEV range
+    pillars: Tensor  # [B] long, non-empty pillars of the sweep (before sampling)
+    kept_pillars: Tensor  # [B] long, ROI points that found a pillar (after sampling)
+    unique_pillars: Tensor  # [B] long, distinct pillars among the kept ones
+    roi_distance: Tensor  # [B, N_d, N_p] m, ROI point to its pillar's centre (0 where none was found)
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.empty.shape[0])
+
+
+@dataclass
 class LFPOutput(_TensorContainer):
     """What ``LFPNet.forward`` returns (paper Sec. III-B..E).
 
@@ -282,7 +304,12 @@ class LFPOutput(_TensorContainer):
     ego frame); its ``N_p`` axis is the left edge's ``P`` points then the right
     edge's, so ``lane_prior.view(B, N_d, 2, P, 3)`` lines up with
     ``lanes.points``. ``lane_weight`` is ``W_lane [B, N_d]`` in (0, 1).
-    ``aux`` holds optional diagnostics (e.g. LiDAR pillar counts) keyed by name.
+    ``lane_prior_learned [B]`` is False for frames whose prior is not learned
+    (ablation A's random prior: ``LFPLoss`` then trains neither ``L_roi`` nor
+    ``L_W`` on them); None means learned everywhere. ``lidar`` holds the LiDAR
+    branch's counts (None without one). ``aux`` holds optional diagnostics
+    that nothing depends on, keyed by name (``LFPNet``: ``fusion_alpha``,
+    ``fusion_beta`` ``[B, N_d]``).
     """
 
     lanes: DoubleEdgeLogits
@@ -290,11 +317,43 @@ class LFPOutput(_TensorContainer):
     lane_weight: Tensor  # [B, N_d] in (0, 1)
     speed: Tensor  # [B] m/s
     signal: Tensor  # [B, 4] logits over Signal
+    lane_prior_learned: Tensor | None = None  # [B] bool
+    lidar: LidarDiagnostics | None = None
     aux: dict[str, Tensor] = dataclasses.field(default_factory=dict)
 
     @property
     def batch_size(self) -> int:
         return int(self.speed.shape[0])
+
+
+@dataclass(frozen=True)
+class LaneMatch:
+    """Matched pairs for one batch: flat indices into the ``[B, N_d]`` lane slots.
+
+    ``batch[k]``, ``pred[k]`` and ``gt[k]`` give the sample, the predicted slot
+    and the ground-truth slot of the ``k``-th matched pair (all ``[K]`` long).
+    """
+
+    batch: Tensor
+    pred: Tensor
+    gt: Tensor
+
+    @property
+    def num_matched(self) -> int:
+        return int(self.batch.numel())
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    """What ``LFPModule``'s validation and test steps return (a callback's ``outputs`` in ``on_*_batch_end``).
+
+    ``match`` is the pairing the step's metrics scored ``output`` against ``batch.labels`` with (the loss's own
+    with a ``HungarianMatcher``, see ``lfp_lightning.matching``).
+    """
+
+    output: LFPOutput
+    batch: LFPBatch
+    match: LaneMatch
 
 
 def _cat(name: str, tensors: Sequence[Tensor]) -> Tensor:

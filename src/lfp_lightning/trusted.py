@@ -57,8 +57,8 @@ def check_class_paths(hparams: Any, source: str, trusted: Iterable[str] = ()) ->
             )
 
 
-def check_checkpoint_classes(path: str | os.PathLike[str], trusted: Iterable[str] = ()) -> None:
-    """Read ``path`` as data (``weights_only=True``) and check its hyper-parameters' class paths."""
+def check_checkpoint_classes(path: str | os.PathLike[str], trusted: Iterable[str] = ()) -> Mapping[str, Any]:
+    """Read ``path`` as data (``weights_only=True``), check its hyper-parameters' class paths, return them."""
     try:
         checkpoint = torch.load(Path(path), map_location="cpu", weights_only=True)
     except Exception as err:
@@ -66,4 +66,6 @@ def check_checkpoint_classes(path: str | os.PathLike[str], trusted: Iterable[str
         raise ValueError(f"checkpoint {path}: not a readable checkpoint ({type(err).__name__}: {first})") from err
     if not isinstance(checkpoint, Mapping):
         raise ValueError(f"checkpoint {path}: expected a dictionary, got {type(checkpoint).__name__}")
-    check_class_paths(checkpoint.get("hyper_parameters", {}), f"checkpoint {path}", trusted)
+    hparams = checkpoint.get("hyper_parameters", {})
+    check_class_paths(hparams, f"checkpoint {path}", trusted)
+    return hparams if isinstance(hparams, Mapping) else {}

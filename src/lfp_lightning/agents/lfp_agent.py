@@ -16,7 +16,7 @@ package's ``VehicleControl`` dataclass (same fields).
 
 The ego frame of the rig (``data/rig.py``) has its origin under the centre of
 the ego's footprint; the controller is told that the rear axle sits
-``rear_axle_x`` metres along x from it (−1.45 m for SimTown's ego).
+``rear_axle_x`` metres along x from it (``lfp_lightning.ego.REAR_AXLE_X_M`` for SimTown's ego).
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ from lfp_lightning.agents.carla_io import (
 )
 from lfp_lightning.agents.route_planner import RoutePlanner, downsample_route, world_to_ego
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.ego import REAR_AXLE_X_M
 from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController, PlannedPath, VehicleControl
 from lfp_lightning.structures import LFPOutput, SensorBatch
 
@@ -164,7 +165,7 @@ class LFPAgent:
         planner: RoutePlanner | None = None,
         geo: GeoReference | None = None,
         device: str = "cpu",
-        rear_axle_x: float = -1.45,
+        rear_axle_x: float = REAR_AXLE_X_M,
         plan_spacing_m: float = 40.0,
     ) -> None:
         self.net = net

@@ -80,13 +80,15 @@ def run_flops(
     configs: Sequence[str] | Mapping[str, Any],
     scan: NDArray[np.float32],
     device: str | torch.device = "cpu",
-    variants: Sequence[str] = VARIANTS,
+    variants: Sequence[str] | None = None,
     warmup: int = 1,
     repeats: int = 5,
     bf16: bool = True,
 ) -> dict[str, Any]:
-    """GFLOPs per section and variant, achieved GFLOP/s and the matmul reference; JSON-ready."""
+    """GFLOPs per section and variant (default: every registered one), achieved GFLOP/s and the matmul reference;
+    JSON-ready."""
     device = torch.device(device)
+    variants = list(VARIANTS) if variants is None else list(variants)
     out: dict[str, Any] = {
         "settings": {
             "device": str(device),

@@ -117,7 +117,7 @@ def run_latency(
     scan: NDArray[np.float32],
     scan_source: str,
     device: str | torch.device = "cpu",
-    variants: Sequence[str] = VARIANTS,
+    variants: Sequence[str] | None = None,
     warmup: int = 3,
     repeats: int = 20,
     breakdown_repeats: int = 5,
@@ -129,9 +129,10 @@ def run_latency(
 
     ``scan [N, 4]`` is the LiDAR sweep every frame uses (``scan_source`` says
     where it came from); ``configs`` are preset names or ``{name: config}``.
-    Returns a JSON-ready dict keyed by config name.
+    ``variants`` default to every registered one. Returns a JSON-ready dict keyed by config name.
     """
     device = torch.device(device)
+    variants = list(VARIANTS) if variants is None else list(variants)
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         raise ValueError(f"variants: expected a subset of {list(VARIANTS)}, got unknown {unknown}")
@@ -164,10 +165,11 @@ def run_latency(
                 stats = summarize(s)
                 per_variant[v] = {"ms": stats, "fps": 1000.0 / float(stats["median"])}
                 if nets[v].lidar_branch is not None:  # sanity: the timed precision pillarises like float32
-                    timed_aux = _forward_fn(nets[v], sensors, device, bf16)().aux
-                    fp32_aux = _forward_fn(nets[v], sensors, device, False)().aux
-                    per_variant[v]["lidar_pillars"] = int(timed_aux["lidar_pillars"][0])
-                    per_variant[v]["lidar_pillars_float32"] = int(fp32_aux["lidar_pillars"][0])
+                    timed = _forward_fn(nets[v], sensors, device, bf16)().lidar
+                    fp32 = _forward_fn(nets[v], sensors, device, False)().lidar
+                    assert timed is not None and fp32 is not None  # a LiDAR branch reports its counts
+                    per_variant[v]["lidar_pillars"] = int(timed.pillars[0])
+                    per_variant[v]["lidar_pillars_float32"] = int(fp32.pillars[0])
             entry: dict[str, Any] = {"variants": per_variant}
             if "C" in samples and "D" in samples:
                 entry["d_over_c"] = _ratio(samples, "D", "C")

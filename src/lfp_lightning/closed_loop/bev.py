@@ -37,9 +37,9 @@ from numpy.typing import ArrayLike, NDArray
 from PIL import Image, ImageDraw
 
 from lfp_lightning.closed_loop.routes import net_offset
+from lfp_lightning.ego import EGO_SIZE
 from lfp_lightning.simtown.scene import ActorBox
 from lfp_lightning.simtown.towns import Town
-from lfp_lightning.simtown.traffic import EGO_SIZE
 from lfp_lightning.structures import Agent
 
 __all__ = [

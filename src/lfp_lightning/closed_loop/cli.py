@@ -33,6 +33,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from lfp_lightning.variants import VARIANTS
+
 __all__ = ["build_parser", "main"]
 
 
@@ -47,7 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="reference row (repeatable); 'lfp' only says the --ckpt rows are wanted",
     )  # fmt: skip
     parser.add_argument(
-        "--untrained", action="append", default=[], metavar="VARIANT", help="untrained tiny VARIANT (speed checks)"
+        "--untrained",
+        action="append",
+        default=[],
+        choices=VARIANTS,
+        metavar="VARIANT",
+        help="untrained tiny VARIANT, a registered variant (speed checks)",
     )
     parser.add_argument("--suite", required=True, help="long | short | xml:ROUTES.xml (or ROUTES.xml)")
     parser.add_argument(

@@ -28,7 +28,8 @@ import math
 from typing import Any, Protocol
 
 from lfp_lightning.closed_loop.vehicle import VehicleCommand, VehicleModel, VehicleState
-from lfp_lightning.simtown.traffic import EGO_ID, EGO_SIZE, TrafficSimulation
+from lfp_lightning.ego import EGO_SIZE
+from lfp_lightning.simtown.traffic import EGO_ID, TrafficSimulation
 
 __all__ = ["EgoMotion", "KinematicMotion", "SumoDriverMotion", "place_ego"]
 

@@ -27,6 +27,7 @@ import torch
 from lfp_lightning.agents.carla_io import GeoReference, flip_y
 from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, make_control, speed_from_carla
 from lfp_lightning.closed_loop.runner import WorldView
+from lfp_lightning.ego import REAR_AXLE_X_M
 from lfp_lightning.planning import PIDController, PlannedPath
 from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.structures import Agent, Signal
@@ -73,7 +74,7 @@ class RouteExpertAgent:
         body_half_width_m: float = 0.95,
         comfortable_decel: float = 3.0,
         geo: GeoReference | None = None,
-        rear_axle_x: float = -1.45,
+        rear_axle_x: float = REAR_AXLE_X_M,
     ) -> None:
         positive = {
             "cruise_speed": cruise_speed,

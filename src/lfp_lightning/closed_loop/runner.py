@@ -64,10 +64,11 @@ from lfp_lightning.closed_loop.routes import Route, net_offset, sumo_to_carla
 from lfp_lightning.closed_loop.scoring import CollisionKind, ContactEvent, RouteScore, RouteScorer, StepObservation
 from lfp_lightning.closed_loop.vehicle import CONTROL_DT_S, VehicleCommand, VehicleModel, VehicleState
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.ego import EGO_SIZE
 from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot
 from lfp_lightning.simtown.towns import Town
-from lfp_lightning.simtown.traffic import EGO_ID, EGO_SIZE, EgoState, TrafficConfig, TrafficSimulation
+from lfp_lightning.simtown.traffic import EGO_ID, EgoState, TrafficConfig, TrafficSimulation
 from lfp_lightning.simtown.weather import weather_by_name
 from lfp_lightning.simtown.world_mesh import LightMount, traffic_light_mounts
 from lfp_lightning.structures import Agent

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lfp_lightning.ego import REAR_AXLE_X_M, WHEELBASE_M
+
 __all__ = ["CONTROL_DT_S", "VehicleCommand", "VehicleModel", "VehicleParams", "VehicleState"]
 
 CONTROL_DT_S = 0.05
@@ -68,10 +70,10 @@ class VehicleState:
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Geometry and limits (a mid-size car; SimTown's ego box is 4.6 × 1.9 m)."""
+    """Geometry (SimTown's ego, ``lfp_lightning.ego``) and limits of a mid-size car."""
 
-    wheelbase_m: float = 2.9
-    centre_offset_m: float = 1.45  # footprint centre ahead of the rear axle
+    wheelbase_m: float = WHEELBASE_M
+    centre_offset_m: float = -REAR_AXLE_X_M  # footprint centre ahead of the rear axle
     max_steer_angle: float = 0.7  # rad at |steer| = 1
     steer_rate: float = 2.0  # normalised steer per second
     throttle_tau_s: float = 0.2

@@ -2,7 +2,9 @@
 
 The torch/Lightning parts (``LFPDataset``, ``frame_to_batch``,
 ``LFPDataModule``, ``resolve_splits``) are imported lazily so that a data
-writer (e.g. a SimTown worker process) does not pay for importing them.
+writer (e.g. a SimTown worker process) does not pay for importing Lightning.
+The format's default BEV range is the model's (``lfp_lightning.ego.BEV_MIN`` /
+``BEV_MAX``, a module without imports).
 """
 
 from typing import TYPE_CHECKING, Any

@@ -37,6 +37,7 @@ from PIL import Image
 
 from lfp_lightning.atomic import atomic_write, atomic_write_text
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.ego import BEV_MAX, BEV_MIN
 
 __all__ = [
     "FORMAT_NAME",
@@ -72,11 +73,11 @@ class DatasetFormatError(ValueError):
 
 @dataclass(frozen=True)
 class BevRange:
-    """Bird's-eye-view range of labels and LiDAR processing (metres, ego frame)."""
+    """Bird's-eye-view range of labels and LiDAR processing (metres, ego frame); default: the model's."""
 
-    x: tuple[float, float] = (-20.0, 60.0)
-    y: tuple[float, float] = (-30.0, 30.0)
-    z: tuple[float, float] = (-4.0, 4.0)
+    x: tuple[float, float] = (BEV_MIN[0], BEV_MAX[0])
+    y: tuple[float, float] = (BEV_MIN[1], BEV_MAX[1])
+    z: tuple[float, float] = (BEV_MIN[2], BEV_MAX[2])
 
     def to_json(self) -> dict[str, list[float]]:
         return {"x": list(self.x), "y": list(self.y), "z": list(self.z)}

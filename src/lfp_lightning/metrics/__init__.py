@@ -1,6 +1,9 @@
 """Offline metrics of lfp-lightning (docs/metrics.md): ``torchmetrics`` ``Metric``s with sum states (DDP-safe).
 
-Every metric is updated with ``update(output: LFPOutput, batch: LFPBatch)``.
+Every metric is updated with ``update(output: LFPOutput, batch: LFPBatch)``;
+the lane metrics (``LanePointL1``, ``AttributeF1``) also take the step's
+pairing, ``update(..., match=LaneMatch)`` (``MetricCollection.update`` hands
+a ``match`` keyword only to the metrics that take one).
 ``default_metrics()`` bundles them in one ``MetricCollection`` whose
 ``compute()`` returns a flat dict of scalars; clone it per split with
 ``default_metrics().clone(prefix="val_")``.

@@ -1,8 +1,8 @@
 """Binary F1 of the double-edge attributes and of lane existence (docs/metrics.md).
 
-Predicted booleans are logits > 0. Lanes are paired by
-``lfp_lightning.matching.match_lanes``; as in ``LanePointL1`` a pair counts
-only when the predicted lane exists (``exist`` > 0).
+Predicted booleans are logits > 0. Lanes are paired as in ``LanePointL1``
+(the ``match`` passed to ``update``, else ``match_lanes`` at the default
+costs), and a pair counts only when the predicted lane exists (``exist`` > 0).
 
 * ``f1_intersection`` / ``f1_direction``: one decision per matched lane.
 * ``f1_occupancy`` / ``f1_plan``: one decision per point (both edges) of
@@ -23,9 +23,9 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from lfp_lightning.matching import match_lanes
+from lfp_lightning.matching import match_output
 from lfp_lightning.metrics._inputs import labels_for
-from lfp_lightning.structures import LFPBatch, LFPOutput
+from lfp_lightning.structures import LaneMatch, LFPBatch, LFPOutput
 
 __all__ = ["AttributeF1"]
 
@@ -54,10 +54,12 @@ class AttributeF1(Metric):
         setattr(self, f"fp_{name}", getattr(self, f"fp_{name}") + fp)
         setattr(self, f"fn_{name}", getattr(self, f"fn_{name}") + fn)
 
-    def update(self, output: LFPOutput, batch: LFPBatch) -> None:
+    def update(self, output: LFPOutput, batch: LFPBatch, match: LaneMatch | None = None) -> None:
+        """Add a batch; ``match`` pairs its lanes (``match_lanes`` at the default costs when None)."""
         labels = labels_for(output, batch, "AttributeF1")
         pred, gt = output.lanes, labels.lanes
-        match = match_lanes(pred.points, gt.points, gt.valid, pred.exist)
+        if match is None:
+            match = match_output(output, labels)
         exists = pred.exist > 0
         keep = exists[match.batch, match.pred]
         b, p, g = match.batch[keep], match.pred[keep], match.gt[keep]

@@ -1,9 +1,11 @@
 """Lane-point L1 (metres) between matched predicted and ground-truth edge points (docs/metrics.md).
 
-Lanes are paired by ``lfp_lightning.matching.match_lanes`` (the matching the
-loss uses). A pair counts only if the predicted lane exists (``exist`` logit
-> 0): the geometry a downstream user receives; lanes the model misses or
-invents are scored by ``AttributeF1``'s existence F1.
+Lanes are paired by the ``match`` passed to ``update`` (``LFPModule`` passes
+its step's pairing, see ``lfp_lightning.matching``), else by
+``match_lanes`` at the default costs. A pair counts only if the predicted
+lane exists (``exist`` logit > 0): the geometry a downstream user receives;
+lanes the model misses or invents are scored by ``AttributeF1``'s existence
+F1.
 
 Per GT point the error is the Manhattan distance ``|dx| + |dy| + |dz|``
 (metres, as the paper's ``L_edg``), so ``lane_l1 = lane_l1_x + lane_l1_y +
@@ -24,9 +26,9 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from lfp_lightning.matching import match_lanes
+from lfp_lightning.matching import match_output
 from lfp_lightning.metrics._inputs import labels_for
-from lfp_lightning.structures import LFPBatch, LFPOutput
+from lfp_lightning.structures import LaneMatch, LFPBatch, LFPOutput
 
 __all__ = ["LanePointL1"]
 
@@ -63,10 +65,12 @@ class LanePointL1(Metric):
         for name in ("count", "near_sum", "near_count", "far_sum", "far_count", "along_sum", "across_sum"):
             self.add_state(name, default=zero.clone(), dist_reduce_fx="sum")
 
-    def update(self, output: LFPOutput, batch: LFPBatch) -> None:
+    def update(self, output: LFPOutput, batch: LFPBatch, match: LaneMatch | None = None) -> None:
+        """Add a batch; ``match`` pairs its lanes (``match_lanes`` at the default costs when None)."""
         labels = labels_for(output, batch, "LanePointL1")
         pred, gt = output.lanes, labels.lanes
-        match = match_lanes(pred.points, gt.points, gt.valid, pred.exist)
+        if match is None:
+            match = match_output(output, labels)
         keep = pred.exist[match.batch, match.pred] > 0
         b, p, g = match.batch[keep], match.pred[keep], match.gt[keep]
         gt_edges = gt.points[b, g].double()  # [K, 2, P, 3]

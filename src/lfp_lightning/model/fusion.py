@@ -67,9 +67,6 @@ class LFPFusion(QueryFeatureFusion):
 class EqualFusion(QueryFeatureFusion):
     """Variant B: ``α = 1`` (LiDAR query only), ``β = 0.5`` (equal-weight features)."""
 
-    def __init__(self) -> None:
-        super().__init__()
-
     def weights(self, lane_weight: Tensor) -> tuple[Tensor, Tensor]:
         ones = torch.ones_like(lane_weight).detach()
         return ones, 0.5 * ones
@@ -79,9 +76,6 @@ class CameraOnlyFusion(QueryFeatureFusion):
     """Variant C: no LiDAR; ``f_enhanced = f_image`` (``α = 0``, ``β = 1``)."""
 
     uses_lidar = False
-
-    def __init__(self) -> None:
-        super().__init__()
 
     def weights(self, lane_weight: Tensor) -> tuple[Tensor, Tensor]:
         zeros = torch.zeros_like(lane_weight).detach()

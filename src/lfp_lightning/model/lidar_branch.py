@@ -8,12 +8,12 @@ those only -> ``f_lane [B, N_d, N_p, C]``; ``q_lidar`` is a linear map of
 over the integrated queries, cross-attention to ``f_lane``) -> ``f_lidar``.
 
 An empty or all-out-of-range sweep is valid input: its lanes get zero
-pillar features and ``lidar_empty`` is set in the diagnostics.
+pillar features and ``empty`` is set in the diagnostics (``LidarDiagnostics``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
@@ -23,19 +23,19 @@ from lfp_lightning.model.pillar_encoder import PillarVFE
 from lfp_lightning.model.pillars import PillarGrid, pillarize
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN
 from lfp_lightning.model.recording import RecordsInitArgs
-from lfp_lightning.structures import SensorBatch
+from lfp_lightning.structures import LidarDiagnostics, SensorBatch
 
 __all__ = ["LaneLidarFeatures", "LidarBranch"]
 
 
 @dataclass
 class LaneLidarFeatures:
-    """``f_lane [B, N_d, N_p, C]``, ``q_lidar``/``memory`` ``[B, Q, E]`` and diagnostics (``aux``)."""
+    """``f_lane [B, N_d, N_p, C]``, ``q_lidar``/``memory`` ``[B, Q, E]`` and the sweep's counts."""
 
     lane_features: Tensor
     query: Tensor
     memory: Tensor
-    aux: dict[str, Tensor] = field(default_factory=dict)
+    diagnostics: LidarDiagnostics
 
 
 class LidarBranch(RecordsInitArgs, nn.Module):
@@ -73,21 +73,19 @@ class LidarBranch(RecordsInitArgs, nn.Module):
         pillars = pillarize(lidar, sensors.lidar_counts, self.grid, self.max_points)
         kept = sample_lane_pillars(lane_prior, pillars, self.grid)
         f_lane = self.pillar_encoder(kept.points, kept.point_mask, kept.center)  # [B, Q, C]
-        aux = {
-            "lidar_empty": pillars.count == 0,
-            "lidar_points_in_range": pillars.points_in_range,
-            "lidar_pillars": pillars.count,
-            "lidar_kept_pillars": kept.found.sum(1),
-            "lidar_unique_pillars": kept.unique_count(),
-            "lidar_roi_distance": torch.where(kept.found, kept.distance, torch.zeros_like(kept.distance)).view(
-                b, n_d, n_p
-            ),
-        }
+        diagnostics = LidarDiagnostics(
+            empty=pillars.count == 0,
+            points_in_range=pillars.points_in_range,
+            pillars=pillars.count,
+            kept_pillars=kept.found.sum(1),
+            unique_pillars=kept.unique_count(),
+            roi_distance=torch.where(kept.found, kept.distance, torch.zeros_like(kept.distance)).view(b, n_d, n_p),
+        )
         return LaneLidarFeatures(
             lane_features=f_lane.view(b, n_d, n_p, -1),
             query=self.query_projection(f_lane),
             memory=self.memory_projection(f_lane),
-            aux=aux,
+            diagnostics=diagnostics,
         )
 
     def refine(self, query: Tensor, memory: Tensor) -> Tensor:

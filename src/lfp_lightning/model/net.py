@@ -12,12 +12,15 @@ Each part is an injected component, so an ablation (paper Table V) is a
 different set of objects: see ``lfp_lightning.variants``. With
 ``lidar_branch=None`` (variant C) the LiDAR tensor is never read.
 
-``LFPOutput.aux`` keys: ``lane_prior_learned [B]`` bool, ``fusion_alpha``
-and ``fusion_beta`` ``[B, N_d]``; with a LiDAR branch also ``lidar_empty
-[B]`` bool, ``lidar_points_in_range [B]``, ``lidar_pillars [B]`` (non-empty
-pillars), ``lidar_kept_pillars [B]`` (ROI points that found a pillar,
-``N_d*N_p`` unless the sweep is empty), ``lidar_unique_pillars [B]``
-(distinct kept pillars) and ``lidar_roi_distance [B, N_d, N_p]`` (m).
+Besides the predictions, ``LFPOutput`` carries ``lane_prior_learned [B]``
+(False with ablation A's random prior; the loss reads it), the LiDAR
+branch's ``LidarDiagnostics`` (``lidar``, None for a camera-only network)
+and, in ``aux``, the fusion weights ``fusion_alpha``/``fusion_beta``
+``[B, N_d]`` as plain diagnostics.
+
+``LFPNet`` refuses parts that disagree on a size they must share (E, the
+number of views, N_d, N_p, the BEV box), with one message naming every
+part and its value.
 """
 
 from __future__ import annotations
@@ -36,27 +39,36 @@ from lfp_lightning.structures import LFPOutput, SensorBatch
 
 __all__ = ["LFPNet"]
 
+_SIZES = ("embed_dim", "num_views", "num_lanes", "points_per_lane")
 
-def _check_shared_sizes(image_branch: ImageBranch, lidar_branch: LidarBranch | None, heads: LFPHeads) -> None:
-    """One ``ValueError`` listing every size the parts must share and do not (E, N_d, N_p, the BEV box)."""
-    parts: dict[str, Any] = {"image_branch": image_branch, "heads": heads}
-    if lidar_branch is not None:
-        parts["lidar_branch"] = lidar_branch
-    values: dict[str, dict[str, Any]] = {
-        "embed_dim": {n: getattr(p, "embed_dim", None) for n, p in parts.items()},
-        "num_lanes": {"image_branch": image_branch.num_lanes, "heads": heads.num_lanes},
-        "points_per_lane": {"image_branch": image_branch.points_per_lane, "heads": heads.points_per_lane},
-    }
-    if lidar_branch is not None:
-        grid = lidar_branch.grid
-        values["bev_range"] = {
-            "image_branch": (tuple(image_branch.bev_min), tuple(image_branch.bev_max)),
-            "lidar_branch": (tuple(float(v) for v in grid.bev_min), tuple(float(v) for v in grid.bev_max)),
-        }
+
+def _bev_range(part: nn.Module) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+    """``(bev_min, bev_max)`` (m) a part covers (its pillar grid's, or its own); None if it has none."""
+    grid = getattr(part, "grid", None)
+    source = grid if grid is not None else part
+    low, high = getattr(source, "bev_min", None), getattr(source, "bev_max", None)
+    if low is None or high is None:
+        return None
+    return tuple(float(v) for v in low), tuple(float(v) for v in high)
+
+
+def _check_shared_sizes(parts: dict[str, nn.Module]) -> None:
+    """One ``ValueError`` listing every size the parts must share and do not.
+
+    Each part is read for ``embed_dim`` (E), ``num_views``, ``num_lanes`` (N_d), ``points_per_lane`` (N_p) and
+    its BEV box; a part without one of them is not compared on it.
+    """
+    values: dict[str, dict[str, Any]] = {name: {} for name in (*_SIZES, "bev_range")}
+    for part_name, part in parts.items():
+        for size in _SIZES:
+            if (value := getattr(part, size, None)) is not None:
+                values[size][part_name] = value
+        if (bev := _bev_range(part)) is not None:
+            values["bev_range"][part_name] = bev
     problems = [
         f"{name}: " + ", ".join(f"{part}={value}" for part, value in by_part.items())
         for name, by_part in values.items()
-        if len({repr(v) for v in by_part.values() if v is not None}) > 1
+        if len({repr(v) for v in by_part.values()}) > 1
     ]
     if problems:
         raise ValueError("LFPNet: its parts disagree on sizes they must share — " + "; ".join(problems))
@@ -80,7 +92,13 @@ class LFPNet(RecordsInitArgs, nn.Module):
                 f"LFPNet: fusion {type(fusion).__name__} is camera-only; pass lidar_branch=None "
                 f"instead of a {type(lidar_branch).__name__}"
             )
-        _check_shared_sizes(image_branch, lidar_branch, heads)
+        parts: dict[str, nn.Module | None] = {
+            "image_branch": image_branch,
+            "image_branch.lane_prior": getattr(image_branch, "lane_prior", None),
+            "lidar_branch": lidar_branch,
+            "heads": heads,
+        }
+        _check_shared_sizes({name: part for name, part in parts.items() if part is not None})
         self.image_branch = image_branch
         self.lidar_branch = lidar_branch
         self.fusion = fusion
@@ -103,19 +121,15 @@ class LFPNet(RecordsInitArgs, nn.Module):
         image = self.image_branch(sensors)
         b = image.lane_weight.shape[0]
         alpha, beta = self.fusion.weights(image.lane_weight)
-        aux = {
-            "lane_prior_learned": torch.full((b,), image.prior_learned, dtype=torch.bool, device=alpha.device),
-            "fusion_alpha": alpha,
-            "fusion_beta": beta,
-        }
+        lidar = None
         if self.lidar_branch is None:
             enhanced = self.fusion.enhance_features(image.lane_features, None, image.lane_weight)
         else:
-            lidar = self.lidar_branch.encode(sensors, image.lane_prior)
-            query = self.fusion.integrate_queries(image.lane_features, lidar.query, image.lane_weight)
-            f_lidar = self.lidar_branch.refine(query, lidar.memory)
+            features = self.lidar_branch.encode(sensors, image.lane_prior)
+            query = self.fusion.integrate_queries(image.lane_features, features.query, image.lane_weight)
+            f_lidar = self.lidar_branch.refine(query, features.memory)
             enhanced = self.fusion.enhance_features(image.lane_features, f_lidar, image.lane_weight)
-            aux.update(lidar.aux)
+            lidar = features.diagnostics
         lanes, speed, signal = self.heads(enhanced, image.lane_prior, image.speed_feature, image.signal_feature)
         return LFPOutput(
             lanes=lanes,
@@ -123,5 +137,7 @@ class LFPNet(RecordsInitArgs, nn.Module):
             lane_weight=image.lane_weight,
             speed=speed,
             signal=signal,
-            aux=aux,
+            lane_prior_learned=torch.full((b,), image.prior_learned, dtype=torch.bool, device=alpha.device),
+            lidar=lidar,
+            aux={"fusion_alpha": alpha, "fusion_beta": beta},
         )

@@ -19,12 +19,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from lfp_lightning.ego import BEV_MAX, BEV_MIN  # one home; re-exported here
 from lfp_lightning.model.recording import RecordsInitArgs
 
 __all__ = ["BEV_MAX", "BEV_MIN", "CLMLanePrior", "RandomLanePrior", "bev_bounds"]
-
-BEV_MIN = (-20.0, -30.0, -4.0)  # metres, ego frame (x, y, z)
-BEV_MAX = (60.0, 30.0, 4.0)
 
 
 def bev_bounds(bev_min: tuple[float, float, float], bev_max: tuple[float, float, float]) -> tuple[Tensor, Tensor]:
@@ -63,8 +61,10 @@ class CLMLanePrior(RecordsInitArgs, nn.Module):
         super().__init__()
         if points_per_lane % 2:
             raise ValueError(f"points_per_lane: expected an even N_p (two edges), got {points_per_lane}")
+        self.embed_dim, self.num_views = embed_dim, num_views
         self.num_lanes, self.points_per_lane = num_lanes, points_per_lane
         self.pool_size = (int(pool_size[0]), int(pool_size[1]))
+        self.bev_min, self.bev_max = tuple(float(v) for v in bev_min), tuple(float(v) for v in bev_max)
         low, high = bev_bounds(bev_min, bev_max)
         self.register_buffer("bev_low", low, persistent=False)
         self.register_buffer("bev_high", high, persistent=False)
@@ -113,6 +113,7 @@ class RandomLanePrior(RecordsInitArgs, nn.Module):
         bev_max: tuple[float, float, float] = BEV_MAX,
     ) -> None:
         super().__init__()
+        self.bev_min, self.bev_max = tuple(float(v) for v in bev_min), tuple(float(v) for v in bev_max)
         low, high = bev_bounds(bev_min, bev_max)
         self.register_buffer("bev_low", low, persistent=False)
         self.register_buffer("bev_high", high, persistent=False)

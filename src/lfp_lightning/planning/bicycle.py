@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lfp_lightning.ego import WHEELBASE_M
 from lfp_lightning.planning.controller import VehicleControl
 
 __all__ = ["BicycleState", "KinematicBicycle"]
@@ -37,7 +38,7 @@ class KinematicBicycle:
 
     def __init__(
         self,
-        wheelbase: float = 2.9,
+        wheelbase: float = WHEELBASE_M,
         max_steer_angle: float = 0.7,
         max_accel: float = 3.0,
         max_decel: float = 8.0,

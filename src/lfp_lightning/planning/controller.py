@@ -39,9 +39,10 @@ non-empty path, no predicted red light — the target speed becomes
 ``creep_after_s=None`` turns this off.
 
 Pure pursuit steers the rear axle. ``rear_axle_x`` is the rear axle's x in
-the ego frame: the default ``-1.45`` m fits an origin at the footprint centre
-(SimTown's labels, the usual CARLA agent frame) of a 2.9 m wheelbase car; use
-0 for an ego frame at the rear axle.
+the ego frame: the default ``lfp_lightning.ego.REAR_AXLE_X_M`` fits an
+origin at the footprint centre (SimTown's labels, the usual CARLA agent frame)
+of SimTown's ego (wheelbase ``ego.WHEELBASE_M``); use 0 for an ego frame at the
+rear axle.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lfp_lightning.ego import REAR_AXLE_X_M, WHEELBASE_M
 from lfp_lightning.planning.interpreter import PlannedPath
 from lfp_lightning.planning.polyline import cumulative_length, point_at_arc_length, project_to_polyline
 from lfp_lightning.structures import Signal
@@ -101,7 +103,7 @@ class PIDController:
         dt: float = 0.05,
         lateral: PID | None = None,
         longitudinal: PID | None = None,
-        wheelbase: float = 2.9,
+        wheelbase: float = WHEELBASE_M,
         max_steer_angle: float = 0.7,
         lookahead_time: float = 0.8,
         lookahead_min: float = 4.0,
@@ -111,7 +113,7 @@ class PIDController:
         brake_ratio: float = 1.1,
         stop_min_distance: float = 4.0,
         stop_time_gap: float = 1.5,
-        rear_axle_x: float = -1.45,
+        rear_axle_x: float = REAR_AXLE_X_M,
         creep_after_s: float | None = 4.0,
         creep_speed: float = 2.0,
         red_light_speed: float | None = 3.0,

@@ -41,11 +41,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lfp_lightning.data.format import BevRange
+from lfp_lightning.ego import EGO_SIZE
 from lfp_lightning.lanes import centerline_to_edges
 from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.simtown.scene import ActorBox, world_to_ego_points
 from lfp_lightning.simtown.towns import LaneShape, Town
-from lfp_lightning.simtown.traffic import EGO_SIZE, EgoState
+from lfp_lightning.simtown.traffic import EgoState
 from lfp_lightning.structures import Agent, Signal
 
 __all__ = [

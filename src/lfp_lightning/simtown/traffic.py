@@ -26,6 +26,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from lfp_lightning.ego import EGO_SIZE
 from lfp_lightning.simtown.scene import ActorBox, LightHead, SceneSnapshot, pose_matrix
 from lfp_lightning.simtown.towns import Town, sumo_binary
 from lfp_lightning.simtown.world_mesh import LightMount
@@ -45,7 +46,6 @@ VEHICLE_TYPES = (  # id, length, width, height, probability
     ("van", 5.3, 2.05, 2.3, 0.12),
     ("truck", 8.0, 2.45, 3.3, 0.08),
 )
-EGO_SIZE = (4.6, 1.9, 1.5)
 PALETTE = ((200, 30, 30), (30, 60, 170), (230, 230, 230), (25, 25, 25), (140, 140, 145), (200, 160, 30), (40, 120, 60))
 _POS3D = sumo_api.constants.VAR_POSITION3D
 _ANGLE = sumo_api.constants.VAR_ANGLE
