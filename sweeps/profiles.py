@@ -20,19 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["PAPER_LOSS_WEIGHTS", "PROFILES", "Profile", "get_profile"]
+from lfp_lightning.loss_weights import PAPER_LOSS_WEIGHTS
 
-# Paper Sec. III-F, gamma:delta:epsilon:varepsilon:zeta:eta:theta:iota = 3:2:1:3:4:5:1:0.1 (LFPLoss arguments)
-PAPER_LOSS_WEIGHTS: dict[str, float] = {
-    "gamma": 3.0,
-    "delta": 2.0,
-    "epsilon": 1.0,
-    "varepsilon": 3.0,
-    "zeta": 4.0,
-    "eta": 5.0,
-    "theta": 1.0,
-    "iota": 0.1,
-}
+__all__ = ["PAPER_LOSS_WEIGHTS", "PROFILES", "Profile", "get_profile"]
 
 
 @dataclass(frozen=True)

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -167,8 +167,24 @@ class _SleepNet(nn.Module):
         self.weight = nn.Parameter(torch.zeros(1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        time.sleep(self.seconds)
+        _CLOCK.advance(self.seconds)
         return x * self.weight
+
+
+class _FakeClock:
+    """A ``time.perf_counter`` stand-in that moves only when the test says: latency without real timing."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def advance(self, seconds: float) -> None:
+        self.now += seconds
+
+    def __call__(self) -> float:
+        return self.now
+
+
+_CLOCK = _FakeClock()
 
 
 class _SlowStepModule(LightningModule):
@@ -183,20 +199,25 @@ class _SlowStepModule(LightningModule):
 
     def validation_step(self, batch: torch.Tensor, batch_idx: int) -> None:
         self.net(batch)
-        time.sleep(0.3)
+        _CLOCK.advance(0.3)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.SGD(self.parameters(), lr=0.1)
 
 
-def test_latency_times_the_network_only(tmp_path: Path) -> None:
+def test_latency_times_the_network_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """On a fake clock the net takes exactly 40 ms and the rest of the step 300 ms: latency is the 40 ms."""
+    import lfp_lightning.callbacks.capture as capture
+
+    monkeypatch.setattr(capture, "time", SimpleNamespace(perf_counter=_CLOCK))
     latency = LatencyCallback(warmup_batches=0)
     loader = torch.utils.data.DataLoader(torch.zeros(4, 3), batch_size=2)
     trainer = Trainer(max_steps=2, limit_val_batches=2, accelerator="cpu", logger=False, callbacks=[latency],
                       enable_checkpointing=False, enable_progress_bar=False, num_sanity_val_steps=0,
                       default_root_dir=tmp_path)  # fmt: skip
     trainer.fit(_SlowStepModule(), loader, loader)
-    assert 40.0 <= latency.last["val_latency_ms"] < 250.0
+    assert latency.last["val_latency_ms"] == pytest.approx(40.0)
+    assert latency.last["val_fps"] == pytest.approx(1 / 0.04)  # a plain tensor batch counts as one frame
 
 
 def test_wandb_offline_run_gets_the_lane_plot(data_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

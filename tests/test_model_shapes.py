@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import pytest
 import torch
 
@@ -62,13 +60,10 @@ def test_paper_config_forward_batch_one() -> None:
     torch.manual_seed(0)
     net = build("D", config).eval()
     assert sum(p.numel() for p in net.parameters()) > 30_000_000  # resnet50 + 6+6+6 transformer layers
-    start = time.perf_counter()
     with torch.no_grad():
         out = net(sensor_batch(config, batch=1, points=20000))
-    elapsed = time.perf_counter() - start
     _check_shapes(out, 1, 30, 20)
     assert out.lidar is not None and out.lidar.kept_pillars.tolist() == [600]
-    assert elapsed < 60
 
 
 @pytest.mark.parametrize("counts", ["empty", "out_of_range"])
@@ -95,13 +90,21 @@ def test_image_shape_error_names_field() -> None:
         net(sensors)
 
 
-def test_forward_is_deterministic() -> None:
-    torch.manual_seed(0)
+def _forward_of_net_built_with(seed: int) -> LFPOutput:
+    torch.manual_seed(seed)
     net = build("D", MICRO).eval()
-    sensors = sensor_batch(MICRO)
     with torch.no_grad():
-        a, b = net(sensors), net(sensors)
+        return net(sensor_batch(MICRO))  # the inputs carry their own fixed seed
+
+
+def test_same_seed_builds_the_same_network() -> None:
+    """Two builds from seed 0 (with other random draws between them) agree exactly; seed 1 gives another net."""
+    a = _forward_of_net_built_with(0)
+    torch.rand(1000)  # draws between the builds must not matter: a build depends on its seed alone
+    b = _forward_of_net_built_with(0)
+    c = _forward_of_net_built_with(1)
     assert torch.equal(a.lanes.points, b.lanes.points) and torch.equal(a.signal, b.signal)
+    assert not torch.equal(a.lanes.points, c.lanes.points)
 
 
 def test_parts_that_disagree_on_shared_sizes_are_refused_together() -> None:

@@ -134,7 +134,15 @@ def test_drop_in_with_user_datamodule_and_checkpoint(tmp_path: Path) -> None:
     logged = trainer.callback_metrics
     for name in ("train_loss", "train_loss_edge", "train_loss_roi", "train_loss_plan", "val_loss", "val_loss_signal"):
         assert name in logged and torch.isfinite(logged[name])
-    assert "train_lanes" in logged and "val_lanes" in logged
+    assert "train_lanes" in logged
+    val = UserDataModule().val.frames
+    assert float(logged["val_lanes"]) == sum(int(f.labels.lanes.valid.sum()) for f in val if f.labels is not None)
+    module.eval()
+    with torch.no_grad():  # the logged validation loss is the loss of the final weights on the one val batch
+        batch = collate_frames(val)
+        expected = LFPLoss()(module.net(batch.sensors), batch)
+    assert float(logged["val_loss"]) == pytest.approx(float(expected.total), rel=1e-5)
+    assert float(logged["val_loss_signal"]) == pytest.approx(float(expected.signal), rel=1e-5)
 
     path = tmp_path / "model.ckpt"
     trainer.save_checkpoint(path)

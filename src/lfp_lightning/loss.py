@@ -53,11 +53,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.ops import sigmoid_focal_loss
 
+from lfp_lightning.loss_weights import PAPER_LOSS_WEIGHTS
 from lfp_lightning.matching import HungarianMatcher, LaneMatch, SlotOrderMatcher, match_output
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput
 
-__all__ = ["LFPLoss", "LFPLossTerms"]
+__all__ = ["PAPER_LOSS_WEIGHTS", "LFPLoss", "LFPLossTerms"]
 
 
 @dataclass
@@ -87,14 +88,14 @@ class LFPLoss(RecordsInitArgs, nn.Module):
 
     def __init__(
         self,
-        gamma: float = 3.0,
-        delta: float = 2.0,
-        epsilon: float = 1.0,
-        varepsilon: float = 3.0,
-        zeta: float = 4.0,
-        eta: float = 5.0,
-        theta: float = 1.0,
-        iota: float = 0.1,
+        gamma: float = PAPER_LOSS_WEIGHTS["gamma"],
+        delta: float = PAPER_LOSS_WEIGHTS["delta"],
+        epsilon: float = PAPER_LOSS_WEIGHTS["epsilon"],
+        varepsilon: float = PAPER_LOSS_WEIGHTS["varepsilon"],
+        zeta: float = PAPER_LOSS_WEIGHTS["zeta"],
+        eta: float = PAPER_LOSS_WEIGHTS["eta"],
+        theta: float = PAPER_LOSS_WEIGHTS["theta"],
+        iota: float = PAPER_LOSS_WEIGHTS["iota"],
         rho: float = 0.25,
         plan_gamma: float = 2.0,
         focal_alpha: float = 0.25,
