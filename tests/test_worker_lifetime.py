@@ -51,7 +51,13 @@ def test_workers_exit_when_generate_is_killed(tmp_path: Path) -> None:
             workers = {c for c in _children(parent.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()}
             time.sleep(0.2)
         assert len(workers) >= 2, "the workers never started"
-        time.sleep(2.0)  # they are initialised and generating
+        # both initialised (the watchdog starts first in the initializer) and writing: two routes in progress
+        # (a fixed sleep was too short on a loaded machine, where importing the world takes seconds)
+        deadline, partial = time.monotonic() + 120, []
+        while time.monotonic() < deadline and len(partial) < 2:
+            partial = list((tmp_path / "data").glob("*.partial"))
+            time.sleep(0.2)
+        assert len(partial) >= 2, "the workers never started a route"
         os.kill(parent.pid, signal.SIGKILL)
         parent.wait(10)
         deadline = time.monotonic() + 10
