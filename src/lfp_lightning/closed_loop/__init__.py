@@ -2,14 +2,16 @@
 
 * ``scoring`` — ``RouteScorer``: RC from passed route points, multiplied penalties, off-lane share,
   deviation / blocked / timeout; ``results`` — the leaderboard-shaped results file.
-* ``routes`` — ``long`` / ``short`` suites on the held-out town, leaderboard route XML on any SUMO network.
+* ``routes`` — the public entry to routes: ``route_types`` (``Route``), ``lane_path``, ``suites`` (``long`` /
+  ``short`` on the held-out town), ``route_xml`` (leaderboard route XML on any SUMO network), ``carla_frame``.
 * ``vehicle`` — the ego's kinematic bicycle with actuator limits (20 Hz).
 * ``runner`` — ``ClosedLoopRunner``: agent ↔ CARLA-format sensors ↔ SUMO traffic; ``expert`` — reference agents.
 * ``cli`` — ``lfp evaluate``.
 """
 
 from lfp_lightning.closed_loop.results import results_document, summary, write_results
-from lfp_lightning.closed_loop.routes import SUITES, Route, generate_suite, load_route_xml
+from lfp_lightning.closed_loop.route_types import Route
+from lfp_lightning.closed_loop.route_xml import load_route_xml
 from lfp_lightning.closed_loop.scoring import (
     PENALTIES,
     InfractionKind,
@@ -18,6 +20,7 @@ from lfp_lightning.closed_loop.scoring import (
     RouteStatus,
     StepObservation,
 )
+from lfp_lightning.closed_loop.suites import SUITES, generate_suite
 from lfp_lightning.closed_loop.vehicle import VehicleCommand, VehicleModel, VehicleParams, VehicleState
 
 __all__ = [

@@ -87,7 +87,8 @@ class RouteSource:
     def load_with_trajectories(self) -> tuple[Any, list[Any], dict[str, str], dict[str, Any]]:
         """``load()`` plus ``{route id: [W, 3] waypoints}`` (SUMO frame) of each XML route: the leaderboard's
         ``config.trajectory``, whose length the results record as ``route_length`` (empty for generated suites)."""
-        from lfp_lightning.closed_loop.routes import generate_suite, load_route_xml, xml_waypoints
+        from lfp_lightning.closed_loop.route_xml import load_route_xml, xml_waypoints
+        from lfp_lightning.closed_loop.suites import generate_suite
         from lfp_lightning.simtown.towns import EVAL_TOWN, load_network_town, load_opendrive_town, load_town
 
         skipped: dict[str, str] = {}
