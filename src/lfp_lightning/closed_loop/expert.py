@@ -26,7 +26,7 @@ import torch
 
 from lfp_lightning.agents.carla_io import GeoReference, flip_y
 from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, make_control, speed_from_carla
-from lfp_lightning.closed_loop.runner import WorldView
+from lfp_lightning.closed_loop.world_view import WorldView
 from lfp_lightning.ego import REAR_AXLE_X_M
 from lfp_lightning.planning import PIDController, PlannedPath
 from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline

@@ -51,7 +51,7 @@ from lfp_lightning.simtown.towns import Town
 from lfp_lightning.structures import Signal
 
 if TYPE_CHECKING:
-    from lfp_lightning.closed_loop.runner import WorldView
+    from lfp_lightning.closed_loop.world_view import WorldView
 
 __all__ = ["RecordingAgent", "VideoWriter"]
 

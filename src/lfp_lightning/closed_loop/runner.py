@@ -49,23 +49,26 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from lfp_lightning.agents.carla_io import GeoReference, flip_y
+from lfp_lightning.closed_loop.carla_frame import net_offset, sumo_to_carla
 from lfp_lightning.closed_loop.carla_sensors import CarlaSensorSuite, EgoKinematics
 from lfp_lightning.closed_loop.ego_motion import EgoMotion, KinematicMotion
-from lfp_lightning.closed_loop.routes import Route, net_offset, sumo_to_carla
-from lfp_lightning.closed_loop.scoring import CollisionKind, ContactEvent, RouteScore, RouteScorer, StepObservation
+from lfp_lightning.closed_loop.route_types import Route
+from lfp_lightning.closed_loop.scoring import RouteScore, RouteScorer, StepObservation
+from lfp_lightning.closed_loop.sumo_upkeep import remove_stuck, remove_vehicle, retime_lights
 from lfp_lightning.closed_loop.vehicle import CONTROL_DT_S, VehicleCommand, VehicleModel, VehicleState
+from lfp_lightning.closed_loop.world_checks import RouteLanes, boxes_overlap, contacts, ego_arc, red_lights_crossed
+from lfp_lightning.closed_loop.world_view import WorldView
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.ego import EGO_SIZE
-from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
+from lfp_lightning.planning.polyline import cumulative_length
 from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot
 from lfp_lightning.simtown.towns import Town
 from lfp_lightning.simtown.traffic import EGO_ID, EgoState, TrafficConfig, TrafficSimulation
@@ -74,18 +77,6 @@ from lfp_lightning.simtown.world_mesh import LightMount, traffic_light_mounts
 from lfp_lightning.structures import Agent
 
 __all__ = ["ClosedLoopRunner", "RunnerConfig", "WorldView", "boxes_overlap"]
-
-
-def boxes_overlap(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
-    """Separating-axis test of two convex polygons ``[4, 2]`` (oriented rectangles)."""
-    for poly in (a, b):
-        edges = np.roll(poly, -1, axis=0) - poly
-        for edge in edges:
-            axis = np.array([-edge[1], edge[0]])
-            pa, pb = a @ axis, b @ axis
-            if pa.max() < pb.min() or pb.max() < pa.min():
-                return False
-    return True
 
 
 @dataclass(frozen=True)
@@ -116,60 +107,33 @@ class RunnerConfig:
 
 
 @dataclass
-class WorldView:
-    """Privileged read access for expert agents (``attach_world``): route, actors and light states."""
+class _RouteLoop:
+    """One route's closed loop once the ego is in SUMO: what every step reads, and the ego state it updates."""
 
     route: Route
-    api: Any
-    offset: tuple[float, float]  # agent world (right-handed CARLA world) = SUMO frame − offset
-    actors: list[ActorBox] = field(default_factory=list)
-    actor_ids: list[str] = field(default_factory=list)  # SUMO ids, aligned with ``actors``
-    lane_kinds: dict[str, str] = field(default_factory=dict)  # lane id -> towns.LaneShape.kind
-    ego_arc_m: float = 0.0
+    route_arc: NDArray[np.float64]  # cumulative length of ``route.points`` (m)
+    sim: TrafficSimulation
+    agent: Any
+    motion: EgoMotion
+    suite: CarlaSensorSuite
+    specs: list[dict[str, Any]]
+    needs_scene: bool  # cameras or LiDAR asked for: a scene snapshot is rendered each step
+    view: WorldView
+    lanes: RouteLanes
+    scorer: RouteScorer
+    t0: float  # SUMO time (s) of the first closed-loop step
+    state: VehicleState
+    prev_yaw: float
+    prev_speed: float
+    actor_ids: list[str]
+    actors: list[ActorBox]
+    centre: tuple[float, float]
+    arc: float  # the ego's arc length along the route (m)
+    steps: int = 0
 
-    def pedestrian_on_road(self, actor_id: str) -> bool:
-        """Whether SUMO walker ``actor_id`` is on a crossing or a car lane, or moving (not standing on a sidewalk
-        or walking area, which SUMO lets overlap the kerb corners of car lanes)."""
-        kind = self.lane_kinds.get(str(self.api.person.getLaneID(actor_id)), "")
-        return kind in ("crossing", "vehicle") or float(self.api.person.getSpeed(actor_id)) > 0.1
-
-    def light_ahead(self, horizon_m: float) -> tuple[str, float]:
-        """(SUMO state char, distance m) of the next route stop line within ``horizon_m``; ``("", inf)`` if none."""
-        for stop in self.route.stop_lines:
-            distance = stop.arc_m - self.ego_arc_m
-            if 0.0 <= distance <= horizon_m:
-                state = self.api.trafficlight.getRedYellowGreenState(stop.tls_id)
-                return (state[stop.link_index] if stop.link_index < len(state) else "o"), distance
-        return "", math.inf
-
-
-class _RouteLanes:
-    """KD-tree of the lanes a route may use (centre points with half widths)."""
-
-    def __init__(self, town: Town, route: Route, tolerance: float) -> None:
-        net = town.net
-        lane_ids: set[str] = set(route.lane_ids())
-        for edge_id in route.edges:
-            lane_ids.update(ln.getID() for ln in net.getEdge(edge_id).getLanes() if ln.allows("passenger"))
-        for a, b in zip(route.edges[:-1], route.edges[1:], strict=True):
-            for conn in net.getEdge(a).getOutgoing().get(net.getEdge(b), []):
-                via = conn.getViaLaneID()
-                while via and via in town.lanes and via not in lane_ids:
-                    lane_ids.add(via)
-                    outgoing = net.getLane(via).getOutgoing()
-                    via = outgoing[0].getViaLaneID() if outgoing else ""
-        points, widths = [], []
-        for lane_id in sorted(lane_ids):
-            if lane_id in town.lanes:
-                lane = town.lanes[lane_id]
-                points.append(lane.centre[:, :2])
-                widths.append(np.full(len(lane.centre), lane.width / 2.0 + tolerance))
-        self.tree = cKDTree(np.concatenate(points))
-        self.half_width = np.concatenate(widths)
-
-    def contains(self, xy: NDArray[np.float64]) -> bool:
-        distances, index = self.tree.query(xy, k=4)
-        return bool((np.atleast_1d(distances) <= self.half_width[np.atleast_1d(index)]).any())
+    @property
+    def api(self) -> Any:
+        return self.sim.raw()
 
 
 class ClosedLoopRunner:
@@ -249,29 +213,13 @@ class ClosedLoopRunner:
         centre = np.array([cx, cy, EGO_SIZE[2] / 2])
         return ActorBox(int(Agent.VEHICLE), centre, state.yaw, np.array(EGO_SIZE), (255, 255, 255))
 
-    def _contacts(self, state: VehicleState, actors: list[ActorBox], actor_ids: list[str]) -> tuple[ContactEvent, ...]:
-        ego = self._ego_box(state)
-        corners = ego.footprint()
-        found: list[ContactEvent] = []
-        if not actors:
-            return ()
-        centres = np.array([a.center[:2] for a in actors])
-        radii = np.array([0.5 * math.hypot(a.size[0], a.size[1]) for a in actors])
-        near = np.linalg.norm(centres - ego.center[:2], axis=1) <= radii + 0.5 * math.hypot(*ego.size[:2])
-        for k in np.flatnonzero(near):
-            actor = actors[int(k)]
-            if boxes_overlap(corners, actor.footprint()):
-                kind = CollisionKind.PEDESTRIAN if actor.kind == int(Agent.PEDESTRIAN) else CollisionKind.VEHICLE
-                found.append(ContactEvent(actor_ids[int(k)], kind))
-        return tuple(found)
-
     def _insert_ego(self, sim: TrafficSimulation, route: Route, state: VehicleState, motion: EgoMotion) -> None:
         api = sim.raw()
         cx, cy = self.vehicle.centre(state)
         for vid in list(api.vehicle.getIDList()):
             x, y = api.vehicle.getPosition(vid)
             if math.hypot(x - cx, y - cy) < self.config.clear_radius_m:
-                _remove_vehicle(api, vid)
+                remove_vehicle(api, vid)
         route_name = f"lfp_{route.route_id}"
         api.route.add(route_name, list(route.edges))
         first_lane = self.town.lanes[route.segments[0].lane_id]
@@ -312,81 +260,20 @@ class ClosedLoopRunner:
         specs = list(agent.sensors())
         suite = self._sensor_suite(set(t for t in (s.get("type") for s in specs) if t))
         needs_scene = bool(suite.check(specs) & {"sensor.camera.rgb", "sensor.lidar.ray_cast"})
-        route_arc = cumulative_length(route.points)
         scorer = RouteScorer(route.route_id, route.points, trajectory=trajectory)
-        traffic = TrafficConfig(
-            step_s=CONTROL_DT_S,
-            warmup_s=cfg.warmup_s,
-            vehicles_per_lane_km=cfg.vehicles_per_lane_km,
-            pedestrians_per_km=cfg.pedestrians_per_km,
-        )
-        duration = cfg.warmup_s + scorer.timeout_s + 30.0
-        sim = TrafficSimulation(self.town, cfg.seed * 1000 + index, self.work_dir / route.route_id, traffic, duration)
+        sim = self._traffic(route, index, scorer.timeout_s)
         start = route.points[1, :2] - route.points[0, :2]
         yaw = math.atan2(start[1], start[0])
         state = self.vehicle.from_centre(float(route.points[0, 0]), float(route.points[0, 1]), yaw)
-        gps_plan, world_plan = self.global_plan(route)
         started = time.perf_counter()
-        steps = 0
         with sim:
-            if cfg.green_s is not None:
-                _retime_lights(sim.raw(), cfg.green_s, cfg.yellow_s)
-            sim.advance(cfg.warmup_s)
-            self._insert_ego(sim, route, state, motion)
-            state = motion.after_step(sim, state)
-            api = sim.raw()
-            lanes = _RouteLanes(self.town, route, cfg.lane_tolerance_m)
-            view = WorldView(route, api, self.offset, lane_kinds={k: v.kind for k, v in self.town.lanes.items()})
-            if hasattr(agent, "attach_world"):
-                agent.attach_world(view)
-            agent.set_global_plan(gps_plan, world_plan)
-            t0 = sim.time_s
-            prev_yaw, prev_speed = state.yaw, state.speed
-            actor_ids, actors = sim.actors_with_ids()
-            centre = self.vehicle.centre(state)
-            arc = _ego_arc(route, route_arc, centre, 0.0)
+            loop = self._start_loop(sim, route, state, motion, agent, suite, specs, needs_scene, scorer)
             loop_started = time.perf_counter()
             while True:
-                view.actors, view.actor_ids, view.ego_arc_m = actors, actor_ids, arc
-                snapshot = self._snapshot(sim, state, route) if needs_scene else None
-                z = float(np.interp(arc, route_arc, route.points[:, 2]))
-                rh = flip_y(sumo_to_carla([centre[0], centre[1]], self.offset))
-                kin = EgoKinematics(
-                    float(rh[0]),
-                    float(rh[1]),
-                    z,
-                    state.yaw,
-                    state.speed,
-                    (state.speed - prev_speed) / CONTROL_DT_S,
-                    _wrap(state.yaw - prev_yaw) / CONTROL_DT_S,
-                )
-                input_data = suite.read(specs, steps, snapshot, kin)
-                control = agent.run_step(input_data, sim.time_s - t0)
-                command = VehicleCommand(float(control.steer), float(control.throttle), float(control.brake))
-                prev_yaw, prev_speed = state.yaw, state.speed
-                front_before = arc + EGO_SIZE[0] / 2.0
-                state = motion.before_step(sim, state, command)
-                sim.advance(CONTROL_DT_S)
-                state = motion.after_step(sim, state)
-                steps += 1
-                if cfg.stuck_removal_s is not None and steps % 20 == 0:
-                    self._remove_stuck(api, cfg.stuck_removal_s)
-                actor_ids, actors = sim.actors_with_ids()
-                centre = self.vehicle.centre(state)
-                arc = _ego_arc(route, route_arc, centre, arc)
-                red = self._red_lights(api, route, front_before, arc + EGO_SIZE[0] / 2.0)
-                observation = StepObservation(
-                    time_s=sim.time_s - t0,
-                    position=(float(centre[0]), float(centre[1])),
-                    speed=state.speed,
-                    contacts=self._contacts(state, actors, actor_ids),
-                    red_lights=red,
-                    off_route_lanes=not lanes.contains(np.asarray(centre)),
-                )
-                ended = scorer.update(observation)
+                ended = self._step(loop)
                 if on_step is not None:
-                    on_step(steps, scorer)
-                if ended or (cfg.max_steps is not None and steps >= cfg.max_steps):
+                    on_step(loop.steps, scorer)
+                if ended or (cfg.max_steps is not None and loop.steps >= cfg.max_steps):
                     break
             loop_s = time.perf_counter() - loop_started
         if self._temp is not None:
@@ -398,25 +285,121 @@ class ClosedLoopRunner:
         score.meta.update(
             {
                 "duration_system": wall,
-                "steps": steps,
-                "steps_per_second": steps / max(loop_s, 1e-9),  # closed-loop steps only (no SUMO warm-up)
+                "steps": loop.steps,
+                "steps_per_second": loop.steps / max(loop_s, 1e-9),  # closed-loop steps only (no SUMO warm-up)
                 "town": route.town,
-                "final_position": [float(v) for v in self.vehicle.centre(state)],
-                "final_speed": state.speed,
+                "final_position": [float(v) for v in self.vehicle.centre(loop.state)],
+                "final_speed": loop.state.speed,
             }
         )
         return score
 
-    @staticmethod
-    def _remove_stuck(api: Any, limit_s: float) -> None:
-        """Remove background vehicles caught in SUMO lane-change or junction deadlocks (never the ego)."""
-        for vid in api.vehicle.getIDList():
-            if vid == EGO_ID or api.vehicle.getWaitingTime(vid) < limit_s:
-                continue
-            lights = api.vehicle.getNextTLS(vid)
-            if lights and lights[0][3] in "rRyY":
-                continue
-            _remove_vehicle(api, vid)
+    def _traffic(self, route: Route, index: int, timeout_s: float) -> TrafficSimulation:
+        """The route's SUMO traffic, seeded ``config.seed * 1000 + index``, long enough for warm-up and timeout."""
+        cfg = self.config
+        traffic = TrafficConfig(
+            step_s=CONTROL_DT_S,
+            warmup_s=cfg.warmup_s,
+            vehicles_per_lane_km=cfg.vehicles_per_lane_km,
+            pedestrians_per_km=cfg.pedestrians_per_km,
+        )
+        duration = cfg.warmup_s + timeout_s + 30.0
+        return TrafficSimulation(self.town, cfg.seed * 1000 + index, self.work_dir / route.route_id, traffic, duration)
+
+    def _start_loop(
+        self,
+        sim: TrafficSimulation,
+        route: Route,
+        state: VehicleState,
+        motion: EgoMotion,
+        agent: Any,
+        suite: CarlaSensorSuite,
+        specs: list[dict[str, Any]],
+        needs_scene: bool,
+        scorer: RouteScorer,
+    ) -> _RouteLoop:
+        """Warm the traffic up, insert the ego at ``state``, hand the agent its world view and global plan."""
+        cfg = self.config
+        gps_plan, world_plan = self.global_plan(route)
+        if cfg.green_s is not None:
+            retime_lights(sim.raw(), cfg.green_s, cfg.yellow_s)
+        sim.advance(cfg.warmup_s)
+        self._insert_ego(sim, route, state, motion)
+        state = motion.after_step(sim, state)
+        lanes = RouteLanes(self.town, route, cfg.lane_tolerance_m)
+        view = WorldView(route, sim.raw(), self.offset, lane_kinds={k: v.kind for k, v in self.town.lanes.items()})
+        if hasattr(agent, "attach_world"):
+            agent.attach_world(view)
+        agent.set_global_plan(gps_plan, world_plan)
+        actor_ids, actors = sim.actors_with_ids()
+        centre = self.vehicle.centre(state)
+        route_arc = cumulative_length(route.points)
+        return _RouteLoop(
+            route=route,
+            route_arc=route_arc,
+            sim=sim,
+            agent=agent,
+            motion=motion,
+            suite=suite,
+            specs=specs,
+            needs_scene=needs_scene,
+            view=view,
+            lanes=lanes,
+            scorer=scorer,
+            t0=sim.time_s,
+            state=state,
+            prev_yaw=state.yaw,
+            prev_speed=state.speed,
+            actor_ids=actor_ids,
+            actors=actors,
+            centre=centre,
+            arc=ego_arc(route, route_arc, centre, 0.0),
+        )
+
+    def _step(self, loop: _RouteLoop) -> bool:
+        """One 20 Hz step: sense, let the agent act, move the ego and SUMO, score; whether the scorer ended it."""
+        command = self._act(loop)
+        loop.prev_yaw, loop.prev_speed = loop.state.yaw, loop.state.speed
+        front_before = loop.arc + EGO_SIZE[0] / 2.0
+        loop.state = loop.motion.before_step(loop.sim, loop.state, command)
+        loop.sim.advance(CONTROL_DT_S)
+        loop.state = loop.motion.after_step(loop.sim, loop.state)
+        loop.steps += 1
+        if self.config.stuck_removal_s is not None and loop.steps % 20 == 0:
+            remove_stuck(loop.api, self.config.stuck_removal_s)
+        loop.actor_ids, loop.actors = loop.sim.actors_with_ids()
+        loop.centre = self.vehicle.centre(loop.state)
+        loop.arc = ego_arc(loop.route, loop.route_arc, loop.centre, loop.arc)
+        red = red_lights_crossed(loop.api, loop.route, front_before, loop.arc + EGO_SIZE[0] / 2.0)
+        observation = StepObservation(
+            time_s=loop.sim.time_s - loop.t0,
+            position=(float(loop.centre[0]), float(loop.centre[1])),
+            speed=loop.state.speed,
+            contacts=contacts(self._ego_box(loop.state), loop.actors, loop.actor_ids),
+            red_lights=red,
+            off_route_lanes=not loop.lanes.contains(np.asarray(loop.centre)),
+        )
+        return loop.scorer.update(observation)
+
+    def _act(self, loop: _RouteLoop) -> VehicleCommand:
+        """The agent's command for the current state: its sensors (CARLA format) and ego kinematics first."""
+        state = loop.state
+        loop.view.actors, loop.view.actor_ids, loop.view.ego_arc_m = loop.actors, loop.actor_ids, loop.arc
+        snapshot = self._snapshot(loop.sim, state, loop.route) if loop.needs_scene else None
+        z = float(np.interp(loop.arc, loop.route_arc, loop.route.points[:, 2]))
+        rh = flip_y(sumo_to_carla([loop.centre[0], loop.centre[1]], self.offset))
+        kin = EgoKinematics(
+            float(rh[0]),
+            float(rh[1]),
+            z,
+            state.yaw,
+            state.speed,
+            (state.speed - loop.prev_speed) / CONTROL_DT_S,
+            _wrap(state.yaw - loop.prev_yaw) / CONTROL_DT_S,
+        )
+        input_data = loop.suite.read(loop.specs, loop.steps, snapshot, kin)
+        control = loop.agent.run_step(input_data, loop.sim.time_s - loop.t0)
+        return VehicleCommand(float(control.steer), float(control.throttle), float(control.brake))
 
     def _snapshot(self, sim: TrafficSimulation, state: VehicleState, route: Route) -> SceneSnapshot:
         cx, cy = self.vehicle.centre(state)
@@ -424,52 +407,6 @@ class ClosedLoopRunner:
         z_sumo = float(api.vehicle.getPosition3D(EGO_ID)[2])
         ego = EgoState(cx, cy, state.yaw, state.speed, "", 0.0, route.edges, 0, 0.0, z_sumo)
         return sim.snapshot(ego, self._mounts)
-
-    @staticmethod
-    def _red_lights(api: Any, route: Route, before: float, after: float) -> tuple[str, ...]:
-        """Route stop lines the ego's front bumper crossed (arc ``before`` → ``after``) while SUMO showed red."""
-        crossed = []
-        for stop in route.stop_lines:
-            if before < stop.arc_m <= after:
-                state = api.trafficlight.getRedYellowGreenState(stop.tls_id)
-                char = state[stop.link_index] if stop.link_index < len(state) else "o"
-                if char in "rR":
-                    crossed.append(f"{stop.tls_id}:{stop.link_index}")
-        return tuple(crossed)
-
-
-def _retime_lights(api: Any, green_s: float, yellow_s: float) -> None:
-    """Set every signal programme's green phases to ``green_s`` and yellow phases to ``yellow_s`` seconds."""
-    for tls in api.trafficlight.getIDList():
-        logics = api.trafficlight.getAllProgramLogics(tls)
-        if not logics:
-            continue
-        logic = logics[0]
-        phases = []
-        for phase in logic.phases:
-            state = phase.state
-            duration = yellow_s if "y" in state.lower() else green_s if "g" in state.lower() else phase.duration
-            phases.append(api.trafficlight.Phase(duration, state, duration, duration))
-        api.trafficlight.setProgramLogic(tls, api.trafficlight.Logic(logic.programID, logic.type, 0, phases))
-
-
-def _remove_vehicle(api: Any, vid: str) -> None:
-    if vid in api.vehicle.getAllSubscriptionResults():
-        api.vehicle.unsubscribe(vid)
-    api.vehicle.remove(vid)
-
-
-def _ego_arc(route: Route, route_arc: NDArray[np.float64], xy: tuple[float, float], previous: float) -> float:
-    """Arc length (m) of the ego's projection on the route (``route_arc``: its cumulative length), searched from
-    10 m behind to 30 m ahead of the ``previous`` one."""
-    window = (route_arc >= previous - 10.0) & (route_arc <= previous + 30.0)
-    idx = np.flatnonzero(window)
-    n = len(route_arc)
-    lo, hi = max(int(idx[0]) if idx.size else 0, 0), min(int(idx[-1]) + 2 if idx.size else n, n)
-    if hi - lo < 2:
-        lo, hi = max(0, n - 2), n
-    _, s = project_to_polyline(np.asarray([xy]), route.points[lo:hi])
-    return float(route_arc[lo] + s[0])
 
 
 def _wrap(angle: float) -> float:
