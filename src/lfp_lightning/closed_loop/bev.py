@@ -29,14 +29,14 @@ occupied.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from PIL import Image, ImageDraw
 
-from lfp_lightning.closed_loop.routes import net_offset
+from lfp_lightning.closed_loop.carla_frame import net_offset
 from lfp_lightning.ego import EGO_SIZE
 from lfp_lightning.simtown.scene import ActorBox
 from lfp_lightning.simtown.towns import Town
@@ -68,6 +68,8 @@ PEDESTRIAN_COLOR = (230, 60, 230)
 EGO_COLOR = (255, 255, 255)
 PLAN_COLOR = (0, 220, 0)
 OCCUPIED_COLOR = (255, 0, 0)
+
+_ToPixels = Callable[[NDArray[np.float64]], NDArray[np.float64]]  # agent world [..., 2] m -> pixels
 
 
 class LaneIndex:
@@ -185,22 +187,40 @@ def render_bev(
         return ego_to_pixels(_world_to_ego(world, centre, ego_yaw), size_px, range_m)
 
     if lanes is not None and len(lanes):
-        picked = lanes.near(centre, reach)
-        order = sorted(picked.tolist(), key=lambda i: lanes.kinds[i] == "vehicle")  # walkways below roads
-        for i in order:
-            outline = lanes.outlines[i]
-            if len(outline) >= 3:
-                draw.polygon(_xy_list(to_px(outline)), fill=LANE_COLOR if lanes.kinds[i] == "vehicle" else WALK_COLOR)
-        for i in picked.tolist():
-            if lanes.kinds[i] == "vehicle" and not lanes.internal[i]:
-                draw.line(_xy_list(to_px(lanes.points[i])), fill=CENTRE_COLOR, width=1)
-
+        _draw_lanes(draw, to_px, lanes, lanes.near(centre, reach))
     if route_xy is not None:
         route = np.asarray(route_xy, dtype=np.float64).reshape(-1, 2)
         if len(route) >= 2:
             draw.line(_xy_list(to_px(route)), fill=ROUTE_COLOR, width=max(2, round(0.6 * scale)))
+    _draw_actors(draw, to_px, actors, np.asarray(actor_offset, dtype=np.float64), centre, reach, scale)
+    _draw_ego(draw, ego_size, size_px, range_m)
+    if plan is not None:
+        _draw_plan(draw, plan, size_px, range_m)
+    return np.asarray(image, dtype=np.uint8)
 
-    offset = np.asarray(actor_offset, dtype=np.float64)
+
+def _draw_lanes(draw: ImageDraw.ImageDraw, to_px: _ToPixels, lanes: LaneIndex, picked: NDArray[np.int64]) -> None:
+    """Lane surfaces of the ``picked`` lanes (walkways below roads), then the centre lines of normal vehicle lanes."""
+    order = sorted(picked.tolist(), key=lambda i: lanes.kinds[i] == "vehicle")  # walkways below roads
+    for i in order:
+        outline = lanes.outlines[i]
+        if len(outline) >= 3:
+            draw.polygon(_xy_list(to_px(outline)), fill=LANE_COLOR if lanes.kinds[i] == "vehicle" else WALK_COLOR)
+    for i in picked.tolist():
+        if lanes.kinds[i] == "vehicle" and not lanes.internal[i]:
+            draw.line(_xy_list(to_px(lanes.points[i])), fill=CENTRE_COLOR, width=1)
+
+
+def _draw_actors(
+    draw: ImageDraw.ImageDraw,
+    to_px: _ToPixels,
+    actors: Sequence[ActorBox],
+    offset: NDArray[np.float64],
+    centre: NDArray[np.float64],
+    reach: float,
+    scale: float,
+) -> None:
+    """Actors within ``reach`` metres of ``centre``: pedestrians as discs, vehicles as rotated footprints."""
     for actor in actors:
         if np.hypot(*(actor.center[:2] - offset - centre)) > reach + float(np.hypot(*actor.size[:2])):
             continue
@@ -210,25 +230,28 @@ def render_bev(
         else:
             draw.polygon(_xy_list(to_px(actor.footprint() - offset)), fill=VEHICLE_COLOR)
 
+
+def _draw_ego(draw: ImageDraw.ImageDraw, ego_size: tuple[float, float], size_px: int, range_m: float) -> None:
+    """The ego's box outline (length, width metres) and a nose line marking its front."""
     half_l, half_w = ego_size[0] / 2.0, ego_size[1] / 2.0
     ego_box = np.array([[half_l, half_w], [-half_l, half_w], [-half_l, -half_w], [half_l, -half_w]])
     draw.polygon(_xy_list(ego_to_pixels(ego_box, size_px, range_m)), outline=EGO_COLOR, width=2)
     nose = ego_to_pixels(np.array([[half_l, 0.0], [half_l - min(1.0, half_l), 0.0]]), size_px, range_m)
     draw.line(_xy_list(nose), fill=EGO_COLOR, width=2)
 
-    if plan is not None:
-        path = _as_numpy(plan.path).astype(np.float64)
-        occupied = _as_numpy(plan.occupied).astype(bool).reshape(-1)
-        if path.ndim != 2 or path.shape[1] < 2 or occupied.shape[0] != path.shape[0]:
-            raise ValueError(
-                "render_bev: plan needs path [K, 2|3] and occupied [K], "
-                f"got {list(path.shape)} / {list(occupied.shape)}"
-            )
-        path = path[:, :2]
-        px = ego_to_pixels(path, size_px, range_m)
-        if len(px) >= 2:
-            draw.line(_xy_list(px), fill=PLAN_COLOR, width=1)
-        r = max(1.5, 0.4 * scale)
-        for (u, v), occ in zip(px.tolist(), occupied.tolist(), strict=True):
-            draw.ellipse((u - r, v - r, u + r, v + r), fill=OCCUPIED_COLOR if occ else PLAN_COLOR)
-    return np.asarray(image, dtype=np.uint8)
+
+def _draw_plan(draw: ImageDraw.ImageDraw, plan: Any, size_px: int, range_m: float) -> None:
+    """The plan's path (ego frame) as a polyline with a dot per point, red where the point is occupied."""
+    path = _as_numpy(plan.path).astype(np.float64)
+    occupied = _as_numpy(plan.occupied).astype(bool).reshape(-1)
+    if path.ndim != 2 or path.shape[1] < 2 or occupied.shape[0] != path.shape[0]:
+        raise ValueError(
+            f"render_bev: plan needs path [K, 2|3] and occupied [K], got {list(path.shape)} / {list(occupied.shape)}"
+        )
+    path = path[:, :2]
+    px = ego_to_pixels(path, size_px, range_m)
+    if len(px) >= 2:
+        draw.line(_xy_list(px), fill=PLAN_COLOR, width=1)
+    r = max(1.5, 0.4 * size_px / (2.0 * range_m))
+    for (u, v), occ in zip(px.tolist(), occupied.tolist(), strict=True):
+        draw.ellipse((u - r, v - r, u + r, v + r), fill=OCCUPIED_COLOR if occ else PLAN_COLOR)
