@@ -19,6 +19,10 @@ checks this against rendered markers.
 Weather (``Weather``): ambient + directional sun light, a sky dome with a
 zenith-to-horizon gradient, Panda3D exponential fog, darker wet road, and,
 as seeded numpy post-processing, rain streaks and sensor noise.
+
+Helpers live in ``camera_lens`` (the lens from ``K``, decal depth offsets),
+``panda_meshes`` (triangle meshes, sky dome, per-frame actor layers) and
+``image_noise`` (rain and sensor noise).
 """
 
 from __future__ import annotations
@@ -35,37 +39,23 @@ from panda3d.core import (
     DirectionalLight,
     Fog,
     FrameBufferProperties,
-    Geom,
-    GeomEnums,
-    GeomNode,
-    GeomTriangles,
-    GeomVertexArrayFormat,
-    GeomVertexData,
-    GeomVertexFormat,
     GraphicsEngine,
     GraphicsOutput,
     GraphicsPipe,
     GraphicsPipeSelection,
-    InternalName,
-    LMatrix4f,
     LVector3f,
     Material,
     NodePath,
-    PerspectiveLens,
     Texture,
     WindowProperties,
     loadPrcFileData,
 )
 
 from lfp_lightning.data.rig import CameraSpec, SensorRig
-from lfp_lightning.simtown.actor_shapes import (
-    BOX_FACES,
-    LIGHT_LAMPS,
-    SOLID_PARTS,
-    VEHICLE_LAMPS,
-    light_head_boxes,
-    part_boxes,
-)
+from lfp_lightning.simtown.actor_shapes import LIGHT_LAMPS, SOLID_PARTS, VEHICLE_LAMPS, light_head_boxes, part_boxes
+from lfp_lightning.simtown.camera_lens import CV_FROM_PANDA, decal_depth_offset, panda_lens_for, panda_mat
+from lfp_lightning.simtown.image_noise import ImageNoise
+from lfp_lightning.simtown.panda_meshes import DynamicLayer, sky_dome, triangle_node
 from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass
 from lfp_lightning.simtown.weather import Weather
 from lfp_lightning.structures import Agent, Signal
@@ -79,9 +69,8 @@ loadPrcFileData(
     "sync-video 0\nframebuffer-multisample 0\nnotify-level-display error\n",
 )
 
-# OpenCV camera axes (x right, y down, z fwd) from Panda3D camera axes (x right, y fwd, z up): p_cv = M p_panda.
-_CV_FROM_PANDA = np.array([[1, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
 _WET_CLASSES = (SurfaceClass.ROAD, SurfaceClass.MARKING, SurfaceClass.SIDEWALK)
+
 # Decals: roads lie a few cm above the terrain and markings a few cm above roads (world_mesh). The software
 # rasteriser snaps vertices to whole pixels, which tilts each triangle's depth plane; on ground seen at a
 # grazing angle half a pixel is worth 0.5 * d^2 / (fy * h) metres of depth at range d (h: camera height),
@@ -89,7 +78,6 @@ _WET_CLASSES = (SurfaceClass.ROAD, SurfaceClass.MARKING, SurfaceClass.SIDEWALK)
 # (Panda3D DepthOffsetAttrib; tinydisplay counts 1/65536 of the depth range) keeps each layer above the one
 # below; what it costs is about one pixel of overdraw where a decal meets a solid (a tyre on the road).
 _DECAL_LAYER: dict[int, int] = {SurfaceClass.ROAD: 1, SurfaceClass.SIDEWALK: 1, SurfaceClass.MARKING: 2}
-_DEPTH_UNITS = 65536
 _ACTOR_DRAW_ORDER = 1 << 24  # the dynamic layers draw after every static tile
 _LAMP_ON = {Signal.RED: (255, 30, 20), Signal.YELLOW: (255, 200, 0), Signal.GREEN: (40, 255, 90)}
 _LAMP_OFF = {Signal.RED: (70, 15, 15), Signal.YELLOW: (70, 55, 10), Signal.GREEN: (15, 60, 25)}
@@ -97,127 +85,6 @@ _VEHICLE_LAMPS_ON = np.array([(255, 248, 215), (255, 248, 215), (255, 25, 20), (
 _VEHICLE_LAMPS_OFF = np.array([(170, 170, 160), (170, 170, 160), (120, 14, 12), (120, 14, 12)], np.float64)
 _SKIN = np.array([217.0, 173.0, 140.0])
 _HOUSING = np.array([30.0, 30.0, 30.0])
-
-
-def _panda_mat(matrix: NDArray[np.float64]) -> LMatrix4f:
-    """Panda3D stores row-vector matrices: the transpose of our column-vector 4×4."""
-    return LMatrix4f(*np.asarray(matrix, dtype=np.float64).T.reshape(-1).tolist())
-
-
-# tinydisplay's coverage rule fills about one extra pixel row and column on the top-left of each polygon, so
-# rendered shapes sit ~0.25 px up-left of the exact projection (measured on squares of 4-32 px, both axes).
-_RASTER_SHIFT_PX = 0.25
-
-
-def panda_lens_for(camera: CameraSpec, near_m: float, far_m: float) -> PerspectiveLens:
-    """A Panda3D lens whose projection equals the pinhole ``K`` of ``camera`` (OpenCV pixel centres).
-
-    Film units are "metres at unit depth": film size ``(W/fx, H/fy)``, focal
-    length 1, and a film offset that moves the image centre onto
-    ``(cx + 0.5, cy + 0.5)`` in Panda's continuous pixel coordinates (plus
-    ``_RASTER_SHIFT_PX``, which cancels the rasteriser's fill bias).
-    """
-    k = camera.intrinsics
-    if abs(k[0, 1]) > 1e-9 or abs(k[1, 0]) > 1e-9 or abs(k[2, 0]) > 1e-9 or abs(k[2, 1]) > 1e-9 or k[2, 2] != 1.0:
-        raise ValueError(f"camera {camera.name!r} intrinsics: expected a skew-free pinhole K, got {k.tolist()}")
-    fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
-    if fx <= 0 or fy <= 0:
-        raise ValueError(f"camera {camera.name!r} intrinsics: focal lengths must be positive, got fx={fx} fy={fy}")
-    u0, v0 = cx + 0.5 + _RASTER_SHIFT_PX, cy + 0.5 + _RASTER_SHIFT_PX  # continuous pixel coords of the axis
-    lens = PerspectiveLens()
-    lens.set_film_size(camera.width / fx, camera.height / fy)
-    lens.set_focal_length(1.0)
-    lens.set_film_offset((camera.width / 2.0 - u0) / fx, (v0 - camera.height / 2.0) / fy)
-    lens.set_near_far(near_m, far_m)
-    return lens
-
-
-def decal_depth_offset(rig: SensorRig, near_m: float) -> int:
-    """Depth-buffer units worth one pixel of vertex snapping on the ground, for the lowest, widest camera."""
-    height = min(max(float(c.extrinsics[2, 3]), 0.3) for c in rig.cameras)
-    focal = min(float(c.intrinsics[1, 1]) for c in rig.cameras)
-    return max(1, math.ceil(_DEPTH_UNITS * near_m / (focal * height)))
-
-
-def _vertex_format() -> GeomVertexFormat:
-    array = GeomVertexArrayFormat()
-    array.add_column(InternalName.get_vertex(), 3, GeomEnums.NT_float32, GeomEnums.C_point)
-    array.add_column(InternalName.get_normal(), 3, GeomEnums.NT_float32, GeomEnums.C_normal)
-    array.add_column(InternalName.get_color(), 4, GeomEnums.NT_uint8, GeomEnums.C_color)
-    return GeomVertexFormat.register_format(GeomVertexFormat(array))
-
-
-def _triangle_geom(corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8], normals_up: bool) -> Geom:
-    """A Geom of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face (or ``[F,3,3]``
-    per corner), flat normals (turned upwards when ``normals_up``: ground is lit from above whatever its winding)."""
-    corners = np.asarray(corners, dtype=np.float32)
-    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    if normals_up:
-        normals[normals[:, 2] < 0] *= -1.0
-    count = corners.shape[0] * 3
-    record = np.zeros(count, dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 4)])
-    record["p"] = corners.reshape(-1, 3)
-    record["n"] = np.repeat(normals, 3, axis=0)
-    record["c"][:, :3] = colors.reshape(-1, 3) if colors.ndim == 3 else np.repeat(colors, 3, axis=0)
-    record["c"][:, 3] = 255
-    vdata = GeomVertexData("triangles", _vertex_format(), Geom.UH_static)
-    vdata.unclean_set_num_rows(count)
-    view = memoryview(vdata.modify_array(0)).cast("B")  # type: ignore[arg-type]
-    view[:] = record.tobytes()
-    triangles = GeomTriangles(Geom.UH_static)
-    triangles.add_consecutive_vertices(0, count)
-    geom = Geom(vdata)
-    geom.add_primitive(triangles)
-    return geom
-
-
-def _triangle_node(
-    name: str, corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8], *, normals_up: bool = True
-) -> GeomNode:
-    node = GeomNode(name)
-    node.add_geom(_triangle_geom(corners, colors, normals_up))
-    return node
-
-
-def _sky_dome(
-    radius: float, zenith: tuple[float, ...], horizon: tuple[float, ...], ground: NDArray[np.float64]
-) -> GeomNode:
-    """Low-poly sphere, colour from horizon (elevation 0) to zenith; below the horizon it fades into
-    ``ground`` (hazy distant terrain beyond the far plane)."""
-    elevations = np.radians(np.array([-90, -5, 0, 5, 12, 25, 45, 70, 90], dtype=np.float64))
-    azimuths = np.radians(np.arange(0, 361, 20, dtype=np.float64))
-    el, az = np.meshgrid(elevations, azimuths, indexing="ij")
-    points = radius * np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
-    t = np.clip(np.sin(el), 0.0, 1.0) ** 0.6
-    color = (1 - t)[..., None] * np.array(horizon) + t[..., None] * np.array(zenith)
-    color[el < 0] = 0.3 * np.array(horizon) + 0.7 * ground
-    rows, cols = el.shape
-    quads = [
-        (r * cols + c, r * cols + c + 1, (r + 1) * cols + c + 1, (r + 1) * cols + c)
-        for r in range(rows - 1)
-        for c in range(cols - 1)
-    ]
-    tris = np.array([[a, b, c] for a, b, c, d in quads] + [[a, c, d] for a, b, c, d in quads])
-    flat_pts, flat_col = points.reshape(-1, 3), (np.clip(color, 0, 1) * 255).astype(np.uint8).reshape(-1, 3)
-    return _triangle_node("sky", flat_pts[tris].astype(np.float32), flat_col[tris])
-
-
-class _DynamicLayer:
-    """One GeomNode rebuilt every frame from boxes ``[B, 8, 3]`` (world) with a colour ``[B, 3]`` each."""
-
-    def __init__(self, parent: NodePath, name: str, lit: bool, draw_order: int) -> None:
-        self._node = GeomNode(name)
-        self.path = parent.attach_new_node(self._node)
-        self.path.set_bin("fixed", draw_order)
-        if not lit:
-            self.path.set_light_off(1)  # lamps glow: their colour is their radiance
-
-    def update(self, corners: NDArray[np.float64], colors: NDArray[np.uint8]) -> None:
-        self._node.remove_all_geoms()
-        if len(corners):
-            triangles = corners[:, BOX_FACES].reshape(-1, 3, 3)
-            self._node.add_geom(_triangle_geom(triangles, np.repeat(colors, len(BOX_FACES), axis=0), False))
 
 
 class CameraRenderer:
@@ -250,8 +117,8 @@ class CameraRenderer:
             else np.array([0.35, 0.45, 0.3])
         )
         self._build_static(static, tile_m)
-        self._solids = _DynamicLayer(self._root, "actors", lit=True, draw_order=_ACTOR_DRAW_ORDER)
-        self._lamps = _DynamicLayer(self._root, "lamps", lit=False, draw_order=2 * _ACTOR_DRAW_ORDER)
+        self._solids = DynamicLayer(self._root, "actors", lit=True, draw_order=_ACTOR_DRAW_ORDER)
+        self._lamps = DynamicLayer(self._root, "lamps", lit=False, draw_order=2 * _ACTOR_DRAW_ORDER)
         self._sky: NodePath | None = None
         self._ambient = self._root.attach_new_node(AmbientLight("ambient"))
         self._sun = self._root.attach_new_node(DirectionalLight("sun"))
@@ -272,7 +139,7 @@ class CameraRenderer:
             raise RuntimeError("CameraRenderer: Panda3D's p3tinydisplay offscreen pipe is not available")
         self._engine = GraphicsEngine(self._pipe)
         self._outputs: dict[str, tuple[GraphicsOutput, Texture, NodePath, CameraSpec]] = {}
-        self._noise = _ImageNoise(*rig.image_size)
+        self._noise = ImageNoise(*rig.image_size)
         for spec in rig.cameras:
             self._outputs[spec.name] = self._make_camera(spec, near_m, far_m)
 
@@ -290,7 +157,7 @@ class CameraRenderer:
         for index in range(len(uniq)):
             faces = order[bounds[index] : bounds[index + 1]]
             surface = int(face_class[faces[0]])
-            node = static_np.attach_new_node(_triangle_node(f"tile{index}", corners[faces], static.face_colors[faces]))
+            node = static_np.attach_new_node(triangle_node(f"tile{index}", corners[faces], static.face_colors[faces]))
             node.set_bin("fixed", index)  # a fixed draw order: ties in the depth test resolve the same every run
             if surface in _DECAL_LAYER:
                 node.set_depth_offset(_DECAL_LAYER[surface] * self._decal_offset)
@@ -343,7 +210,7 @@ class CameraRenderer:
         sun_height = max(0.0, math.sin(math.radians(weather.sun_altitude_deg)))
         light = np.array(weather.ambient()) + np.array(weather.sun_intensity()) * sun_height
         ground = np.clip(self._terrain_albedo * light, 0.0, 1.0) * (1 - fog_mix) + np.array(horizon) * fog_mix
-        self._sky = self._root.attach_new_node(_sky_dome(self._far * 0.9, zenith, horizon, ground))
+        self._sky = self._root.attach_new_node(sky_dome(self._far * 0.9, zenith, horizon, ground))
         self._sky.set_bin("background", 0)
         self._sky.set_depth_write(False)
         self._sky.set_depth_test(False)
@@ -424,7 +291,7 @@ class CameraRenderer:
         assert self._sky is not None
         self._sky.set_pos(*ego_to_world[:3, 3].tolist())
         for _, _, camera_np, spec in self._outputs.values():
-            camera_np.set_mat(_panda_mat(ego_to_world @ spec.extrinsics @ _CV_FROM_PANDA))
+            camera_np.set_mat(panda_mat(ego_to_world @ spec.extrinsics @ CV_FROM_PANDA))
         self._engine.render_frame()
         images = {}
         for name, (_, texture, _, spec) in self._outputs.items():
@@ -446,41 +313,3 @@ class CameraRenderer:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-class _ImageNoise:
-    """Seeded image post-processing: rain streaks and Gaussian sensor noise.
-
-    Drawing fresh normals for every pixel costs more than rasterising, so the
-    noise comes from a fixed bank of standard normals ``[2H, 2W, 3]``
-    (generated once from seed 0) at an ``rng``-drawn offset and sign; the
-    result is deterministic for a given ``rng`` state.
-    """
-
-    def __init__(self, height: int, width: int) -> None:
-        self._bank = np.random.default_rng(0).standard_normal((2 * height, 2 * width, 3), dtype=np.float32)
-
-    def apply(self, image: NDArray[np.uint8], weather: Weather, rng: np.random.Generator) -> NDArray[np.uint8]:
-        if weather.rain <= 0 and weather.sensor_noise <= 0:
-            return image
-        out = image.astype(np.float32)
-        height, width = image.shape[:2]
-        if weather.rain > 0:
-            out = out * (1.0 - 0.12 * weather.rain) + out.mean(axis=(0, 1), keepdims=True) * 0.12 * weather.rain
-            count = int(weather.rain * 0.004 * height * width)
-            length = max(3, height // 20)
-            u0 = rng.uniform(0, width, count)
-            v0 = rng.uniform(-length, height, count)
-            slope = rng.normal(0.25, 0.05, count)
-            steps = np.arange(length)
-            u = (u0[:, None] + slope[:, None] * steps[None]).astype(np.int64).ravel()
-            v = (v0[:, None] + steps[None]).astype(np.int64).ravel()
-            keep = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-            alpha = np.zeros((height, width, 1), np.float32)
-            alpha[v[keep], u[keep]] = 0.35
-            out = out * (1.0 - alpha) + 215.0 * alpha
-        if weather.sensor_noise > 0:
-            dy, dx = (int(k) for k in rng.integers(0, (self._bank.shape[0] - height, self._bank.shape[1] - width)))
-            sign = 1.0 if rng.random() < 0.5 else -1.0
-            out += self._bank[dy : dy + height, dx : dx + width] * (sign * weather.sensor_noise)
-        return np.clip(np.rint(out), 0, 255).astype(np.uint8)
