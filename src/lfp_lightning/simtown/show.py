@@ -32,11 +32,11 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from numpy.typing import NDArray
 
+from lfp_lightning.atomic import atomic_write
 from lfp_lightning.data.format import (
     DatasetFormatError,
     DatasetInfo,
     FrameRecord,
-    atomic_write,
     read_dataset_info,
     read_frame,
     read_route_meta,

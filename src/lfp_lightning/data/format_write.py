@@ -1,0 +1,175 @@
+"""Dataset format v1: writing, atomically (temp file, then ``os.replace``; a route in ``NAME.partial/`` first).
+
+An interrupted run leaves finished routes intact; the half-written route is
+redone when the writer re-opens the folder.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from functools import partial
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from PIL import Image
+
+from lfp_lightning.atomic import atomic_write
+from lfp_lightning.data.format_read import read_dataset_info, read_route_meta
+from lfp_lightning.data.format_schema import (
+    IMAGE_FORMATS,
+    LABEL_FIELDS,
+    PARTIAL_SUFFIX,
+    BevRange,
+    DatasetInfo,
+    FrameRecord,
+    check_shape,
+    frame_files,
+    write_json,
+)
+from lfp_lightning.data.rig import SensorRig
+
+__all__ = ["DatasetWriter", "RouteWriter"]
+
+
+class RouteWriter:
+    """Writes the frames of one route into ``NAME.partial/``; ``close()`` renames it to ``NAME/``."""
+
+    def __init__(self, info: DatasetInfo, name: str, meta: Mapping[str, Any], jpeg_quality: int = 95) -> None:
+        if not name or "/" in name or name.endswith(PARTIAL_SUFFIX):
+            raise ValueError(f"route name must be a plain folder name, got {name!r}")
+        self.info, self.name, self.meta, self.jpeg_quality = info, name, dict(meta), jpeg_quality
+        self.final_dir = info.root / name
+        self.partial_dir = info.root / (name + PARTIAL_SUFFIX)
+        if self.final_dir.exists():
+            raise FileExistsError(f"{self.final_dir}: route already written")
+        if self.partial_dir.exists():
+            shutil.rmtree(self.partial_dir)  # a half-written route from an interrupted run is redone
+        self.partial_dir.mkdir(parents=True)
+        self.num_frames = 0
+
+    def _check(self, frame: FrameRecord) -> None:
+        where = f"route {self.name} frame {self.num_frames}"
+        expected_names = set(self.info.rig.camera_names)
+        if set(frame.images) != expected_names:
+            raise ValueError(f"{where}: cameras {sorted(frame.images)} do not match the rig {sorted(expected_names)}")
+        height, width = self.info.rig.image_size
+        for name, image in frame.images.items():
+            check_shape(where, f"images[{name!r}]", np.asarray(image), (height, width, 3), np.uint8)
+        lidar = np.asarray(frame.lidar)
+        if lidar.ndim != 2 or lidar.shape[1] != 4:
+            raise ValueError(f"{where}: lidar must be [N, 4], got {list(lidar.shape)}")
+        check_shape(where, "lidar", lidar, lidar.shape, np.float32)
+        for name, array in frame.label_arrays().items():
+            check_shape(where, name, array, self.info.label_shape(name), LABEL_FIELDS[name][0])
+        if not np.array_equal(frame.label_arrays()["occ_agent"] > 0, np.asarray(frame.occ)):
+            raise ValueError(f"{where}: occ_agent must be non-zero exactly where occ is True")
+
+    def add_frame(self, frame: FrameRecord) -> None:
+        """Check and write one frame (images, LiDAR, labels)."""
+        self._check(frame)
+        files = frame_files(self.info, self.name, self.num_frames)
+        for key, path in files.items():
+            files[key] = self.partial_dir / path.relative_to(self.final_dir)
+        for name, image in frame.images.items():
+            atomic_write(files[f"rgb_{name}"], partial(self._save_image, Image.fromarray(np.asarray(image, np.uint8))))
+        atomic_write(files["lidar"], lambda f: np.save(f, np.asarray(frame.lidar, dtype=np.float32)))
+        labels = frame.label_arrays()
+        atomic_write(files["labels"], lambda f: np.savez_compressed(f, **labels))  # type: ignore[arg-type]
+        self.num_frames += 1
+
+    def _save_image(self, image: Image.Image, handle: IO[bytes]) -> None:
+        if self.info.image_format == "jpg":
+            image.save(handle, "JPEG", quality=self.jpeg_quality)
+        else:
+            image.save(handle, "PNG")
+
+    def close(self) -> None:
+        """Write ``meta.json`` and publish the route (rename ``.partial`` away)."""
+        meta = {**self.meta, "num_frames": self.num_frames, "rig": self.info.rig.to_json()}
+        write_json(self.partial_dir / "meta.json", meta)
+        os.replace(self.partial_dir, self.final_dir)
+
+
+class DatasetWriter:
+    """Creates (or re-opens, for resuming) a format-v1 dataset folder.
+
+    Re-opening an existing folder checks that the rig, ``n_lanes``,
+    ``n_points``, BEV range and image format are the same.
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike[str],
+        rig: SensorRig,
+        n_lanes: int = 12,
+        n_points: int = 20,
+        bev_range: BevRange | None = None,
+        image_format: str = "jpg",
+        jpeg_quality: int = 95,
+    ) -> None:
+        if image_format not in IMAGE_FORMATS:
+            raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
+        if n_lanes <= 0 or n_points <= 0 or n_points % 2:
+            raise ValueError(f"n_lanes must be > 0 and n_points even and > 0, got {n_lanes}, {n_points}")
+        self.root = Path(root)
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ValueError(f"{self.root}: cannot create the dataset folder ({err.strerror})") from err
+        if not os.access(self.root, os.W_OK):
+            raise ValueError(f"{self.root}: dataset folder is not writable")
+        self.jpeg_quality = jpeg_quality
+        info = DatasetInfo(self.root, rig, n_lanes, n_points, bev_range or BevRange(), image_format, (), None)
+        if (self.root / "dataset.json").exists():
+            existing = read_dataset_info(self.root)
+            for key in ("rig", "n_lanes", "n_points", "bev_range", "image_format"):
+                if existing.to_json()[key] != info.to_json()[key]:
+                    raise ValueError(f"{self.root / 'dataset.json'}: existing dataset has a different {key!r}")
+            info = existing
+        else:
+            write_json(self.root / "dataset.json", info.to_json())
+        self.info = info
+
+    def completed_routes(self) -> set[str]:
+        """Names of finished routes (folders with ``meta.json``, not ``.partial``)."""
+        return {
+            p.name
+            for p in self.root.iterdir()
+            if p.is_dir() and not p.name.endswith(PARTIAL_SUFFIX) and (p / "meta.json").is_file()
+        }
+
+    def route_writer(self, name: str, meta: Mapping[str, Any]) -> RouteWriter:
+        return RouteWriter(self.info, name, meta, self.jpeg_quality)
+
+    @contextmanager
+    def route(self, name: str, meta: Mapping[str, Any]) -> Iterator[RouteWriter]:
+        """Context manager: frames added inside are published on a clean exit only."""
+        writer = self.route_writer(name, meta)
+        yield writer
+        writer.close()
+
+    def finalize(self, splits: Mapping[str, list[str]] | None = None) -> DatasetInfo:
+        """Index the finished routes in ``dataset.json`` (with optional splits) and return the info."""
+        routes = []
+        for name in sorted(self.completed_routes()):
+            meta = read_route_meta(self.info, name)
+            entry = {"name": name, "num_frames": meta["num_frames"]}
+            entry.update({k: meta[k] for k in ("town", "weather", "seed") if k in meta})
+            routes.append(entry)
+        info = DatasetInfo(
+            self.root,
+            self.info.rig,
+            self.info.n_lanes,
+            self.info.n_points,
+            self.info.bev_range,
+            self.info.image_format,
+            tuple(routes),
+            {k: list(v) for k, v in splits.items()} if splits is not None else self.info.splits,
+        )
+        write_json(self.root / "dataset.json", info.to_json())
+        self.info = info
+        return info
