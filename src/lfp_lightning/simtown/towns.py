@@ -8,7 +8,7 @@ seeds so a preset always gives the same network. ``load_network_town`` turns
 any SUMO network (e.g. the CARLA towns of CARLA's SUMO co-simulation) into a
 town; its lane shapes keep their own z and the terrain is flat.
 ``load_opendrive_town`` does the same for an OpenDRIVE map (a CARLA
-installation's ``.xodr`` files): ``convert_opendrive`` converts it once with
+installation's ``.xodr`` files): ``convert_opendrive`` (``opendrive``) converts it once with
 SUMO's ``netconvert`` into a cache keyed by the file's content
 (``network_cache_dir``).
 
@@ -24,10 +24,7 @@ import hashlib
 import itertools
 import os
 import shutil
-import subprocess
-import sys
 import tempfile
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +33,8 @@ import numpy as np
 import sumolib
 from numpy.typing import NDArray
 
+from lfp_lightning.simtown.opendrive import OPENDRIVE_OPTIONS, convert_opendrive, network_cache_dir
+from lfp_lightning.simtown.sumo_tools import run_network_tool, sumo_binary
 from lfp_lightning.simtown.terrain import Terrain
 
 __all__ = [
@@ -188,28 +187,6 @@ TOWN_PRESETS: dict[str, TownPreset] = {
 TRAIN_TOWNS: tuple[str, ...] = tuple(name for name in TOWN_PRESETS if name != EVAL_TOWN)
 
 
-def sumo_binary(name: str) -> Path:
-    """Path of a SUMO executable (``netgenerate``, ``sumo``...) from the ``eclipse-sumo`` package or the venv."""
-    candidates: list[Path] = []
-    try:
-        import sumo  # the eclipse-sumo wheel
-
-        candidates.append(Path(sumo.SUMO_HOME) / "bin" / name)
-    except ImportError:
-        pass
-    if os.environ.get("SUMO_HOME"):
-        candidates.append(Path(os.environ["SUMO_HOME"]) / "bin" / name)
-    found = shutil.which(name, path=str(Path(sys.executable).parent))
-    if found:
-        candidates.append(Path(found))
-    for path in candidates:
-        if path.is_file() and os.access(path, os.X_OK):
-            return path
-    raise FileNotFoundError(
-        f"SUMO executable {name!r} not found (install the 'eclipse-sumo' package); tried {candidates}"
-    )
-
-
 _CACHE_DIR: Path | None = None
 
 
@@ -228,25 +205,12 @@ def build_network(preset: TownPreset, out_dir: str | os.PathLike[str]) -> Path:
     out = Path(out_dir) / f"{preset.name}-{digest}.net.xml"
     if out.is_file():
         return out
-    _run_network_tool(
+    run_network_tool(
         [str(sumo_binary("netgenerate")), *args, "--no-warnings", "--output-file"],
         out,
         f"netgenerate (town {preset.name!r})",
     )
     return out
-
-
-def _run_network_tool(command: list[str], out: Path, what: str) -> None:
-    """Run a SUMO network tool whose ``command`` ends with its output option, into a temp file next to ``out``,
-    then rename it onto ``out`` (atomic; the temp file is removed on failure)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp.net.xml")
-    cmd = [*command, str(tmp)]
-    result = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if result.returncode != 0 or not tmp.is_file():
-        tmp.unlink(missing_ok=True)
-        raise RuntimeError(f"{what} failed ({' '.join(cmd)}):\n{result.stderr[-2000:]}")
-    os.replace(tmp, out)
 
 
 @dataclass
@@ -380,83 +344,10 @@ def load_network_town(
         out = out_dir / f"{path.stem}-tls.net.xml"
         if not out.is_file():
             cmd = [str(sumo_binary("netconvert")), "-s", str(path), "--tls.guess", "--tls.guess.threshold", "0"]
-            _run_network_tool([*cmd, "--no-warnings", "-o"], out, f"netconvert --tls.guess for {path}")
+            run_network_tool([*cmd, "--no-warnings", "-o"], out, f"netconvert --tls.guess for {path}")
         path = out
     town_name = name or Path(net_file).name.removesuffix(".net.xml")
     return Town(town_name, path, _read_net(path), terrain if terrain is not None else Terrain.flat())
-
-
-# --------------------------------------------------------------------------------------------- OpenDRIVE
-OPENDRIVE_OPTIONS: tuple[str, ...] = (
-    "--no-turnarounds.except-deadend",  # as CARLA's maps were converted for ../shared/carla/towns (README there)
-    "--sidewalks.guess",  # CARLA's sidewalks are not driving lanes: SUMO's guessed ones carry the pedestrians
-    "--crossings.guess",
-)  # traffic lights: netconvert keeps the OpenDRIVE signals' programs (``load_opendrive_town`` guesses if none)
-
-
-def network_cache_dir() -> Path:
-    """Where converted networks are kept: ``$LFP_CACHE_DIR``, else ``$XDG_CACHE_HOME/lfp_lightning``, else
-    ``~/.cache/lfp_lightning``; each under ``networks/``."""
-    root = os.environ.get("LFP_CACHE_DIR") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "lfp_lightning"
-    )
-    return Path(root) / "networks"
-
-
-def _sumo_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("eclipse-sumo")
-    except Exception:  # a SUMO from SUMO_HOME: key the cache on the binary instead
-        return str(sumo_binary("netconvert").stat().st_mtime_ns)
-
-
-def _check_opendrive(path: Path) -> None:
-    """``ValueError`` (one line, naming ``path``) unless it is an OpenDRIVE XML file with at least one road."""
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as err:
-        raise ValueError(f"{path}: not an OpenDRIVE file: invalid XML ({err})") from None
-    except OSError as err:
-        raise ValueError(f"{path}: cannot read it ({err.strerror})") from None
-    tag = root.tag.rsplit("}", 1)[-1]  # ignore an XML namespace
-    if tag != "OpenDRIVE":
-        raise ValueError(f"{path}: not an OpenDRIVE file: its root element is <{tag}>, not <OpenDRIVE>")
-    if root.find("road") is None and root.find("{*}road") is None:
-        raise ValueError(f"{path}: the OpenDRIVE file has no <road>")
-
-
-def convert_opendrive(xodr: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None = None) -> Path:
-    """The SUMO network of the OpenDRIVE map ``xodr``, converted by ``netconvert`` with ``OPENDRIVE_OPTIONS``.
-
-    Cached in ``cache_dir`` (default ``network_cache_dir()``) as ``<stem>-<key>.net.xml``, the key hashing the
-    file's bytes, the options and the SUMO version; written to a temp file and renamed (atomic: concurrent
-    workers and interrupted runs never leave a partial network). ``ValueError`` (one line, naming the file)
-    when the file is missing, not OpenDRIVE, or netconvert cannot convert it; ~1 s for a CARLA town.
-    """
-    path = Path(xodr)
-    if not path.is_file():
-        raise ValueError(f"OpenDRIVE file {path} does not exist")
-    try:
-        content = path.read_bytes()
-    except OSError as err:
-        raise ValueError(f"{path}: cannot read it ({err.strerror})") from None
-    key = hashlib.sha256(content + "\0".join(["", *OPENDRIVE_OPTIONS, _sumo_version()]).encode()).hexdigest()[:16]
-    out = Path(cache_dir if cache_dir is not None else network_cache_dir()) / f"{path.stem}-{key}.net.xml"
-    if out.is_file():
-        return out
-    _check_opendrive(path)
-    command = [str(sumo_binary("netconvert")), "--opendrive-files", str(path), *OPENDRIVE_OPTIONS]
-    try:
-        _run_network_tool([*command, "--no-warnings", "--output-file"], out, f"netconvert {path}")
-    except RuntimeError as err:
-        lines = [ln.strip() for ln in str(err).splitlines()]
-        reason = next((ln for ln in lines if ln.startswith("Error:")), lines[-1] if lines else "no output")
-        raise ValueError(f"{path}: netconvert could not convert this OpenDRIVE file ({reason})") from None
-    except OSError as err:
-        raise ValueError(f"{path}: cannot write its converted network to {out.parent} ({err})") from None
-    return out
 
 
 def load_opendrive_town(
