@@ -1,7 +1,7 @@
 """Closed-loop evaluation in SimTown under CARLA leaderboard-1.0 rules (paper Sec. IV, Tables I–II).
 
 * ``scoring`` — ``RouteScorer``: RC from passed route points, multiplied penalties, off-lane share,
-  deviation / blocked / timeout; ``results`` — the leaderboard-shaped results file.
+  deviation / blocked / timeout (``criteria``, ``score_types``); ``results`` — the leaderboard-shaped results file.
 * ``routes`` — the public entry to routes: ``route_types`` (``Route``), ``lane_path``, ``suites`` (``long`` /
   ``short`` on the held-out town), ``route_xml`` (leaderboard route XML on any SUMO network), ``carla_frame``.
 * ``vehicle`` — the ego's kinematic bicycle with actuator limits (20 Hz).
@@ -12,14 +12,8 @@
 from lfp_lightning.closed_loop.results import results_document, summary, write_results
 from lfp_lightning.closed_loop.route_types import Route
 from lfp_lightning.closed_loop.route_xml import load_route_xml
-from lfp_lightning.closed_loop.scoring import (
-    PENALTIES,
-    InfractionKind,
-    RouteScore,
-    RouteScorer,
-    RouteStatus,
-    StepObservation,
-)
+from lfp_lightning.closed_loop.score_types import PENALTIES, InfractionKind, RouteScore, RouteStatus, StepObservation
+from lfp_lightning.closed_loop.scoring import RouteScorer
 from lfp_lightning.closed_loop.suites import SUITES, generate_suite
 from lfp_lightning.closed_loop.vehicle import VehicleCommand, VehicleModel, VehicleParams, VehicleState
 

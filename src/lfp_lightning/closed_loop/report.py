@@ -23,7 +23,7 @@ from tqdm import tqdm
 from lfp_lightning.atomic import atomic_write_text
 from lfp_lightning.closed_loop.evaluation import AgentSpec, EvaluationSetup, evaluate, route_ids, skipped_routes
 from lfp_lightning.closed_loop.results import read_results, results_document, write_results
-from lfp_lightning.closed_loop.scoring import RouteScore
+from lfp_lightning.closed_loop.score_types import RouteScore
 from lfp_lightning.closed_loop.table import markdown_table, table_rows
 from lfp_lightning.data.rig import SensorRig
 

@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from lfp_lightning.atomic import atomic_write_text
-from lfp_lightning.closed_loop.scoring import Infraction, InfractionKind, RouteScore, RouteStatus
+from lfp_lightning.closed_loop.score_types import Infraction, InfractionKind, RouteScore, RouteStatus
 
 __all__ = [
     "entry_status",

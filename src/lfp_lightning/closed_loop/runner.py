@@ -61,7 +61,8 @@ from lfp_lightning.closed_loop.carla_frame import net_offset, sumo_to_carla
 from lfp_lightning.closed_loop.carla_sensors import CarlaSensorSuite, EgoKinematics
 from lfp_lightning.closed_loop.ego_motion import EgoMotion, KinematicMotion
 from lfp_lightning.closed_loop.route_types import Route
-from lfp_lightning.closed_loop.scoring import RouteScore, RouteScorer, StepObservation
+from lfp_lightning.closed_loop.score_types import RouteScore, StepObservation
+from lfp_lightning.closed_loop.scoring import RouteScorer
 from lfp_lightning.closed_loop.sumo_upkeep import remove_stuck, remove_vehicle, retime_lights
 from lfp_lightning.closed_loop.vehicle import CONTROL_DT_S, VehicleCommand, VehicleModel, VehicleState
 from lfp_lightning.closed_loop.world_checks import RouteLanes, boxes_overlap, contacts, ego_arc, red_lights_crossed

@@ -53,17 +53,30 @@ it (``basic_scenario.py``:237-258, a parallel tree that ends on the first succes
 Route lengths sum 3-D distances between points when they have a z (as CARLA's ``Location.distance``); the ego's
 position, its distance to the route and the passing test are horizontal. The runner feeds one
 ``StepObservation`` per simulation step into ``RouteScorer.update``; tests feed hand-made trajectories.
+
+The criteria and their constants are in ``criteria``; observations, infractions and scores in ``score_types``
+(re-exported here).
 """
 
 from __future__ import annotations
 
-import enum
-import math
-from dataclasses import dataclass, field
-from typing import Any
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from lfp_lightning.closed_loop.criteria import Blocked, Collisions, InRoute, OutsideRouteLanes, RouteCompletion
+from lfp_lightning.closed_loop.score_types import (
+    COLLISION_INFRACTION,
+    MAP_OBJECT_ID,
+    PENALTIES,
+    CollisionKind,
+    ContactEvent,
+    Infraction,
+    InfractionKind,
+    RouteScore,
+    RouteStatus,
+    StepObservation,
+    route_timeout_s,
+)
 
 __all__ = [
     "MAP_OBJECT_ID",
@@ -80,135 +93,6 @@ __all__ = [
 ]
 
 ROUTE_POINT_SPACING_M = 1.0
-COMPLETION_WINDOW = 2
-COMPLETION_SHARE = 99.0  # percent
-COMPLETION_DISTANCE_M = 10.0
-LANES_WINDOW = 3
-DEVIATION_MAX_M = 30.0
-DEVIATION_SAFE_M = DEVIATION_MAX_M / 2
-DEVIATION_MAX_SHARE = 30.0  # percent
-DEVIATION_WINDOW = 5
-BLOCKED_SPEED_MPS = 0.1
-BLOCKED_TIME_S = 180.0
-TIMEOUT_S_PER_M = 0.8
-TIMEOUT_DELAY_S = 5.0
-COLLISION_MIN_AREA_M = 3.0
-COLLISION_MAX_AREA_M = 5.0
-COLLISION_ID_MEMORY_S = 5.0
-MAP_OBJECT_ID = "0"  # CARLA's actor id of map objects (buildings, poles): never remembered as the last actor
-
-
-class InfractionKind(str, enum.Enum):
-    """Infraction keys of a leaderboard-1.0 route record."""
-
-    COLLISION_PEDESTRIAN = "collisions_pedestrian"
-    COLLISION_VEHICLE = "collisions_vehicle"
-    COLLISION_LAYOUT = "collisions_layout"
-    RED_LIGHT = "red_light"
-    STOP_SIGN = "stop_infraction"
-    OUTSIDE_ROUTE_LANES = "outside_route_lanes"
-    ROUTE_DEVIATION = "route_dev"
-    ROUTE_TIMEOUT = "route_timeout"
-    VEHICLE_BLOCKED = "vehicle_blocked"
-
-
-PENALTIES: dict[InfractionKind, float] = {
-    InfractionKind.COLLISION_PEDESTRIAN: 0.50,
-    InfractionKind.COLLISION_VEHICLE: 0.60,
-    InfractionKind.COLLISION_LAYOUT: 0.65,
-    InfractionKind.RED_LIGHT: 0.70,
-    InfractionKind.STOP_SIGN: 0.80,
-}
-
-
-class CollisionKind(str, enum.Enum):
-    PEDESTRIAN = "pedestrian"
-    VEHICLE = "vehicle"
-    STATIC = "static"
-
-
-_COLLISION_INFRACTION = {
-    CollisionKind.PEDESTRIAN: InfractionKind.COLLISION_PEDESTRIAN,
-    CollisionKind.VEHICLE: InfractionKind.COLLISION_VEHICLE,
-    CollisionKind.STATIC: InfractionKind.COLLISION_LAYOUT,
-}
-
-
-class RouteStatus(str, enum.Enum):
-    """Leaderboard status strings."""
-
-    RUNNING = "Started"
-    COMPLETED = "Completed"
-    FAILED = "Failed"
-    DEVIATED = "Failed - Agent deviated from the route"
-    BLOCKED = "Failed - Agent got blocked"
-    TIMED_OUT = "Failed - Agent timed out"
-
-
-@dataclass(frozen=True)
-class ContactEvent:
-    """The ego touches actor ``actor_id`` of ``kind`` at this step (``MAP_OBJECT_ID`` for map objects)."""
-
-    actor_id: str
-    kind: CollisionKind
-
-
-@dataclass(frozen=True)
-class StepObservation:
-    """What the world reports after one simulation step (one leaderboard tick).
-
-    ``time_s`` simulated seconds; ``position`` is the ego's reference point (world metres, x/y); ``speed`` m/s;
-    ``contacts`` the actors its footprint overlaps now; ``red_lights`` ids of red lights whose stop line the ego
-    crossed during this step (``stop_signs`` likewise for stop signs run without stopping); ``off_route_lanes``
-    whether the ego is outside the route's lanes or on a wrong-direction lane.
-    """
-
-    time_s: float
-    position: tuple[float, float]
-    speed: float
-    contacts: tuple[ContactEvent, ...] = ()
-    red_lights: tuple[str, ...] = ()
-    stop_signs: tuple[str, ...] = ()
-    off_route_lanes: bool = False
-
-
-@dataclass(frozen=True)
-class Infraction:
-    kind: InfractionKind
-    time_s: float
-    message: str
-    position: tuple[float, float]
-
-
-@dataclass
-class RouteScore:
-    """Final (or current) score of one route; RC and DS in percent, penalty in [0, 1].
-
-    ``route_length_m`` is the leaderboard's ``meta.route_length``: the length of the route's trajectory (the
-    waypoints of its XML file, else its dense points; statistics_manager.py:63-76), which the per-km rates use.
-    """
-
-    route_id: str
-    status: RouteStatus
-    route_completion: float
-    penalty: float
-    route_length_m: float
-    duration_s: float
-    infractions: list[Infraction] = field(default_factory=list)
-    outside_lanes_share: float = 0.0
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def driving_score(self) -> float:
-        return max(self.route_completion * self.penalty, 0.0)
-
-    def count(self, kind: InfractionKind) -> int:
-        return sum(1 for i in self.infractions if i.kind == kind)
-
-
-def route_timeout_s(route_length_m: float) -> float:
-    """Leaderboard-1.0 time budget, s: ``int(0.8 s/m × length + 5 s)`` (route_scenario.py:51-52, 272)."""
-    return float(int(TIMEOUT_S_PER_M * route_length_m + TIMEOUT_DELAY_S))
 
 
 def _as_route(points: ArrayLike, what: str) -> NDArray[np.float64]:
@@ -223,123 +107,6 @@ def _as_route(points: ArrayLike, what: str) -> NDArray[np.float64]:
 def _accumulated(points: NDArray[np.float64]) -> NDArray[np.float64]:
     """Length (m) from the first point to each point, summing 3-D distances between neighbours."""
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-
-
-class _RouteCompletion:
-    """``RouteCompletionTest``: passed points (dot product), RC, completion (atomic_criteria.py:1631-1677)."""
-
-    def __init__(self, points: NDArray[np.float64], forward: NDArray[np.float64], accum: NDArray[np.float64]):
-        self.points, self.forward, self.accum = points, forward, accum
-        self.index = 0
-        self.percentage = 0.0
-        self.completed = False
-
-    def update(self, position: NDArray[np.float64]) -> None:
-        last = self.points.shape[0] - 1
-        for index in range(self.index, min(self.index + COMPLETION_WINDOW + 1, last + 1)):
-            if float((position - self.points[index, :2]) @ self.forward[index]) > 0:
-                self.index = index
-                self.percentage = 100.0 * float(self.accum[index]) / float(self.accum[-1])
-        near_end = float(np.linalg.norm(position - self.points[last, :2])) < COMPLETION_DISTANCE_M
-        if self.percentage > COMPLETION_SHARE and near_end:
-            self.completed = True
-            self.percentage = 100.0
-
-
-class _OutsideRouteLanes:
-    """``OutsideRouteLanesTest``: distance driven, and driven off the route's lanes (atomic_criteria.py:1079-1132)."""
-
-    def __init__(self, points: NDArray[np.float64], forward: NDArray[np.float64]) -> None:
-        self.points, self.forward = points, forward
-        self.index = 0
-        self.total_m = 0.0
-        self.wrong_m = 0.0
-
-    def update(self, position: NDArray[np.float64], off_lanes: bool) -> None:
-        count = self.points.shape[0]
-        for index in range(self.index + 1, min(self.index + LANES_WINDOW + 1, count)):
-            if float((position - self.points[index, :2]) @ self.forward[index]) > 0:
-                gained = float(np.linalg.norm(self.points[index] - self.points[self.index]))
-                self.index = index
-                self.total_m += gained
-                if off_lanes:
-                    self.wrong_m += gained
-
-    @property
-    def percentage(self) -> float:
-        """Off-lane distance in percent of the distance driven (atomic_criteria.py:1213)."""
-        return self.wrong_m / self.total_m * 100 if self.wrong_m > 0 else 0.0
-
-
-class _InRoute:
-    """``InRouteTest``: closest point ahead, the 30 m and the 15 m / 30 % rules (atomic_criteria.py:1509-1584)."""
-
-    def __init__(self, points: NDArray[np.float64], accum: NDArray[np.float64]) -> None:
-        self.points, self.accum = points[:, :2], accum
-        self.index = 0
-        self.out_route_m = 0.0
-        self.in_safe_route = True
-
-    def update(self, position: NDArray[np.float64]) -> bool:
-        """``True`` when this tick is a deviation."""
-        stop = min(self.index + DEVIATION_WINDOW + 1, self.points.shape[0])
-        shortest, closest = math.inf, -1
-        for index in range(self.index, stop):
-            distance = math.hypot(*(position - self.points[index]))
-            if distance <= shortest:
-                shortest, closest = distance, index
-        off_route = True
-        if shortest < DEVIATION_MAX_M:
-            off_route = False
-            self.in_safe_route = shortest < DEVIATION_SAFE_M
-        if closest != self.index:
-            if not self.in_safe_route:
-                self.out_route_m += float(self.accum[closest] - self.accum[self.index])
-                if 100 * self.out_route_m / float(self.accum[-1]) > DEVIATION_MAX_SHARE:
-                    off_route = True
-            self.index = closest
-        return off_route
-
-
-class _Collisions:
-    """``CollisionTest``: de-duplicated contacts (atomic_criteria.py:322-436)."""
-
-    def __init__(self) -> None:
-        self.places: list[NDArray[np.float64]] = []
-        self.last_actor: str | None = None
-        self.last_time = -math.inf
-
-    def update(self, step: StepObservation, position: NDArray[np.float64]) -> list[ContactEvent]:
-        """Forget far places and an old last actor, then return the contacts of this step that count."""
-        self.places = [p for p in self.places if math.hypot(*(position - p)) <= COLLISION_MAX_AREA_M]
-        if self.last_actor is not None and step.time_s - self.last_time > COLLISION_ID_MEMORY_S:
-            self.last_actor = None
-        counted = []
-        for contact in step.contacts:
-            if contact.actor_id == self.last_actor:
-                continue
-            if any(math.hypot(*(position - p)) <= COLLISION_MIN_AREA_M for p in self.places):
-                continue
-            counted.append(contact)
-            self.last_time = step.time_s
-            self.places.append(position.copy())
-            if contact.actor_id != MAP_OBJECT_ID:
-                self.last_actor = contact.actor_id
-        return counted
-
-
-class _Blocked:
-    """``ActorSpeedAboveThresholdTest`` (atomic_criteria.py:463-489)."""
-
-    def __init__(self) -> None:
-        self.last_valid_s: float | None = None
-
-    def update(self, step: StepObservation) -> bool:
-        """``True`` when the ego is blocked at this tick."""
-        if step.speed < BLOCKED_SPEED_MPS and self.last_valid_s is not None:
-            return step.time_s - self.last_valid_s > BLOCKED_TIME_S
-        self.last_valid_s = step.time_s
-        return False
 
 
 class RouteScorer:
@@ -374,11 +141,11 @@ class RouteScorer:
         self.timeout_s = route_timeout_s(self.length) if timeout_s is None else float(timeout_s)
         self.status = RouteStatus.RUNNING
         self.infractions: list[Infraction] = []
-        self._completion = _RouteCompletion(self.points, self.forward, self.accum)
-        self._lanes = _OutsideRouteLanes(self.points, self.forward)
-        self._in_route = _InRoute(self.points, self.accum)
-        self._collisions = _Collisions()
-        self._blocked = _Blocked()
+        self._completion = RouteCompletion(self.points, self.forward, self.accum)
+        self._lanes = OutsideRouteLanes(self.points, self.forward)
+        self._in_route = InRoute(self.points, self.accum)
+        self._collisions = Collisions()
+        self._blocked = Blocked()
         self._last_red_light: str | None = None
         self._start_time: float | None = None
         self._time = 0.0
@@ -414,7 +181,7 @@ class RouteScorer:
         penalty = 1.0
         if self._lanes.percentage > 0:
             penalty *= 1 - self._lanes.percentage / 100
-        for kinds in (set(_COLLISION_INFRACTION.values()), {InfractionKind.RED_LIGHT}, {InfractionKind.STOP_SIGN}):
+        for kinds in (set(COLLISION_INFRACTION.values()), {InfractionKind.RED_LIGHT}, {InfractionKind.STOP_SIGN}):
             for infraction in self.infractions:
                 if infraction.kind in kinds:
                     penalty *= PENALTIES[infraction.kind]
@@ -436,7 +203,7 @@ class RouteScorer:
             self._completion.update(position)
         self._lanes.update(position, step.off_route_lanes)
         for contact in self._collisions.update(step, position):
-            kind = _COLLISION_INFRACTION[CollisionKind(contact.kind)]
+            kind = COLLISION_INFRACTION[CollisionKind(contact.kind)]
             self._add(kind, f"Agent collided with {contact.kind.value} id={contact.actor_id}", position)
         for light in step.red_lights:
             if light != self._last_red_light:

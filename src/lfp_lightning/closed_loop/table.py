@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from lfp_lightning.closed_loop.results import global_record, pooled_rates
-from lfp_lightning.closed_loop.scoring import InfractionKind, RouteScore
+from lfp_lightning.closed_loop.score_types import InfractionKind, RouteScore
 
 __all__ = ["markdown_table", "steps_per_second", "table_rows"]
 

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from lfp_lightning.closed_loop.route_types import Route
-from lfp_lightning.closed_loop.scoring import CollisionKind, ContactEvent
+from lfp_lightning.closed_loop.score_types import CollisionKind, ContactEvent
 from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.simtown.scene import ActorBox
 from lfp_lightning.simtown.towns import Town
