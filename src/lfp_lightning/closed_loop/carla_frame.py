@@ -31,5 +31,6 @@ def sumo_to_carla(points: ArrayLike, net_offset: tuple[float, float]) -> NDArray
 
 
 def net_offset(town: Town) -> tuple[float, float]:
+    """The network's ``netOffset`` ``(x, y)`` metres: SUMO frame = CARLA-aligned frame + offset."""
     offset = town.net.getLocationOffset()
     return float(offset[0]), float(offset[1])

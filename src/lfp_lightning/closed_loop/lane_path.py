@@ -25,6 +25,7 @@ __all__ = ["build_lane_path", "passenger_lanes", "route_from_edges", "trim_route
 
 
 def passenger_lanes(edge: Any) -> list[Any]:
+    """The lanes of sumolib ``edge`` that passenger cars may use."""
     return [lane for lane in edge.getLanes() if lane.allows("passenger")]
 
 
@@ -73,6 +74,7 @@ def _choose_connections(town: Town, edges: list[str], hints: dict[int, int]) -> 
 
 
 def _blend(town: Town, entry: str, exit_: str) -> NDArray[np.float64]:
+    """Centre line from lane ``entry`` to its parallel lane ``exit_`` (a linear blend over the middle 40 %)."""
     a = town.lanes[entry]
     if entry == exit_:
         return a.centre.copy()
@@ -86,6 +88,7 @@ def _blend(town: Town, entry: str, exit_: str) -> NDArray[np.float64]:
 
 
 def _resample(points: NDArray[np.float64], start: float, end: float) -> NDArray[np.float64]:
+    """``points`` between arc lengths ``start`` and ``end`` (m), resampled at most ``POINT_SPACING_M`` apart."""
     arc = cumulative_length(points)
     n = max(2, math.ceil((end - start) / POINT_SPACING_M) + 1)
     s = np.linspace(start, end, n)
@@ -147,6 +150,7 @@ def trim_route(
     start: float,
     end: float,
 ) -> Route:
+    """The ``Route`` of an untrimmed lane path between its arc lengths ``start`` and ``end`` (m, clipped to it)."""
     total = float(cumulative_length(points)[-1])
     start, end = max(0.0, start), min(total, end)
     if end - start < 2 * POINT_SPACING_M:

@@ -23,6 +23,8 @@ __all__ = ["SUITES", "SuiteSpec", "generate_suite"]
 
 @dataclass(frozen=True)
 class SuiteSpec:
+    """How many routes a suite has, their length range (m) and the seed that generates them."""
+
     count: int
     min_length_m: float
     max_length_m: float
@@ -36,6 +38,7 @@ SUITES: dict[str, SuiteSpec] = {
 
 
 def _drivable_edges(town: Town) -> list[str]:
+    """Sorted ids of the town's normal edges with a passenger lane."""
     return sorted(
         e.getID()
         for e in town.net.getEdges(withInternal=False)
@@ -44,6 +47,7 @@ def _drivable_edges(town: Town) -> list[str]:
 
 
 def _chained_path(town: Town, rng: np.random.Generator, edges: list[str], min_length: float) -> list[str] | None:
+    """Edges of chained shortest paths between random edges, at least ``min_length`` m long (``None``: not reached)."""
     net = town.net
     path = [edges[int(rng.integers(len(edges)))]]
     length = net.getEdge(path[0]).getLength()

@@ -21,7 +21,7 @@ from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.simtown.ego_plan import via_chain
 from lfp_lightning.simtown.towns import LANE_STEP_M, Town
 
-__all__ = ["COVER_M", "SNAP_M", "LaneIndex", "Place", "RouteGraph", "places", "route_graph"]
+__all__ = ["COVER_M", "SNAP_M", "LaneTree", "Place", "RouteGraph", "places", "route_graph"]
 
 COVER_M = 12.0  # a waypoint farther than this (planar) from every lane of any kind lies where the network has no road
 SNAP_M = 25.0  # the farthest driving lane (3-D distance) a waypoint off every driving lane may be matched to
@@ -29,7 +29,7 @@ _INSIDE_MARGIN_M = 0.5  # a waypoint within half its nearest lane's width plus t
 _MAX_CANDIDATES = 10  # places (the nearest one per edge) considered per waypoint
 
 
-class LaneIndex:
+class LaneTree:
     """KD-tree over the centre points of some of a town's lanes (lanes near a point)."""
 
     def __init__(self, lanes: list[Any]) -> None:
@@ -65,8 +65,8 @@ class RouteGraph:
     """A town's driving lanes (normal and junction-internal), all its lanes, and each internal lane's connection."""
 
     town: Town
-    driving: LaneIndex
-    every: LaneIndex
+    driving: LaneTree
+    every: LaneTree
     connection_of: dict[str, Any]  # internal lane id -> the sumolib connection whose via chain holds it
 
 
@@ -74,6 +74,7 @@ _GRAPHS: dict[int, RouteGraph] = {}
 
 
 def route_graph(town: Town) -> RouteGraph:
+    """The ``RouteGraph`` of ``town`` (built once per town object)."""
     cached = _GRAPHS.get(id(town))
     if cached is not None and cached.town is town:
         return cached
@@ -90,7 +91,7 @@ def route_graph(town: Town) -> RouteGraph:
         for lane in town.lanes.values()
         if net.getLane(lane.lane_id).allows("passenger") and (not lane.internal or lane.lane_id in connection_of)
     ]
-    graph = RouteGraph(town, LaneIndex(driving), LaneIndex(list(town.lanes.values())), connection_of)
+    graph = RouteGraph(town, LaneTree(driving), LaneTree(list(town.lanes.values())), connection_of)
     _GRAPHS[id(town)] = graph
     return graph
 

@@ -119,10 +119,12 @@ class FrameRecord:
 
 
 def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as indented, key-sorted JSON to ``path`` atomically."""
     atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def read_json(path: Path) -> Any:
+    """The JSON in ``path``; ``DatasetFormatError`` when it is missing or not valid JSON."""
     if not path.is_file():
         raise DatasetFormatError(f"{path}: file is missing")
     try:
@@ -132,6 +134,7 @@ def read_json(path: Path) -> Any:
 
 
 def check_shape(where: str, name: str, array: NDArray[Any], shape: tuple[int, ...], dtype: type) -> None:
+    """``DatasetFormatError`` unless ``array`` has ``shape`` and ``dtype`` (and, if float, only finite values)."""
     if array.shape != shape:
         raise DatasetFormatError(f"{where}: field {name!r} has shape {list(array.shape)}, expected {list(shape)}")
     if array.dtype != np.dtype(dtype):
@@ -176,6 +179,7 @@ class DatasetInfo:
 
 
 def is_count(value: Any) -> bool:
+    """Whether ``value`` is an ``int`` (not a ``bool``)."""
     return isinstance(value, int) and not isinstance(value, bool)
 
 

@@ -63,6 +63,7 @@ def triangle_geom(corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8],
 def triangle_node(
     name: str, corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8], *, normals_up: bool = True
 ) -> GeomNode:
+    """A GeomNode named ``name`` holding ``triangle_geom(corners, colors, normals_up)``."""
     node = GeomNode(name)
     node.add_geom(triangle_geom(corners, colors, normals_up))
     return node
