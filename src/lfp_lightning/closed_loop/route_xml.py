@@ -39,7 +39,7 @@ def _read_routes(file: Path) -> list[tuple[str, NDArray[np.float64]]]:
         root = ET.parse(file).getroot()
     except ET.ParseError as err:
         raise ValueError(f"route file {file}: not valid XML ({err})") from None
-    routes = []
+    routes: list[tuple[str, NDArray[np.float64]]] = []
     for element in root.iter("route"):
         rid = element.get("id", str(len(routes)))
         try:
