@@ -4,7 +4,7 @@
 #   ./lfp.sh quickstart        the main job (lfp quickstart)
 #   ./lfp.sh test [ARGS]       the tests (python -m pytest ARGS)
 #   ./lfp.sh <lfp command>     any other lfp command, e.g. ./lfp.sh evaluate --help
-# The set-up is redone only when pyproject.toml, setup.py or the pins below change (a checksum is kept in the
+# The set-up is redone only when pyproject.toml or the pins below change (a checksum is kept in the
 # environment). LFP_VENV=DIR uses another environment folder.
 set -eu
 cd "$(dirname "$0")"
@@ -17,7 +17,7 @@ python3 -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else 1)' || {
   echo "lfp.sh: Python 3.10 or newer is needed as python3 (found $(python3 --version 2>&1))" >&2
   exit 1
 }
-wanted=$(cat pyproject.toml setup.py | cksum | cut -d' ' -f1)-$(echo "$TORCH_PINS $EXTRAS" | cksum | cut -d' ' -f1)
+wanted=$(cksum < pyproject.toml | cut -d' ' -f1)-$(echo "$TORCH_PINS $EXTRAS" | cksum | cut -d' ' -f1)
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$STAMP" 2>/dev/null || true)" != "$wanted" ]; then
   echo "lfp.sh: setting up $VENV ($TORCH_PINS, lfp-lightning[$EXTRAS]); later calls skip this" >&2
   [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"

@@ -28,7 +28,7 @@ def tests(session: nox.Session) -> None:
 
 @nox.session
 def lint(session: nox.Session) -> None:
-    """ruff check, ruff format --check, mypy (files from pyproject: src, callbacks, sweeps)."""
+    """ruff check, ruff format --check, mypy (files from pyproject: src, sweeps)."""
     _install(session, "dev,sweeps")  # mypy reads optuna's types for sweeps/
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")

@@ -37,9 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
-
 from lfp_lightning.atomic import atomic_write, atomic_write_text
+from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
 from lfp_lightning.variants import PAPER_MODULES, VARIANTS, get_variant
 from sweeps.data import ensure_dataset
 from sweeps.loggers import finish_wandb, run_loggers

@@ -201,7 +201,6 @@ class TrialObjective:
     def __call__(self, trial: optuna.trial.Trial) -> float | tuple[float, float]:
         from lfp_lightning.callbacks import LatencyCallback
         from lfp_lightning.callbacks.pruning import pruning_callback
-
         from sweeps.loggers import finish_wandb, run_loggers
         from sweeps.training import RunSpec, finite, train_and_evaluate
 

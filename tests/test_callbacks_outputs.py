@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from lightning.pytorch import LightningModule, Trainer
+from lightning.pytorch.loggers import CSVLogger
+from PIL import Image
+from torch import nn
+
 from lfp_lightning.callbacks import (
     LanePlotCallback,
     LatencyCallback,
     LidarFeatureCountCallback,
 )
 from lfp_lightning.callbacks.lane_plot import project_to_camera
-from lightning.pytorch import LightningModule, Trainer
-from lightning.pytorch.loggers import CSVLogger
-from PIL import Image
-from torch import nn
-
 from lfp_lightning.data import LFPDataModule
 from lfp_lightning.model import BEV_MAX, BEV_MIN
 from lfp_lightning.module import LFPModule

@@ -7,8 +7,9 @@ from pathlib import Path
 import optuna
 import pytest
 import torch
-from lfp_lightning.callbacks.pruning import StrictPruningCallback, pruning_callback
 from lightning.pytorch import LightningModule, Trainer
+
+from lfp_lightning.callbacks.pruning import StrictPruningCallback, pruning_callback
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 

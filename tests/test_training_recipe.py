@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from lfp_lightning.callbacks import WallClockCallback
 from lightning.pytorch import Trainer
 from torchmetrics import Metric, MetricCollection
 
 from lfp_lightning.baseline import ConstantPrior
 from lfp_lightning.baseline import main as baseline_main
+from lfp_lightning.callbacks import WallClockCallback
 from lfp_lightning.cli import main
 from lfp_lightning.data import LFPDataModule
 from lfp_lightning.data.datamodule import EpochShuffleSampler

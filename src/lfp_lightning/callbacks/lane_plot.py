@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from lfp_lightning.callbacks.capture import step_output
 from lightning.pytorch import Callback, LightningModule, Trainer
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -35,6 +34,7 @@ from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from lfp_lightning.atomic import atomic_write
+from lfp_lightning.callbacks.capture import step_output
 from lfp_lightning.data.format import BevRange
 from lfp_lightning.structures import LFPBatch, LFPOutput
 

@@ -23,8 +23,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from lfp_lightning.callbacks.capture import EvalEpochCallback, step_output
 from lightning.pytorch import LightningModule, Trainer
+
+from lfp_lightning.callbacks.capture import EvalEpochCallback, step_output
 
 __all__ = ["LOGGED_NAMES", "LidarFeatureCountCallback"]
 
