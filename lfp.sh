@@ -9,7 +9,7 @@
 set -eu
 cd "$(dirname "$0")"
 TORCH_PINS="torch==2.14.1 torchvision==0.29.1"
-EXTRAS="dev,sweeps"
+EXTRAS="dev,sweeps,simtown"  # simtown: SUMO, Panda3D, embree, PyAV for quickstart and the SimTown tests
 VENV="${LFP_VENV:-.venv}"
 STAMP="$VENV/.lfp-setup"
 

@@ -10,6 +10,11 @@ diverging run (``ValueError``, ``OSError``, ``FloatingPointError``,
 Lightning's ``MisconfigurationException``) — end the command with one line
 ``lfp <command>: error: ...`` on stderr and exit status 2; set ``LFP_DEBUG=1``
 for the traceback. Anything else is a bug and keeps its traceback.
+
+A command that needs an optional extra (``SIMTOWN_COMMANDS``: SUMO, Panda3D,
+embree, PyAV) checks for it before it starts, and an optional module found
+missing later (``lfp_lightning.extras.EXTRA_OF``) is a user error too: one line
+naming ``pip install 'lfp-lightning[simtown]'``, exit status 2.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import importlib
 import os
 import sys
 from collections.abc import Callable, Sequence
+
+from lfp_lightning import extras
 
 LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
 
@@ -31,6 +38,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "baseline": ("lfp_lightning.baseline:main", "score a constant per-slot prior with the same metrics"),
     "export": ("lfp_lightning.export:main", "shrink a training checkpoint to weights + hyper-parameters"),
 }
+# the commands that drive SimTown: they need the ``simtown`` extra
+SIMTOWN_COMMANDS = frozenset({"quickstart", "generate", "show", "evaluate"})
 
 
 def _usage() -> str:
@@ -67,19 +76,35 @@ def _root_cause(err: BaseException) -> BaseException:
     return err
 
 
+def _error_line(command: str, err: BaseException) -> int:
+    """Print ``err`` as one line ``lfp <command>: error: ...`` on stderr; return the exit status 2."""
+    lines = str(err).strip().splitlines() or [type(err).__name__]
+    more = " ..." if len(lines) > 1 else ""
+    why = f" ({type(err).__name__}; LFP_DEBUG=1 shows the traceback)"
+    if isinstance(err, extras.MissingExtraError):  # the line ends with its pip install command
+        why = ""
+    print(f"lfp {command}: error: {lines[0]}{more}{why}", file=sys.stderr)
+    return 2
+
+
 def run_command(command: str, function: Callable[[list[str]], int | None], args: list[str]) -> int:
-    """``function(args)`` as an exit status; a user error becomes one line on stderr and status 2."""
+    """``function(args)`` as an exit status; a user error becomes one line on stderr and status 2.
+
+    A missing module of an optional extra is a user error: the line names the extra's ``pip install``.
+    """
     if os.environ.get("LFP_DEBUG"):
         return int(function(args) or 0)
     try:
         return int(function(args) or 0)
     except _user_errors() as err:
-        err = _root_cause(err)
-        lines = str(err).strip().splitlines() or [type(err).__name__]
-        more = " ..." if len(lines) > 1 else ""
-        print(f"lfp {command}: error: {lines[0]}{more} ({type(err).__name__}; LFP_DEBUG=1 shows the traceback)",
-              file=sys.stderr)  # fmt: skip
-        return 2
+        return _error_line(command, _root_cause(err))
+    except ImportError as err:
+        if isinstance(err, extras.MissingExtraError):
+            return _error_line(command, err)
+        extra = extras.extra_of(err)
+        if extra is None:
+            raise
+        return _error_line(command, extras.missing_extra(extra, err))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -96,6 +121,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if command not in COMMANDS:
         print(f"lfp: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    if command in SIMTOWN_COMMANDS:
+        try:  # before the module is imported: SimTown modules import SUMO, Panda3D, embree at the top
+            extras.require("simtown", extras.SIMTOWN_REQUIRES)
+        except extras.MissingExtraError as err:
+            return _error_line(command, err)
     return run_command(command, _resolve(COMMANDS[command][0]), rest)
 
 

@@ -22,14 +22,19 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from embreex import rtcore_scene
-from embreex.mesh_construction import TriangleMesh
 from numpy.typing import NDArray
 
 from lfp_lightning.data.rig import LidarSpec
+from lfp_lightning.extras import missing_extra
 from lfp_lightning.simtown.actor_shapes import BOX_FACES, SOLID_PARTS, light_head_boxes, part_boxes
 from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass
 from lfp_lightning.structures import Agent
+
+try:
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+except ImportError as err:  # a core install: lfp_lightning without the simtown extra
+    raise missing_extra("simtown", err) from err
 
 __all__ = ["REFLECTIVITY", "LidarSimulator", "beam_directions"]
 

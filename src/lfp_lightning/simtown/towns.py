@@ -33,10 +33,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import sumolib
 from numpy.typing import NDArray
 
+from lfp_lightning.extras import missing_extra
 from lfp_lightning.simtown.terrain import Terrain
+
+try:
+    import sumolib
+except ImportError as err:  # a core install: lfp_lightning without the simtown extra
+    raise missing_extra("simtown", err) from err
 
 __all__ = [
     "EVAL_TOWN",
