@@ -1,4 +1,5 @@
-"""Packaging: the core install is a Lightning plugin without the SimTown world, classifiers are trove's.
+"""Packaging: the core install is a Lightning plugin without the SimTown world, classifiers are trove's, and
+``lfp fit`` runs without a warning from LightningCLI.
 
 "Without SimTown" is a subprocess in which SUMO, Panda3D, trimesh, embree and PyAV cannot be imported: a
 ``sitecustomize`` on ``PYTHONPATH`` puts a finder first on ``sys.meta_path`` that refuses them
@@ -7,6 +8,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -15,8 +17,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from lfp_lightning import cli, extras
+from lfp_lightning.data import SensorRig
+from lfp_lightning.model.recording import component_config
+from lfp_lightning.variants import build
+from model_helpers import MICRO
+from synthetic import THREE_TOWN_SPLITS, tiny_rig, write_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 # what the simtown extra installs (and trimesh, the sensor tests' reference), by top-level module
@@ -171,3 +179,70 @@ def test_require_names_the_missing_module() -> None:
     extras.require("simtown", ["json", ("no_such_module_a", "os")])
     with pytest.raises(extras.MissingExtraError, match=r"'no_such_module_a' or 'no_such_module_b'.*\[simtown\]"):
         extras.require("simtown", [("no_such_module_a", "no_such_module_b")])
+
+
+FIT_AND_CAPTURE = """
+import json, sys, warnings
+from lfp_lightning.cli import main
+
+args = json.loads(sys.argv[1])
+found = {}
+with warnings.catch_warnings(record=True) as console:
+    warnings.simplefilter("always")
+    sys.argv = ["lfp", *args]  # as the console script: LightningCLI reads sys.argv
+    found["console"] = main(None)
+with warnings.catch_warnings(record=True) as in_process:
+    warnings.simplefilter("always")
+    sys.argv = ["host.py", "--host-option"]  # called from a program with arguments of its own (pytest, a notebook)
+    found["in_process"] = main(args)
+for name, caught in (("console", console), ("in_process", in_process)):
+    found[name + "_warnings"] = [
+        [w.category.__module__ + "." + w.category.__qualname__, issubclass(w.category, UserWarning),
+         w.filename, w.lineno, str(w.message)[:300]]
+        for w in caught
+    ]
+print("RESULT " + json.dumps(found))
+"""
+
+
+def test_lfp_fit_without_simtown_warns_nothing(tmp_path: Path, without_simtown: dict[str, str]) -> None:
+    """``lfp fit`` (console script and in process) on a core install: status 0 and no UserWarning.
+
+    Lightning's ``PossibleUserWarning`` hints about the user's data (few dataloader workers on a machine with
+    more cores) are not counted; every other UserWarning is, e.g. LightningCLI's "args and sys.argv" or the
+    CSV fallback when tensorboard is missing.
+    """
+    rig = tiny_rig()
+    rig = SensorRig(cameras=rig.cameras[: MICRO.num_views], lidar=rig.lidar)
+    data = tmp_path / "data"
+    write_dataset(data, rig=rig, n_lanes=MICRO.num_lanes, n_points=MICRO.points_per_lane, splits=THREE_TOWN_SPLITS)
+    config = {
+        "model": {"warmup_steps": 1, "net": component_config(build("D", MICRO))},
+        "data": {"init_args": {"data_dir": str(data), "batch_size": 2}},
+        "trainer": {
+            "default_root_dir": str(tmp_path / "runs"),
+            "max_steps": 1,
+            "limit_val_batches": 1,
+            "log_every_n_steps": 1,
+            "enable_progress_bar": False,
+            "enable_model_summary": False,
+        },
+    }
+    (tmp_path / "micro.yaml").write_text(yaml.safe_dump(config))
+    args = ["fit", "--config", str(ROOT / "configs" / "tiny.yaml"), "--config", str(tmp_path / "micro.yaml")]
+    done = subprocess.run(
+        [sys.executable, "-c", FIT_AND_CAPTURE, json.dumps(args)],
+        env=without_simtown,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
+    result_lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    assert done.returncode == 0 and result_lines, done.stderr[-3000:]
+    found = json.loads(result_lines[-1].removeprefix("RESULT "))
+    assert found["console"] == 0 and found["in_process"] == 0, done.stderr[-3000:]
+    for name in ("console_warnings", "in_process_warnings"):
+        user = [w for w in found[name] if w[1] and not w[0].endswith("PossibleUserWarning")]
+        assert not user, (name, user)
+    assert list((tmp_path / "runs").rglob("events.out.tfevents.*")), "the default logger wrote no TensorBoard log"

@@ -17,8 +17,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from jsonargparse import Namespace
 from lightning.pytorch import LightningDataModule
-from lightning.pytorch.cli import LightningCLI
+from lightning.pytorch.cli import ArgsType, LightningArgumentParser, LightningCLI
 
 from lfp_lightning.metrics import report_metrics
 from lfp_lightning.module import LFPModule
@@ -36,6 +37,18 @@ class LFPLightningCLI(LightningCLI):
     After ``lfp test`` the test metrics are printed as one table and written
     to ``<log dir>/test_metrics.json`` (atomically), by the global-zero process only under DDP.
     """
+
+    def parse_arguments(self, parser: LightningArgumentParser, args: ArgsType) -> None:
+        """Parse ``args`` (``None``: ``sys.argv``) into ``self.config``.
+
+        Lightning's version warns when ``args`` is given while ``sys.argv`` holds arguments too, taking that for
+        a mistake; ``main(argv)`` gives ``args`` only when it is called in process (tests, notebooks, scripts),
+        whose ``sys.argv`` belongs to the host program, and passes ``None`` from the ``lfp`` console script.
+        """
+        if isinstance(args, (dict, Namespace)):
+            self.config = parser.parse_object(args)
+        else:
+            self.config = parser.parse_args(args)
 
     def _parse_ckpt_path(self) -> None:
         subcommand = self.config.get("subcommand")
