@@ -6,15 +6,26 @@ Lanes are centre lines turned into double edges with ``centerline_to_edges``
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from lfp_lightning.lanes import centerline_to_edges
+from lfp_lightning.planning import VehicleState
 from lfp_lightning.structures import DoubleEdgeLogits, LFPOutput, Signal
 
 LOGIT = 6.0
+
+
+def world_to_ego_frame(state: VehicleState, points: np.ndarray, origin_x: float = 0.0) -> np.ndarray:
+    """World points ``[K, 2|3]`` in the ego frame (x forward, y left) as ``[K, 3]``, its origin ``origin_x`` m ahead
+    of the rear axle (``state``'s reference point)."""
+    dx, dy = points[:, 0] - state.x, points[:, 1] - state.y
+    cos, sin = math.cos(state.yaw), math.sin(state.yaw)
+    z = points[:, 2] if points.shape[1] == 3 else np.zeros(len(points))
+    return np.stack([cos * dx + sin * dy - origin_x, -sin * dx + cos * dy, z], axis=1)
 
 
 def straight(x0: float, x1: float, y: float, n: int = 50) -> np.ndarray:

@@ -124,7 +124,7 @@ class _ControlLog(LFPAgent):
 @pytest.mark.slow
 def test_lfp_agent_drives_in_simtown_with_rendered_sensors(eval_town, short_suite):
     from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
-    from lfp_lightning.closed_loop.vehicle import VehicleCommand
+    from lfp_lightning.planning.vehicle import VehicleControl
 
     route = short_suite[0]
     torch.manual_seed(0)
@@ -138,7 +138,7 @@ def test_lfp_agent_drives_in_simtown_with_rendered_sensors(eval_town, short_suit
     heading = route.points[1, :2] - route.points[0, :2]
     state = runner.vehicle.from_centre(*route.points[0, :2], math.atan2(heading[1], heading[0]))
     for control in agent.controls:
-        state = runner.vehicle.step(state, VehicleCommand(control.steer, control.throttle, control.brake))
+        state = runner.vehicle.step(state, VehicleControl(control.steer, control.throttle, control.brake))
     assert score.meta["final_position"] == pytest.approx(list(runner.vehicle.centre(state)), abs=1e-9)
     assert score.meta["final_speed"] == pytest.approx(state.speed, abs=1e-12)
     # route completion from where the ego ended: its arc length along the dense route (points about 1 m apart)

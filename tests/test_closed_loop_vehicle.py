@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from lfp_lightning.closed_loop.vehicle import VehicleCommand, VehicleModel, VehicleParams, VehicleState
+from lfp_lightning.planning.vehicle import VehicleControl, VehicleModel, VehicleParams, VehicleState
 
 
 def run(model, state, command, steps):
@@ -19,9 +19,9 @@ def run(model, state, command, steps):
 
 def test_steer_is_rate_limited_and_signed_like_carla():
     model = VehicleModel()
-    state = model.step(VehicleState(0.0, 0.0, 0.0, 5.0), VehicleCommand(1.0, 0.0, 0.0))
+    state = model.step(VehicleState(0.0, 0.0, 0.0, 5.0), VehicleControl(1.0, 0.0, 0.0))
     assert state.steer == pytest.approx(2.0 * 0.05)
-    states = run(model, VehicleState(0.0, 0.0, 0.0, 5.0), VehicleCommand(0.5, 0.0, 0.0), 40)
+    states = run(model, VehicleState(0.0, 0.0, 0.0, 5.0), VehicleControl(0.5, 0.0, 0.0), 40)
     assert states[-1].y < 0 and states[-1].yaw < 0  # positive steer turns right (clockwise)
 
 
@@ -29,7 +29,7 @@ def test_constant_steer_drives_the_bicycle_circle():
     params = VehicleParams(drag=0.0, rolling_decel=0.0, max_lateral_accel=100.0)
     model = VehicleModel(params)
     state = VehicleState(0.0, 0.0, 0.0, 5.0, steer=-0.3)  # already steered 0.3 to the left
-    states = run(model, state, VehicleCommand(-0.3, 0.0, 0.0), 200)
+    states = run(model, state, VehicleControl(-0.3, 0.0, 0.0), 200)
     xy = np.array([[s.x, s.y] for s in states])
     # circle through three far-apart points, fitted independently of the model's equations
     a, b, c = xy[0], xy[60], xy[120]
@@ -44,16 +44,16 @@ def test_constant_steer_drives_the_bicycle_circle():
 
 def test_speed_limits_no_reverse_and_braking_distance():
     model = VehicleModel()
-    fast = run(model, VehicleState(0.0, 0.0, 0.0, 0.0), VehicleCommand(0.0, 1.0, 0.0), 400)
+    fast = run(model, VehicleState(0.0, 0.0, 0.0, 0.0), VehicleControl(0.0, 1.0, 0.0), 400)
     assert max(s.speed for s in fast) == pytest.approx(model.params.max_speed)
-    stop = run(model, VehicleState(0.0, 0.0, 0.0, 10.0), VehicleCommand(0.0, 0.0, 1.0), 100)
+    stop = run(model, VehicleState(0.0, 0.0, 0.0, 10.0), VehicleControl(0.0, 0.0, 1.0), 100)
     assert stop[-1].speed == 0.0 and all(s.speed >= 0 for s in stop)
     assert 100.0 / (2 * 8.0) < stop[-1].x < 100.0 / (2 * 8.0) + 10.0 * 0.3  # ideal distance + actuator lag
 
 
 def test_lateral_acceleration_is_limited():
     model = VehicleModel()
-    states = run(model, VehicleState(0.0, 0.0, 0.0, 20.0, steer=1.0), VehicleCommand(1.0, 0.0, 0.0), 20)
+    states = run(model, VehicleState(0.0, 0.0, 0.0, 20.0, steer=1.0), VehicleControl(1.0, 0.0, 0.0), 20)
     yaw_rate = abs(states[-1].yaw - states[-2].yaw) / model.params.dt
     assert states[-1].speed * yaw_rate <= model.params.max_lateral_accel * 1.01
 
@@ -63,6 +63,6 @@ def test_centre_round_trip_and_bad_command():
     state = model.from_centre(10.0, -3.0, 0.7, 4.0)
     assert model.centre(state) == pytest.approx((10.0, -3.0))
     with pytest.raises(ValueError, match="finite"):
-        model.step(state, VehicleCommand(float("nan"), 0.0, 0.0))
+        model.step(state, VehicleControl(float("nan"), 0.0, 0.0))
     with pytest.raises(ValueError, match="wheelbase_m"):
         VehicleParams(wheelbase_m=0.0)

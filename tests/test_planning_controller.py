@@ -1,4 +1,5 @@
-"""PIDController driving a kinematic bicycle: path tracking, red light, occupied path, sign convention."""
+"""PIDController driving the ego's vehicle model (the closed loop's): path tracking, red light, occupied path, sign
+convention."""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ import pytest
 import torch
 
 from lfp_lightning.ego import REAR_AXLE_X_M
-from lfp_lightning.planning import BicycleState, KinematicBicycle, PIDController, PlannedPath, VehicleControl
+from lfp_lightning.planning import PIDController, PlannedPath, VehicleControl, VehicleModel, VehicleParams, VehicleState
 from lfp_lightning.planning.polyline import project_to_polyline, sample_by_spacing
 from lfp_lightning.structures import Signal
-from planning_helpers import arc, segment, straight
+from planning_helpers import arc, segment, straight, world_to_ego_frame
 
 DT = 0.05
 
@@ -37,13 +38,13 @@ def _drive(
     red_light_speed=3.0,
 ):
     """Closed loop; the ego frame's origin is ``origin_x`` m ahead of the rear axle (default: footprint centre).
-    ``speed_target`` is a number or a function of the ``BicycleState`` (the speed head)."""
-    car = KinematicBicycle(dt=DT)
+    ``speed_target`` is a number or a function of the ``VehicleState`` (the speed head)."""
+    car = VehicleModel(VehicleParams(dt=DT))
     controller = PIDController(dt=DT, rear_axle_x=-origin_x, red_light_speed=red_light_speed)
-    state = BicycleState(0.0, 0.0, 0.0, start_speed)
+    state = VehicleState(0.0, 0.0, 0.0, start_speed)
     states, controls = [], []
     for _ in range(steps):
-        ego = car.to_ego_frame(state, world_path, origin_x)
+        ego = world_to_ego_frame(state, world_path, origin_x)
         visible = (ego[:, 0] > -5) & (ego[:, 0] < 60)
         occupied = np.zeros(len(world_path), bool)
         if occupied_world is not None:
@@ -76,11 +77,11 @@ def test_tracks_a_curved_path_within_half_a_metre(origin_x):
 STOP_LINE = 60.0
 
 
-def _red_before_the_line(state: BicycleState) -> Signal:  # the light governs the lane within 25 m of its line
+def _red_before_the_line(state: VehicleState) -> Signal:  # the light governs the lane within 25 m of its line
     return Signal.RED if STOP_LINE - 25.0 < state.x < STOP_LINE else Signal.GREEN
 
 
-def _slowing_speed_head(state: BicycleState) -> float:  # the expert slows to 1.5 m/s in the last 15 m
+def _slowing_speed_head(state: VehicleState) -> float:  # the expert slows to 1.5 m/s in the last 15 m
     return 8.0 if state.x + 3.9 < STOP_LINE - 15.0 else 1.5
 
 
@@ -146,16 +147,10 @@ def test_longitudinal_rules():
     assert PIDController().step(empty, 3.0) == VehicleControl(0.0, 0.0, 1.0)
 
 
-def test_bicycle_model_turns_left_for_negative_steer():
-    car = KinematicBicycle(dt=DT)
-    state = BicycleState(0.0, 0.0, 0.0, 5.0)
-    for _ in range(20):
-        state = car.step(state, VehicleControl(steer=-0.5, throttle=0.0, brake=0.0))
-    assert state.yaw > 0 and state.y > 0
-    ego = car.to_ego_frame(BicycleState(1.0, 1.0, math.pi / 2, 0.0), np.array([[1.0, 3.0]]))
-    assert np.allclose(ego, [[2.0, 0.0, 0.0]])
-    ego = car.to_ego_frame(BicycleState(1.0, 1.0, math.pi / 2, 0.0), np.array([[1.0, 3.0]]), origin_x=1.5)
-    assert np.allclose(ego, [[0.5, 0.0, 0.0]])
+def test_world_to_ego_frame_helper():
+    state = VehicleState(1.0, 1.0, math.pi / 2, 0.0)  # rear axle at (1, 1), heading +y
+    assert np.allclose(world_to_ego_frame(state, np.array([[1.0, 3.0]])), [[2.0, 0.0, 0.0]])
+    assert np.allclose(world_to_ego_frame(state, np.array([[1.0, 3.0]]), origin_x=1.5), [[0.5, 0.0, 0.0]])
 
 
 def test_planned_path_rejects_bad_fields():

@@ -4,7 +4,7 @@
   deviation / blocked / timeout (``criteria``, ``score_types``); ``results`` — the leaderboard-shaped results file.
 * ``routes`` — the public entry to routes: ``route_types`` (``Route``), ``lane_path``, ``suites`` (``long`` /
   ``short`` on the held-out town), ``route_xml`` (leaderboard route XML on any SUMO network), ``carla_frame``.
-* ``vehicle`` — the ego's kinematic bicycle with actuator limits (20 Hz).
+* the ego's vehicle model (``planning.vehicle``: kinematic bicycle with actuator limits, 20 Hz).
 * ``runner`` — ``ClosedLoopRunner``: agent ↔ CARLA-format sensors ↔ SUMO traffic; ``expert`` — reference agents.
 * ``cli`` — ``lfp evaluate``.
 """
@@ -15,7 +15,7 @@ from lfp_lightning.closed_loop.route_xml import load_route_xml
 from lfp_lightning.closed_loop.score_types import PENALTIES, InfractionKind, RouteScore, RouteStatus, StepObservation
 from lfp_lightning.closed_loop.scoring import RouteScorer
 from lfp_lightning.closed_loop.suites import SUITES, generate_suite
-from lfp_lightning.closed_loop.vehicle import VehicleCommand, VehicleModel, VehicleParams, VehicleState
+from lfp_lightning.planning.vehicle import VehicleControl, VehicleModel, VehicleParams, VehicleState
 
 __all__ = [
     "PENALTIES",
@@ -26,7 +26,7 @@ __all__ = [
     "RouteScorer",
     "RouteStatus",
     "StepObservation",
-    "VehicleCommand",
+    "VehicleControl",
     "VehicleModel",
     "VehicleParams",
     "VehicleState",

@@ -27,8 +27,8 @@ from __future__ import annotations
 import math
 from typing import Any, Protocol
 
-from lfp_lightning.closed_loop.vehicle import VehicleCommand, VehicleModel, VehicleState
 from lfp_lightning.ego import EGO_SIZE
+from lfp_lightning.planning.vehicle import VehicleControl, VehicleModel, VehicleState
 from lfp_lightning.simtown.traffic import EGO_ID, TrafficSimulation
 
 __all__ = ["EgoMotion", "KinematicMotion", "SumoDriverMotion", "place_ego"]
@@ -43,7 +43,7 @@ class EgoMotion(Protocol):
     def configure(self, sim: TrafficSimulation, state: VehicleState) -> None:
         """Called once, right after SUMO inserted the ego at ``state``."""
 
-    def before_step(self, sim: TrafficSimulation, state: VehicleState, command: VehicleCommand) -> VehicleState:
+    def before_step(self, sim: TrafficSimulation, state: VehicleState, command: VehicleControl) -> VehicleState:
         """Apply the agent's ``command`` before SUMO steps; returns the ego state SUMO is given."""
 
     def after_step(self, sim: TrafficSimulation, state: VehicleState) -> VehicleState:
@@ -73,7 +73,7 @@ class KinematicMotion:
         place_ego(api, self.vehicle, state)
         api.vehicle.setSpeed(EGO_ID, max(state.speed, 0.0))
 
-    def before_step(self, sim: TrafficSimulation, state: VehicleState, command: VehicleCommand) -> VehicleState:
+    def before_step(self, sim: TrafficSimulation, state: VehicleState, command: VehicleControl) -> VehicleState:
         new_state = self.vehicle.step(state, command)
         api = sim.raw()
         place_ego(api, self.vehicle, new_state)
@@ -97,7 +97,7 @@ class SumoDriverMotion:
         # SUMO delays an insertion whose safe gaps are not free; the route start is where the ego must be
         place_ego(api, self.vehicle, state, keep_route=1)
 
-    def before_step(self, sim: TrafficSimulation, state: VehicleState, command: VehicleCommand) -> VehicleState:
+    def before_step(self, sim: TrafficSimulation, state: VehicleState, command: VehicleControl) -> VehicleState:
         return state
 
     def after_step(self, sim: TrafficSimulation, state: VehicleState) -> VehicleState:

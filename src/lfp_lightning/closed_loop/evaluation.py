@@ -31,8 +31,8 @@ from typing import Any
 from lfp_lightning.closed_loop.ego_motion import EgoMotion, SumoDriverMotion
 from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
 from lfp_lightning.closed_loop.score_types import RouteScore
-from lfp_lightning.closed_loop.vehicle import VehicleModel
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.planning.vehicle import VehicleModel
 
 __all__ = [
     "REFERENCE_AGENTS",

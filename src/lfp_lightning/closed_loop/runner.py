@@ -64,12 +64,12 @@ from lfp_lightning.closed_loop.route_types import Route
 from lfp_lightning.closed_loop.score_types import RouteScore, StepObservation
 from lfp_lightning.closed_loop.scoring import RouteScorer
 from lfp_lightning.closed_loop.sumo_upkeep import remove_stuck, remove_vehicle, retime_lights
-from lfp_lightning.closed_loop.vehicle import CONTROL_DT_S, VehicleCommand, VehicleModel, VehicleState
 from lfp_lightning.closed_loop.world_checks import RouteLanes, boxes_overlap, contacts, ego_arc, red_lights_crossed
 from lfp_lightning.closed_loop.world_view import WorldView
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.ego import EGO_SIZE
 from lfp_lightning.planning.polyline import cumulative_length
+from lfp_lightning.planning.vehicle import CONTROL_DT_S, VehicleControl, VehicleModel, VehicleState
 from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot
 from lfp_lightning.simtown.towns import Town
 from lfp_lightning.simtown.traffic import EGO_ID, EgoState, TrafficConfig, TrafficSimulation
@@ -382,7 +382,7 @@ class ClosedLoopRunner:
         )
         return loop.scorer.update(observation)
 
-    def _act(self, loop: _RouteLoop) -> VehicleCommand:
+    def _act(self, loop: _RouteLoop) -> VehicleControl:
         """The agent's command for the current state: its sensors (CARLA format) and ego kinematics first."""
         state = loop.state
         loop.view.actors, loop.view.actor_ids, loop.view.ego_arc_m = loop.actors, loop.actor_ids, loop.arc
@@ -400,7 +400,7 @@ class ClosedLoopRunner:
         )
         input_data = loop.suite.read(loop.specs, loop.steps, snapshot, kin)
         control = loop.agent.run_step(input_data, loop.sim.time_s - loop.t0)
-        return VehicleCommand(float(control.steer), float(control.throttle), float(control.brake))
+        return VehicleControl(float(control.steer), float(control.throttle), float(control.brake))
 
     def _snapshot(self, sim: TrafficSimulation, state: VehicleState, route: Route) -> SceneSnapshot:
         cx, cy = self.vehicle.centre(state)

@@ -1,6 +1,7 @@
 """What the leaderboard-1.0 scorer reads and writes: step observations, infractions, statuses and route scores.
 
-Units: seconds of simulated time, world metres (x/y), m/s. ``PENALTIES`` are
+Units: seconds of simulated time, world metres (x/y), m/s. ``PENALTIES`` (from
+``lfp_lightning.infractions``, shared with the offline driving-score proxy) are
 leaderboard-1.0's multiplicative penalty factors; ``route_timeout_s`` its time
 budget. The rules themselves are ``scoring``'s docstring.
 """
@@ -10,6 +11,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from typing import Any
+
+from lfp_lightning.infractions import PENALTIES, InfractionKind
 
 __all__ = [
     "COLLISION_INFRACTION",
@@ -30,29 +33,6 @@ __all__ = [
 TIMEOUT_S_PER_M = 0.8
 TIMEOUT_DELAY_S = 5.0
 MAP_OBJECT_ID = "0"  # CARLA's actor id of map objects (buildings, poles): never remembered as the last actor
-
-
-class InfractionKind(str, enum.Enum):
-    """Infraction keys of a leaderboard-1.0 route record."""
-
-    COLLISION_PEDESTRIAN = "collisions_pedestrian"
-    COLLISION_VEHICLE = "collisions_vehicle"
-    COLLISION_LAYOUT = "collisions_layout"
-    RED_LIGHT = "red_light"
-    STOP_SIGN = "stop_infraction"
-    OUTSIDE_ROUTE_LANES = "outside_route_lanes"
-    ROUTE_DEVIATION = "route_dev"
-    ROUTE_TIMEOUT = "route_timeout"
-    VEHICLE_BLOCKED = "vehicle_blocked"
-
-
-PENALTIES: dict[InfractionKind, float] = {
-    InfractionKind.COLLISION_PEDESTRIAN: 0.50,
-    InfractionKind.COLLISION_VEHICLE: 0.60,
-    InfractionKind.COLLISION_LAYOUT: 0.65,
-    InfractionKind.RED_LIGHT: 0.70,
-    InfractionKind.STOP_SIGN: 0.80,
-}
 
 
 class CollisionKind(str, enum.Enum):

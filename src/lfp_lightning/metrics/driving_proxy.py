@@ -55,6 +55,7 @@ from numpy.typing import NDArray
 from torch import Tensor
 from torchmetrics import Metric
 
+from lfp_lightning.infractions import PENALTIES, InfractionKind
 from lfp_lightning.metrics._inputs import interpreted_paths, labels_for
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
 from lfp_lightning.planning.polyline import project_to_polyline, sample_by_spacing
@@ -62,9 +63,9 @@ from lfp_lightning.structures import Agent, LFPBatch, LFPOutput, Signal
 
 __all__ = ["DrivingScoreProxy", "FrameDrivingScore"]
 
-PENALTY_VEHICLE = 0.60
-PENALTY_PEDESTRIAN = 0.50
-PENALTY_RED_LIGHT = 0.70
+PENALTY_VEHICLE = PENALTIES[InfractionKind.COLLISION_VEHICLE]
+PENALTY_PEDESTRIAN = PENALTIES[InfractionKind.COLLISION_PEDESTRIAN]
+PENALTY_RED_LIGHT = PENALTIES[InfractionKind.RED_LIGHT]
 
 _KEYS = ("RC_proxy", "IS_proxy", "DS_proxy", "rate_collision_vehicle", "rate_collision_pedestrian",
          "rate_red_light", "rate_off_lane", "off_lane_share")  # fmt: skip

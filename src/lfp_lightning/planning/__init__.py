@@ -1,20 +1,23 @@
 """From the predicted double-edge to vehicle controls (paper Sec. III-E).
 
 ``DoubleEdgeInterpreter`` orders the paper's ``Plan_path`` midpoints into a
-path; ``PIDController`` follows it; ``KinematicBicycle`` is a small vehicle
-model for tests and offline checks.
+path; ``PIDController`` follows it with ``VehicleControl``s; ``VehicleModel``
+(a kinematic bicycle with actuator limits) is the ego's one vehicle model, in
+the closed loop and in offline checks.
 """
 
-from lfp_lightning.planning.bicycle import BicycleState, KinematicBicycle
-from lfp_lightning.planning.controller import PID, PIDController, VehicleControl
+from lfp_lightning.planning.controller import PID, PIDController
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter, PlannedPath
+from lfp_lightning.planning.vehicle import CONTROL_DT_S, VehicleControl, VehicleModel, VehicleParams, VehicleState
 
 __all__ = [
+    "CONTROL_DT_S",
     "PID",
-    "BicycleState",
     "DoubleEdgeInterpreter",
-    "KinematicBicycle",
     "PIDController",
     "PlannedPath",
     "VehicleControl",
+    "VehicleModel",
+    "VehicleParams",
+    "VehicleState",
 ]

@@ -49,25 +49,16 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
 from lfp_lightning.ego import REAR_AXLE_X_M, WHEELBASE_M
 from lfp_lightning.planning.interpreter import PlannedPath
 from lfp_lightning.planning.polyline import cumulative_length, point_at_arc_length, project_to_polyline
+from lfp_lightning.planning.vehicle import VehicleControl
 from lfp_lightning.structures import Signal
 
-__all__ = ["PID", "PIDController", "VehicleControl"]
-
-
-@dataclass(frozen=True)
-class VehicleControl:
-    """CARLA ``VehicleControl`` values: steer in [-1, 1] (positive right), throttle in [0, 1], brake 0.0 or 1.0."""
-
-    steer: float
-    throttle: float
-    brake: float
+__all__ = ["PID", "PIDController"]
 
 
 class PID:

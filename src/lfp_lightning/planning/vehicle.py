@@ -1,4 +1,4 @@
-"""The ego's vehicle model in closed loop: a kinematic bicycle with actuator limits.
+"""The ego's one vehicle model and control type: a kinematic bicycle with actuator limits under CARLA controls.
 
 Fixed rate: one ``step`` is ``dt = 0.05 s`` (20 Hz, the CARLA leaderboard's
 synchronous rate); the runner calls the agent and renders the sensors every
@@ -31,24 +31,28 @@ import numpy as np
 
 from lfp_lightning.ego import REAR_AXLE_X_M, WHEELBASE_M
 
-__all__ = ["CONTROL_DT_S", "VehicleCommand", "VehicleModel", "VehicleParams", "VehicleState"]
+__all__ = ["CONTROL_DT_S", "VehicleControl", "VehicleModel", "VehicleParams", "VehicleState"]
 
 CONTROL_DT_S = 0.05
 
 
 @dataclass(frozen=True)
-class VehicleCommand:
-    """CARLA-style command: steer [-1, 1] (positive right), throttle [0, 1], brake [0, 1]."""
+class VehicleControl:
+    """CARLA ``VehicleControl`` values: steer [-1, 1] (positive right), throttle [0, 1], brake [0, 1].
+
+    ``PIDController`` gives brake 0.0 or 1.0; the vehicle model takes any value in range.
+    """
 
     steer: float
     throttle: float
     brake: float
 
-    def clipped(self) -> VehicleCommand:
+    def clipped(self) -> VehicleControl:
+        """The same control clipped to its ranges; ``ValueError`` for a non-finite value."""
         values = (self.steer, self.throttle, self.brake)
         if not all(math.isfinite(v) for v in values):
-            raise ValueError(f"VehicleCommand: steer/throttle/brake must be finite, got {values}")
-        return VehicleCommand(
+            raise ValueError(f"VehicleControl: steer/throttle/brake must be finite, got {values}")
+        return VehicleControl(
             float(np.clip(self.steer, -1.0, 1.0)),
             float(np.clip(self.throttle, 0.0, 1.0)),
             float(np.clip(self.brake, 0.0, 1.0)),
@@ -93,7 +97,7 @@ class VehicleParams:
 
 
 class VehicleModel:
-    """Advance a ``VehicleState`` under ``VehicleCommand``s (equations in the module docstring)."""
+    """Advance a ``VehicleState`` under ``VehicleControl``s (equations in the module docstring)."""
 
     def __init__(self, params: VehicleParams | None = None) -> None:
         self.params = params or VehicleParams()
@@ -103,7 +107,7 @@ class VehicleModel:
             return target
         return current + (target - current) * (1.0 - math.exp(-self.params.dt / tau))
 
-    def step(self, state: VehicleState, command: VehicleCommand) -> VehicleState:
+    def step(self, state: VehicleState, command: VehicleControl) -> VehicleState:
         p, c = self.params, command.clipped()
         max_step = p.steer_rate * p.dt
         steer = state.steer + float(np.clip(c.steer - state.steer, -max_step, max_step))
