@@ -33,7 +33,7 @@ def lint(session: nox.Session) -> None:
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
     session.run("mypy")
-    session.run("python", "-m", "pytest", "-q", "tests/test_packaging.py", "-k", "classifiers")
+    session.run("python", "-m", "pytest", "-q", "tests/cli/test_packaging.py", "-k", "classifiers")
 
 
 @nox.session

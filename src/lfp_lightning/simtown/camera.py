@@ -13,7 +13,7 @@ z up (metres); ego x forward, y left, z up; cameras in OpenCV axes (x right,
 y down, z forward) with camera-to-ego extrinsics ``T`` and pinhole ``K``.
 The Panda3D lens is set from ``K`` so that a point ``p_cam`` is drawn at the
 pixel whose centre is ``K p_cam / z`` with OpenCV's convention (pixel ``(u, v)``
-has its centre at integer ``(u, v)``); ``tests/test_simtown_sensors_camera.py``
+has its centre at integer ``(u, v)``); ``tests/simtown/test_simtown_sensors_camera.py``
 checks this against rendered markers.
 
 Weather (``Weather``): ambient + directional sun light, a sky dome with a

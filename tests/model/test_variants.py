@@ -11,7 +11,6 @@ from pathlib import Path
 import pytest
 import torch
 from lightning.pytorch import LightningDataModule
-from sweeps import ablations
 
 from lfp_lightning.lightning_cli import LFPLightningCLI
 from lfp_lightning.loss import LFPLoss
@@ -43,8 +42,8 @@ from lfp_lightning.variants import (
     unregister,
 )
 from model_helpers import MICRO, labelled_batch, sensor_batch
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+from paths import CONFIGS, ROOT
+from sweeps import ablations
 
 
 @pytest.mark.parametrize("variant", ["A", "B", "C", "D"])
@@ -355,6 +354,6 @@ def test_the_registry_and_the_sweep_tools_import_without_torch() -> None:
         "import sys, lfp_lightning.variants, lfp_lightning.quickstart, sweeps.loss_sweep, sweeps.profiles; "
         "print('torch' in sys.modules)"
     )
-    root = Path(__file__).resolve().parents[1]
+    root = ROOT
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root)
     assert out.stdout.strip() == "False"

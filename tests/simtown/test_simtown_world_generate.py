@@ -11,8 +11,9 @@ import pytest
 from lfp_lightning.data.format import read_dataset_info, read_frame
 from lfp_lightning.simtown.cli import generate_main
 from lfp_lightning.simtown.generate import RouteJob, dataset_splits, plan_routes
+from paths import CARLA_DIR
 
-OPENDRIVE = Path(__file__).resolve().parents[2] / "shared" / "carla" / "opendrive"  # CARLA's maps, read in place
+OPENDRIVE = CARLA_DIR / "opendrive"  # CARLA's maps, read in place
 TOWN02_XODR = OPENDRIVE / "Town02.xodr"
 
 TINY = ["--towns", "town_grid", "--weathers", "ClearNoon", "WetCloudySunset", "--frames-per-route", "2"]

@@ -24,9 +24,9 @@ from lfp_lightning.data import SensorRig
 from lfp_lightning.model.recording import component_config
 from lfp_lightning.variants import build
 from model_helpers import MICRO
+from paths import ROOT, TESTS_DIR
 from synthetic import THREE_TOWN_SPLITS, tiny_rig, write_dataset
 
-ROOT = Path(__file__).resolve().parents[1]
 # what the simtown extra installs (and trimesh, the sensor tests' reference), by top-level module
 BLOCKED = ("sumo", "sumolib", "libsumo", "traci", "panda3d", "direct", "trimesh", "embreex", "av")
 SIMTOWN_DISTRIBUTIONS = {"eclipse-sumo", "sumolib", "libsumo", "panda3d", "trimesh", "embreex", "av"}
@@ -71,7 +71,7 @@ def without_simtown(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     """The environment of a subprocess that cannot import the simtown extra's modules."""
     site = tmp_path_factory.mktemp("no_simtown")
     (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
-    path = os.pathsep.join(p for p in (str(site), str(Path(__file__).parent), os.environ.get("PYTHONPATH")) if p)
+    path = os.pathsep.join(p for p in (str(site), str(TESTS_DIR), os.environ.get("PYTHONPATH")) if p)
     return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1", "LFP_DEBUG": ""}
 
 

@@ -15,9 +15,10 @@ import pytest
 import torch
 
 from lfp_lightning.cli import main
+from paths import CONFIGS
 from synthetic import write_dataset
 
-CONFIG = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
+CONFIG = str(CONFIGS / "tiny.yaml")
 
 
 @pytest.fixture(scope="module")

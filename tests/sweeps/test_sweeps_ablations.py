@@ -9,9 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sweeps import ablations
 from sweeps.ablations import aggregate, render_markdown, run_ablation, table_values
 from sweeps.profiles import get_profile
+
+from sweeps import ablations
 
 KEYS = ("DS_proxy", "RC_proxy", "IS_proxy", "lane_l1", "f1_intersection", "f1_direction", "f1_occupancy", "f1_plan")
 

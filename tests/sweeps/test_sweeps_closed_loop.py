@@ -6,8 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
-from sweeps import ablations
 from sweeps.closed_loop import main
+
+from sweeps import ablations
 
 
 def test_variants_are_trained_saved_and_driven_beside_the_sumo_expert(

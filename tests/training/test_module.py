@@ -19,9 +19,8 @@ from lfp_lightning.module import LFPModule, warmup_cosine
 from lfp_lightning.structures import LFPBatch, LFPOutput, collate_frames
 from lfp_lightning.variants import PRESETS, ModelConfig, build
 from model_helpers import MICRO, labelled_batch
+from paths import CONFIGS
 from synthetic import tiny_rig, write_dataset
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def _overfit(config: ModelConfig, steps: int, batch_size: int) -> tuple[float, float]:

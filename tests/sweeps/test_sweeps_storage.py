@@ -28,9 +28,8 @@ from sweeps.plots import save_study_plots
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, get_profile
 from sweeps.storage import fail_dead_trials, open_storage
 
+from paths import ROOT
 from postgres_helpers import PostgresCluster, PostgresUnavailable, postgres_cluster
-
-ROOT = Path(__file__).resolve().parents[1]
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 

@@ -10,11 +10,11 @@ from pathlib import Path
 import optuna
 import pytest
 from optuna.trial import TrialState
-from sweeps import loss_sweep
 from sweeps.profiles import PAPER_LOSS_WEIGHTS
 from sweeps.storage import open_storage
 
 from lfp_lightning.variants import VARIANTS
+from sweeps import loss_sweep
 
 
 @pytest.fixture

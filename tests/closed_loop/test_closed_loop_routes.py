@@ -17,8 +17,8 @@ from lfp_lightning.closed_loop.routes import (
 )
 from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.simtown.towns import load_network_town
+from paths import CARLA_DIR
 
-CARLA_DIR = Path(__file__).resolve().parents[2] / "shared" / "carla"
 TOWN05_NET = CARLA_DIR / "Town05.net.xml"
 TOWN05_LONG = CARLA_DIR / "routes_town05_long.xml"
 TOWN05_SHORT = CARLA_DIR / "routes_town05_short.xml"

@@ -46,9 +46,9 @@ from lfp_lightning.data import SensorRig
 from lfp_lightning.model.recording import component_config
 from lfp_lightning.variants import build
 from model_helpers import MICRO
+from paths import ROOT, TESTS_DIR
 from synthetic import THREE_TOWN_SPLITS, tiny_rig, write_dataset
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "tiny.yaml"
 FRAMES = 8  # per split: 2 optimiser steps of 4 frames per epoch, and shards without padding
 EPOCHS = 2
@@ -133,7 +133,7 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_two_process_fit_equals_one_process_on_the_same_global_batch(
     data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    path = os.pathsep.join(p for p in (str(Path(__file__).parent), os.environ.get("PYTHONPATH")) if p)
+    path = os.pathsep.join(p for p in (str(TESTS_DIR), os.environ.get("PYTHONPATH")) if p)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": path}  # the config names EvalBatchNorm in this file
     ddp_args = _args(tmp_path / "ddp", data, batch_size=2)
     ddp = subprocess.Popen(
