@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Closed-loop evaluation of the shipped cpu checkpoint beside the SUMO driver and the route expert
 # (docs/training_cpu.md). Stages run in this order, each resumable (rerun the script after an interruption;
-# finished routes are kept): short suite seed 0, two recorded short routes, long suite seed 0, short and long
-# at traffic seed 1, then CARLA's Town05 Long and Short routes on CARLA's network when ../shared/carla is present.
+# finished routes are kept): the short suite at traffic seeds 0 and 1 and two recorded short routes (about an
+# hour with two workers), then the long suite at seeds 0 and 1 and CARLA's Town05 Long and Short routes on CARLA's
+# network when ../shared/carla is present (hours: a model that stops drives each long route until its timeout).
 #   scripts/closed_loop_cpu.sh [CKPT] [OUT]      # defaults: checkpoints/lfp_cpu.ckpt results/cpu/closed_loop
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,8 +21,8 @@ run() {  # run NAME ARGS...: one lfp evaluate into $OUT/NAME, resumed when it ha
 
 run short_seed0 --suite short --seed 0 "${ROWS[@]}"
 run videos_short_seed0 --suite short --seed 0 --routes 2 --ckpt "lfp_cpu=$CKPT" --record "$OUT/videos"
-run long_seed0 --suite long --seed 0 "${ROWS[@]}"
 run short_seed1 --suite short --seed 1 "${ROWS[@]}"
+run long_seed0 --suite long --seed 0 "${ROWS[@]}"
 run long_seed1 --suite long --seed 1 "${ROWS[@]}"
 CARLA=../shared/carla
 if [ -f "$CARLA/routes_town05_long.xml" ] && [ -f "$CARLA/Town05.net.xml" ]; then

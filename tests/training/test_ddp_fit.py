@@ -133,7 +133,7 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_two_process_fit_equals_one_process_on_the_same_global_batch(
     data: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    path = os.pathsep.join(p for p in (str(TESTS_DIR), os.environ.get("PYTHONPATH")) if p)
+    path = os.pathsep.join(p for p in (str(Path(__file__).parent), str(TESTS_DIR), os.environ.get("PYTHONPATH")) if p)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": path}  # the config names EvalBatchNorm in this file
     ddp_args = _args(tmp_path / "ddp", data, batch_size=2)
     ddp = subprocess.Popen(

@@ -87,7 +87,7 @@ def test_cpu_recipe_resumes_exactly(cpu_sized_data: Path, tmp_path: Path, monkey
     args += ["--trainer.enable_progress_bar=false", "--model.warmup_steps=2", "--model.max_steps=9"]
     args += ["--model.train_metrics_every_n_steps=2", "--trainer.callbacks+=kill_helpers.KillAtStep",
              "--trainer.callbacks.step=4"]  # fmt: skip
-    path = os.pathsep.join([str(TESTS_DIR), os.environ.get("PYTHONPATH", "")])
+    path = os.pathsep.join([str(Path(__file__).parent), str(TESTS_DIR), os.environ.get("PYTHONPATH", "")])
     # the same thread count as this process: float sums in another order are not bit-identical
     env = {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": str(torch.get_num_threads())}
     code = "import sys; from lfp_lightning.cli import main; sys.exit(main(sys.argv[1:]))"
