@@ -90,9 +90,9 @@ def test_variant_b_alpha_one_beta_half() -> None:
         out = net(sensor_batch(MICRO))
     assert (out.aux["fusion_alpha"] == 1).all() and (out.aux["fusion_beta"] == 0.5).all()
     q_image, q_lidar = torch.randn(2, 16, 8), torch.randn(2, 16, 8)
-    weight = torch.rand(2, 4)
-    assert torch.equal(net.fusion.integrate_queries(q_image, q_lidar, weight), q_lidar)
-    f = net.fusion.enhance_features(q_image, q_lidar, weight)
+    alpha, beta = net.fusion.weights(torch.rand(2, 4))
+    assert torch.equal(net.fusion.integrate_queries(q_image, q_lidar, alpha), q_lidar)
+    f = net.fusion.enhance_features(q_image, q_lidar, beta)
     assert torch.allclose(f, 0.5 * q_image + 0.5 * q_lidar)
 
 
@@ -106,10 +106,10 @@ def test_variant_d_weights_follow_lane_weight() -> None:
     assert torch.allclose(out.aux["fusion_beta"], out.lane_weight)
     # per lane: every point token of lane i gets lane i's weight
     q_image, q_lidar = torch.zeros(1, 8, 1), torch.ones(1, 8, 1)
-    weight = torch.tensor([[0.25, 0.75]])
-    q = net.fusion.integrate_queries(q_image, q_lidar, weight)
+    alpha, beta = net.fusion.weights(torch.tensor([[0.25, 0.75]]))
+    q = net.fusion.integrate_queries(q_image, q_lidar, alpha)
     assert q.flatten().tolist() == [0.75] * 4 + [0.25] * 4
-    f = net.fusion.enhance_features(q_image, q_lidar, weight)
+    f = net.fusion.enhance_features(q_image, q_lidar, beta)
     assert f.flatten().tolist() == [0.75] * 4 + [0.25] * 4
 
 

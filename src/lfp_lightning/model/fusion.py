@@ -12,16 +12,40 @@
 * ``EqualFusion`` (ablation B): ``α = 1`` (``q_integrated = q_lidar``), ``β = 0.5``.
 * ``CameraOnlyFusion`` (ablation C): ``f_enhanced = f_image``; used with no
   LiDAR branch at all (``uses_lidar = False``).
+
+``forward(image, sensors, lidar_branch)`` is the whole CQF step: it computes
+``α, β`` once, runs the LiDAR branch's encoder, integrates the queries, runs
+its LiDAR block and enhances the features; a new fusion scheme is a subclass
+of ``QueryFeatureFusion`` and nothing else changes.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
 
 from lfp_lightning.model.recording import RecordsInitArgs
 
-__all__ = ["CameraOnlyFusion", "EqualFusion", "LFPFusion", "QueryFeatureFusion"]
+if TYPE_CHECKING:
+    from lfp_lightning.model.image_branch import ImageFeatures
+    from lfp_lightning.model.lidar_branch import LidarBranch
+    from lfp_lightning.structures import LidarDiagnostics, SensorBatch
+
+__all__ = ["CameraOnlyFusion", "EqualFusion", "FusedFeatures", "LFPFusion", "QueryFeatureFusion"]
+
+
+@dataclass
+class FusedFeatures:
+    """CQF's result: ``features [B, N_d*N_p, E]`` for the heads, the weights ``alpha, beta [B, N_d]`` it used and
+    the LiDAR branch's diagnostics (None without a LiDAR branch)."""
+
+    features: Tensor
+    alpha: Tensor
+    beta: Tensor
+    lidar: LidarDiagnostics | None
 
 
 def _per_token(weight: Tensor, num_tokens: int) -> Tensor:
@@ -41,15 +65,27 @@ class QueryFeatureFusion(RecordsInitArgs, nn.Module):
         """``W_lane [B, N_d]`` -> ``(α, β)``, each ``[B, N_d]``."""
         raise NotImplementedError
 
-    def integrate_queries(self, q_image: Tensor, q_lidar: Tensor, lane_weight: Tensor) -> Tensor:
-        alpha = _per_token(self.weights(lane_weight)[0], q_image.shape[1])
-        return (1 - alpha) * q_image + alpha * q_lidar
+    def integrate_queries(self, q_image: Tensor, q_lidar: Tensor, alpha: Tensor) -> Tensor:
+        """``(1 - α) q_image + α q_lidar``; queries ``[B, N_d*N_p, E]``, ``alpha [B, N_d]``."""
+        a = _per_token(alpha, q_image.shape[1])
+        return (1 - a) * q_image + a * q_lidar
 
-    def enhance_features(self, f_image: Tensor, f_lidar: Tensor | None, lane_weight: Tensor) -> Tensor:
+    def enhance_features(self, f_image: Tensor, f_lidar: Tensor | None, beta: Tensor) -> Tensor:
+        """``β f_image + (1 - β) f_lidar``; features ``[B, N_d*N_p, E]``, ``beta [B, N_d]``."""
         if f_lidar is None:
             raise ValueError(f"{type(self).__name__}: needs LiDAR features (f_lidar), got None")
-        beta = _per_token(self.weights(lane_weight)[1], f_image.shape[1])
-        return beta * f_image + (1 - beta) * f_lidar
+        b = _per_token(beta, f_image.shape[1])
+        return b * f_image + (1 - b) * f_lidar
+
+    def forward(self, image: ImageFeatures, sensors: SensorBatch, lidar_branch: LidarBranch | None) -> FusedFeatures:
+        """The CQF step around ``lidar_branch`` (None: camera only) for the image branch's ``image``."""
+        alpha, beta = self.weights(image.lane_weight)
+        if lidar_branch is None:
+            return FusedFeatures(self.enhance_features(image.lane_features, None, beta), alpha, beta, None)
+        lidar = lidar_branch.encode(sensors, image.lane_prior)
+        query = self.integrate_queries(image.lane_features, lidar.query, alpha)
+        f_lidar = lidar_branch.refine(query, lidar.memory)
+        return FusedFeatures(self.enhance_features(image.lane_features, f_lidar, beta), alpha, beta, lidar.diagnostics)
 
 
 class LFPFusion(QueryFeatureFusion):
@@ -81,10 +117,10 @@ class CameraOnlyFusion(QueryFeatureFusion):
         zeros = torch.zeros_like(lane_weight).detach()
         return zeros, 1 + zeros
 
-    def integrate_queries(self, q_image: Tensor, q_lidar: Tensor, lane_weight: Tensor) -> Tensor:
+    def integrate_queries(self, q_image: Tensor, q_lidar: Tensor, alpha: Tensor) -> Tensor:
         raise ValueError("CameraOnlyFusion: there is no LiDAR query to integrate (variant C)")
 
-    def enhance_features(self, f_image: Tensor, f_lidar: Tensor | None, lane_weight: Tensor) -> Tensor:
+    def enhance_features(self, f_image: Tensor, f_lidar: Tensor | None, beta: Tensor) -> Tensor:
         if f_lidar is not None:
             raise ValueError("CameraOnlyFusion: got LiDAR features but variant C uses the camera only")
         return f_image

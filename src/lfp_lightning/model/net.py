@@ -5,7 +5,8 @@
     image_branch (CLM)  -> R_lane, W_lane, f_image (= q_image), speed/signal tokens
     lidar_branch (LFE)  -> f_lane, q_lidar                       (skipped if None)
     fusion (CQF)        -> q_int = (1-α) q_image + α q_lidar ; f_lidar = LiDAR block(q_int, f_lane)
-                           f_enh = β f_image + (1-β) f_lidar
+                           f_enh = β f_image + (1-β) f_lidar   (the fusion drives the LiDAR branch's
+                           encoder and block around its query integration: fusion.forward)
     heads               -> double-edge logits, speed, signal
 
 Each part is an injected component, so an ablation (paper Table V) is a
@@ -119,25 +120,16 @@ class LFPNet(RecordsInitArgs, nn.Module):
 
     def forward(self, sensors: SensorBatch) -> LFPOutput:
         image = self.image_branch(sensors)
+        fused = self.fusion(image, sensors, self.lidar_branch)
+        lanes, speed, signal = self.heads(fused.features, image.lane_prior, image.speed_feature, image.signal_feature)
         b = image.lane_weight.shape[0]
-        alpha, beta = self.fusion.weights(image.lane_weight)
-        lidar = None
-        if self.lidar_branch is None:
-            enhanced = self.fusion.enhance_features(image.lane_features, None, image.lane_weight)
-        else:
-            features = self.lidar_branch.encode(sensors, image.lane_prior)
-            query = self.fusion.integrate_queries(image.lane_features, features.query, image.lane_weight)
-            f_lidar = self.lidar_branch.refine(query, features.memory)
-            enhanced = self.fusion.enhance_features(image.lane_features, f_lidar, image.lane_weight)
-            lidar = features.diagnostics
-        lanes, speed, signal = self.heads(enhanced, image.lane_prior, image.speed_feature, image.signal_feature)
         return LFPOutput(
             lanes=lanes,
             lane_prior=image.lane_prior,
             lane_weight=image.lane_weight,
             speed=speed,
             signal=signal,
-            lane_prior_learned=torch.full((b,), image.prior_learned, dtype=torch.bool, device=alpha.device),
-            lidar=lidar,
-            aux={"fusion_alpha": alpha, "fusion_beta": beta},
+            lane_prior_learned=torch.full((b,), image.prior_learned, dtype=torch.bool, device=fused.alpha.device),
+            lidar=fused.lidar,
+            aux={"fusion_alpha": fused.alpha, "fusion_beta": fused.beta},
         )
