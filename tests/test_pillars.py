@@ -111,16 +111,109 @@ def test_nearest_pillar_sampling_matches_brute_force() -> None:
     pillars = pillarize(points, torch.tensor([300, 120]), grid)
     roi = torch.rand(2, 3, 6, 3, generator=g) * torch.tensor([80.0, 60.0, 8.0]) + torch.tensor([-20.0, -30.0, -4.0])
     roi[0, 0, 0] = pillars.center[0, 4]  # inside a pillar: distance 0
-    kept = sample_lane_pillars(roi, pillars)
-    assert kept.found.all() and kept.index.shape == (2, 18)
-    for s in range(2):
+    for search_grid in (None, grid):  # every pillar, and the pyramid search
+        kept = sample_lane_pillars(roi, pillars, search_grid)
+        assert kept.found.all() and kept.index.shape == (2, 18)
+        for s in range(2):
+            m = int(pillars.count[s])
+            for q, point in enumerate(roi[s].reshape(-1, 3)):
+                index, distance = brute_force_nearest(point, pillars.lower[s, :m], pillars.upper[s, :m])
+                assert int(kept.index[s, q]) == index
+                assert float(kept.distance[s, q]) == pytest.approx(distance, abs=1e-4)
+                assert torch.equal(kept.points[s, q], pillars.points[s, index])
+        assert float(kept.distance[0, 0]) == 0.0 and int(kept.index[0, 0]) == 4
+
+
+def _clustered_lidar(g: torch.Generator, grid: PillarGrid, n: int) -> torch.Tensor:
+    """``[1, n, 4]``: a dense patch, a sparse rest of the range and a few tall poles (varied z extents)."""
+    low, high = torch.tensor(grid.bev_min), torch.tensor(grid.bev_max)
+    xyz = torch.rand(n, 3, generator=g) * (high - low) + low
+    patch = n // 2
+    xyz[:patch, :2] = low[:2] + torch.rand(patch, 2, generator=g) * (high[:2] - low[:2]) * 0.15
+    xyz[:patch, 2] = low[2] + torch.rand(patch, generator=g) * 0.3  # ground-like: low and flat
+    xyz[patch : patch + 20, 2] = torch.linspace(float(low[2]), float(high[2]) - 1e-3, 20)  # spread z in a few cells
+    return torch.cat([xyz, torch.rand(n, 1, generator=g)], dim=1)[None]
+
+
+@pytest.mark.parametrize(
+    "grid",
+    [PillarGrid(), SMALL_GRID, PillarGrid((-3.0, -2.5, -1.0), (4.5, 9.5, 2.0), (0.5, 0.75, 3.0))],
+    ids=["paper", "small", "not-whole-blocks"],
+)
+def test_pyramid_search_equals_the_brute_force_bit_for_bit(grid: PillarGrid) -> None:
+    """Index and distance identical (``torch.equal``) to comparing every pillar, on clouds that stress the bounds."""
+    g = torch.Generator().manual_seed(11)
+    low, high = torch.tensor(grid.bev_min), torch.tensor(grid.bev_max)
+    clouds = [_clustered_lidar(g, grid, 400), _clustered_lidar(g, grid, 60)]
+    sparse = torch.zeros(1, 400, 4)
+    sparse[0, :3, :3] = low + (high - low) * torch.tensor([[0.1, 0.1, 0.5], [0.9, 0.8, 0.1], [0.5, 0.95, 0.9]])
+    clouds.append(sparse)  # three lone pillars: most rows are far from every return
+    points = torch.cat([torch.cat([c, torch.zeros(1, 400 - c.shape[1], 4)], dim=1) for c in clouds] + [sparse * 0])
+    counts = torch.tensor([400, 60, 3, 0])  # the last sample has no pillar at all
+    pillars = pillarize(points, counts, grid)
+    span = high - low
+    roi = torch.rand(4, 40, 5, 3, generator=g) * span * 1.6 + low - 0.3 * span  # inside, around and outside the range
+    roi[:, :10, :, 2] = high[2] + 5.0  # far above every return
+    roi[:, 10:15] = pillars.center[:, :5, None, :].clamp(max=1e3)  # pillar centres
+    corners = pillars.lower[:, :5, None, :].clone()
+    corners[..., 2] = (pillars.lower[:, :5, None, 2] + pillars.upper[:, :5, None, 2]) / 2
+    roi[:, 15:20] = corners  # on cell corners: equal distances to up to four pillars, ties to the lowest cell
+    roi[:, 20:22] = roi[:, 20:22].round()  # on whole metres: more corners and edges
+    fast = sample_lane_pillars(roi, pillars, grid)
+    slow = sample_lane_pillars(roi, pillars)
+    assert torch.equal(fast.index, slow.index) and torch.equal(fast.distance, slow.distance)
+    assert torch.equal(fast.found, pillars.count[:, None].expand_as(fast.found) > 0)
+    assert torch.equal(fast.points, slow.points) and torch.equal(fast.point_mask, slow.point_mask)
+    for s in range(3):  # the Python loop on a few rows of each sample, ties included
         m = int(pillars.count[s])
-        for q, point in enumerate(roi[s].reshape(-1, 3)):
-            index, distance = brute_force_nearest(point, pillars.lower[s, :m], pillars.upper[s, :m])
-            assert int(kept.index[s, q]) == index
-            assert float(kept.distance[s, q]) == pytest.approx(distance, abs=1e-4)
-            assert torch.equal(kept.points[s, q], pillars.points[s, index])
-    assert float(kept.distance[0, 0]) == 0.0 and int(kept.index[0, 0]) == 4
+        for q in (0, 12, 15, 16, 17, 18, 19, 25, 120, 199):
+            index, distance = brute_force_nearest(roi[s].reshape(-1, 3)[q], pillars.lower[s, :m], pillars.upper[s, :m])
+            assert int(fast.index[s, q]) == index
+            assert float(fast.distance[s, q]) == pytest.approx(distance, rel=1e-6, abs=1e-6)
+    assert (fast.index[3] == -1).all() and not fast.found[3].any()
+
+
+def test_pyramid_search_breaks_an_exact_tie_to_the_lowest_cell() -> None:
+    grid = PillarGrid(bev_min=(0.0, 0.0, -1.0), bev_max=(64.0, 64.0, 1.0), pillar_size=(1.0, 1.0, 2.0))
+    # four single-point pillars around (32, 32), one per quadrant, all at the same height: equal distances
+    xy = torch.tensor([[33.5, 33.5], [30.5, 33.5], [33.5, 30.5], [30.5, 30.5], [5.5, 60.5]])
+    points = torch.cat([xy, torch.zeros(5, 1), torch.ones(5, 1)], dim=1)[None]
+    pillars = pillarize(points, torch.tensor([5]), grid)
+    roi = torch.tensor([[[[32.0, 32.0, 0.0], [32.0, 32.0, 0.5]]]])
+    kept = sample_lane_pillars(roi, pillars, grid)
+    assert float(kept.distance[0, 0]) == pytest.approx(2**0.5)
+    lowest = int(torch.nonzero(pillars.cell[0] == 30 * grid.ny + 30)[0, 0])  # cell (30, 30): the lowest number
+    assert kept.index[0].tolist() == [lowest, lowest]
+    assert torch.equal(kept.index, sample_lane_pillars(roi, pillars).index)
+
+
+def test_pyramid_search_cost_is_flat_in_the_number_of_pillars() -> None:
+    """The pyramid search opens about as many cells for a full grid as for a sparse one (counted, not timed)."""
+    from lfp_lightning.model import lane_sampling
+
+    grid = PillarGrid()
+    opened: list[int] = []
+    original = lane_sampling._Level.distance_sq
+
+    def counting(self, point, batch, jx, jy, edges):  # type: ignore[no-untyped-def]
+        out = original(self, point, batch, jx, jy, edges)
+        opened.append(out.numel())
+        return out
+
+    g = torch.Generator().manual_seed(2)
+    roi = torch.rand(1, 30, 20, 3, generator=g) * torch.tensor([80.0, 60.0, 2.0]) + torch.tensor([-20.0, -30.0, -1.0])
+    totals = []
+    for n in (2_000, 200_000):
+        xyz = torch.rand(1, n, 3, generator=g) * torch.tensor([80.0, 60.0, 2.0]) + torch.tensor([-20.0, -30.0, -1.0])
+        pillars = pillarize(torch.cat([xyz, torch.ones(1, n, 1)], dim=2), torch.tensor([n]), grid)
+        opened.clear()
+        lane_sampling.__dict__["_Level"].distance_sq = counting
+        try:
+            sample_lane_pillars(roi, pillars, grid)
+        finally:
+            lane_sampling.__dict__["_Level"].distance_sq = original
+        totals.append(sum(opened))
+    assert totals[1] <= totals[0]  # 10x the pillars (nearly every cell full): no more distances computed
 
 
 def test_pillar_point_features_are_openpcdet_ten() -> None:

@@ -76,7 +76,7 @@ def count_features(scans: Sequence[Scan], num_lanes: int = 30, points_per_lane: 
         }
         if scan.roi is not None and scan.roi.shape[1] == points_per_lane:
             roi = torch.from_numpy(fill_lane_slots(scan.roi, num_lanes))[None]
-            kept = sample_lane_pillars(roi, pillars)
+            kept = sample_lane_pillars(roi, pillars, grid)
             row["lanes_in_roi"] = len(scan.roi)
             row["lane_level"] = int(kept.found.sum())
             row["lane_level_distinct"] = int(kept.unique_count()[0])

@@ -7,21 +7,22 @@ configuration; two ROI points may keep the same pillar). A pillar is the box
 distance from an ROI point to a pillar is the Euclidean distance to that box
 (0 inside it). Ties go to the pillar with the lowest cell number.
 
-The search is exact but does not test every pillar when it can avoid it:
-given the grid, it first looks at the (2R+1)^2 cells around each ROI point
-(R = 3); a pillar outside that window is at least ``margin`` metres away in
-x/y, so a candidate nearer than ``margin`` is provably the nearest. The rows
-it cannot prove (no return near the point, or a point far above or below
-the returns) are searched again in a window wide enough to prove the best
-candidate found so far (twice as wide where none was found): windows of
-3, 6, 12 and 24 cells, each row in the smallest one that can prove it.
-Only the rows that are more than about 12 m from every return are compared
-with every pillar. The cost follows the ROI points' distance to the returns, not the
-number of pillars.
+With the grid, the search is an exact branch and bound over a pyramid of
+cell blocks (``LEVELS``: 16 x 16, 4 x 4 and single cells). A block's box is
+its cells' x/y extent and its pillars' joint z extent (empty: no box), so
+the distance to a block's box never exceeds the distance to any of its
+pillars. Each ROI point first descends greedily (nearest block, nearest
+sub-block, nearest cell) to a pillar whose distance bounds the answer; then
+only the blocks whose box is not farther than that bound are opened, level
+by level. The cost follows the ROI points and the blocks near them, not the
+number of pillars. Every distance is computed with the brute force's own
+float operations (cell edges as ``pillarize`` computes them), so the result
+equals the brute force bit for bit, ties included.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import torch
@@ -31,8 +32,7 @@ from lfp_lightning.model.pillars import PillarGrid, Pillars
 
 __all__ = ["LanePillars", "box_distance_sq", "sample_lane_pillars"]
 
-WINDOW_RADIUS = 3  # cells each side of an ROI point searched first
-WINDOW_RADII = (3, 6, 12, 24)  # the growing windows (cells) tried before the brute force
+LEVELS = (16, 4, 1)  # block sides (cells) of the search's levels, coarse to fine; each divides the previous
 
 
 @dataclass
@@ -74,132 +74,188 @@ def box_distance_sq(query: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
     return total
 
 
-@dataclass
-class _CellMaps:
-    """Per-sample dense maps over the grid's cells (plus a last, always empty, cell): ``[B, G + 1]`` each.
+def _gap(position: Tensor, lower: Tensor, upper: Tensor) -> Tensor:
+    """Distance (m) from ``position`` to the interval ``lower..upper`` (broadcast; 0 inside).
 
-    ``slot`` the pillar slot of a non-empty cell (-1 elsewhere); ``z_low`` / ``z_high`` its pillar's vertical
-    extent (m; +inf / -inf for an empty cell, so that its distance is inf).
+    Equals the brute force's ``clamp(lower - p, 0) + clamp(p - upper, 0)`` bit for bit: with ``lower <= upper``
+    at most one of the two is positive (an empty cell's ``inf..-inf`` gives inf).
+    """
+    return torch.maximum(lower - position, position - upper).clamp(min=0)
+
+
+@dataclass
+class _Edges:
+    """Lower and upper edges (m) of every cell of the padded grid along x (``[NX]`` each) and y (``[NY]``).
+
+    Computed as ``pillarize`` computes a pillar's (``low + index * size``, then ``+ size``), so a cell's
+    distances equal the brute force's bit for bit; a block's edges are those of its end cells, so a block
+    never lies inside any of its cells (the operations are monotone).
     """
 
-    slot: Tensor
+    x_lower: Tensor
+    x_upper: Tensor
+    y_lower: Tensor
+    y_upper: Tensor
+
+    @classmethod
+    def of(cls, grid: PillarGrid, nx: int, ny: int, dtype: torch.dtype, device: torch.device) -> _Edges:
+        out = []
+        for axis, count in ((0, nx), (1, ny)):
+            lower = grid.bev_min[axis] + torch.arange(count, device=device).to(dtype) * grid.pillar_size[axis]
+            out += [lower, lower + grid.pillar_size[axis]]
+        return cls(*out)
+
+    @staticmethod
+    def _pick(lower: Tensor, upper: Tensor, block: Tensor, side: int) -> tuple[Tensor, Tensor]:
+        flat = block.flatten()
+        pick_lower = lower[::side].index_select(0, flat).view_as(block)
+        return pick_lower, upper[side - 1 :: side].index_select(0, flat).view_as(block)
+
+    def x(self, block: Tensor, side: int) -> tuple[Tensor, Tensor]:
+        """Lower and upper x edges (m) of the blocks ``block`` (columns of ``side`` cells)."""
+        return self._pick(self.x_lower, self.x_upper, block, side)
+
+    def y(self, block: Tensor, side: int) -> tuple[Tensor, Tensor]:
+        """Lower and upper y edges (m) of the blocks ``block`` (rows of ``side`` cells)."""
+        return self._pick(self.y_lower, self.y_upper, block, side)
+
+
+@dataclass
+class _Level:
+    """One level of the block pyramid: blocks of ``side x side`` cells.
+
+    ``z_low`` / ``z_high`` ``[B, nx, ny]`` (blocks, x-major) the lowest ``z_min`` / highest ``z_max`` of a
+    block's pillars (m; +inf / -inf for an empty block, whose distance is then inf).
+    """
+
+    side: int
     z_low: Tensor
     z_high: Tensor
 
-    @classmethod
-    def of(cls, pillars: Pillars, grid: PillarGrid) -> _CellMaps:
-        b = pillars.valid.shape[0]
-        shape, device, dtype = (b, grid.num_cells + 1), pillars.valid.device, pillars.lower.dtype
-        bi, mi = torch.nonzero(pillars.valid, as_tuple=True)
-        cells = pillars.cell[bi, mi]
-        slot = torch.full(shape, -1, dtype=torch.long, device=device)
-        slot[bi, cells] = mi
-        z_low = torch.full(shape, float("inf"), dtype=dtype, device=device)
-        z_low[bi, cells] = pillars.lower[bi, mi, 2]
-        z_high = torch.full(shape, -float("inf"), dtype=dtype, device=device)
-        z_high[bi, cells] = pillars.upper[bi, mi, 2]
-        return cls(slot, z_low, z_high)
+    def distance_sq(self, point: Tensor, batch: Tensor, jx: Tensor, jy: Tensor, edges: _Edges) -> Tensor:
+        """``[A, C, P]`` squared distance (m^2) from ``point [P, 3]`` (sample ``batch [P]``) to the blocks.
+
+        The blocks are the columns ``jx [A, P]`` times the rows ``jy [C, P]`` (the rows last: long inner
+        loops). The sum runs in the brute force's order (x, y, z), so on single cells it equals it bit for bit.
+        """
+        gap_x = _gap(point[:, 0], *edges.x(jx, self.side))  # [A, P]
+        gap_y = _gap(point[:, 1], *edges.y(jy, self.side))  # [C, P]
+        _, nx, ny = self.z_low.shape
+        flat = ((jx * ny + batch * (nx * ny))[:, None] + jy[None]).flatten()  # [A * C * P]
+        shape = (jx.shape[0], jy.shape[0], point.shape[0])
+        z_low = self.z_low.view(-1).index_select(0, flat).view(shape)
+        z_high = self.z_high.view(-1).index_select(0, flat).view(shape)
+        gap_z = _gap(point[:, 2], z_low, z_high)
+        return ((gap_x * gap_x)[:, None] + (gap_y * gap_y)[None]) + gap_z * gap_z
 
 
-def _axis_gaps(position: Tensor, cell: Tensor, offsets: Tensor, low: float, size: float) -> Tensor:
-    """``[S, 2R + 1]`` distance (m) along one axis from ``position [S]`` to the cells ``cell + offsets``.
+def _levels(pillars: Pillars, grid: PillarGrid) -> tuple[list[_Level], Tensor, _Edges]:
+    """The pyramid of ``LEVELS`` (coarse to fine) over the grid padded to whole top blocks, and the slot map.
 
-    The cell bounds are computed as ``pillarize`` computes its pillars' (``low + index * size``, then
-    ``+ size``), so that the distances equal the brute force's bit for bit.
+    The slot map ``[B, NX, NY]`` (padded cells) holds each non-empty cell's pillar slot, -1 elsewhere; the
+    edges are the padded grid's.
     """
-    lower = low + (cell[:, None] + offsets).to(position.dtype) * size
-    upper = lower + size
-    point = position[:, None]
-    return torch.clamp(lower - point, min=0) + torch.clamp(point - upper, min=0)
+    b = pillars.valid.shape[0]
+    nx, ny = -(-grid.nx // LEVELS[0]) * LEVELS[0], -(-grid.ny // LEVELS[0]) * LEVELS[0]
+    device, dtype = pillars.valid.device, pillars.lower.dtype
+    bi, mi = torch.nonzero(pillars.valid, as_tuple=True)
+    cell = pillars.cell[bi, mi]
+    where = (bi, cell // grid.ny, cell % grid.ny)
+    slot = torch.full((b, nx, ny), -1, dtype=torch.long, device=device).index_put_(where, mi)
+    z_low = torch.full((b, nx, ny), float("inf"), dtype=dtype, device=device).index_put_(where, pillars.z_min[bi, mi])
+    z_high = torch.full((b, nx, ny), -float("inf"), dtype=dtype, device=device).index_put_(where, pillars.z_max[bi, mi])
+    levels = [_Level(1, z_low, z_high)]
+    for side in reversed(LEVELS[:-1]):
+        f = side // levels[-1].side
+        _, fx, fy = levels[-1].z_low.shape
+        z_low = levels[-1].z_low.view(b, fx // f, f, fy // f, f).amin(dim=(2, 4))
+        z_high = levels[-1].z_high.view(b, fx // f, f, fy // f, f).amax(dim=(2, 4))
+        levels.append(_Level(side, z_low, z_high))
+    return levels[::-1], slot, _Edges.of(grid, nx, ny, dtype, device)
 
 
-def _window_search(
-    point: Tensor, batch: Tensor, maps: _CellMaps, grid: PillarGrid, radius: int
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Nearest pillar among the ``(2 radius + 1)^2`` cells around each of ``point [S, 3]`` (sample ``batch [S]``).
+def _children(jx: Tensor, jy: Tensor, factor: int) -> tuple[Tensor, Tensor]:
+    """Columns and rows ``[factor, P]`` of the sub-blocks, one level down, of the blocks ``jx, jy [P]``."""
+    steps = torch.arange(factor, device=jx.device)[:, None]
+    return jx * factor + steps, jy * factor + steps
 
-    Returns its slot ``[S]`` (-1 where none), squared distance ``[S]`` (inf where none) and whether it is
-    proven the nearest of all pillars: nearer than every cell outside the window can be. The x and y gaps
-    depend on the cell's column and row only (``[S, 2R + 1]`` each); the z gap is read from ``maps``.
+
+def _greedy_bound(point: Tensor, batch: Tensor, top: Tensor, levels: list[_Level], edges: _Edges) -> Tensor:
+    """``[S]`` squared distance to one pillar per row: the nearest top block's nearest sub-block's ... nearest cell.
+
+    ``top [nx, ny, S]`` are the rows' distances to the top blocks. A non-empty block has a non-empty sub-block,
+    so the descent ends on a pillar; a row whose sample has no pillar gets -1 (no block passes that bound).
     """
-    nx, ny = grid.nx, grid.ny
-    (x_low, y_low), (sx, sy) = grid.bev_min[:2], grid.pillar_size[:2]
-    cx = torch.floor((point[:, 0] - x_low) / sx).long().clamp(0, nx - 1)
-    cy = torch.floor((point[:, 1] - y_low) / sy).long().clamp(0, ny - 1)
-    steps = torch.arange(-radius, radius + 1, device=point.device)
-    gap_x = _axis_gaps(point[:, 0], cx, steps, x_low, sx)  # [S, 2R + 1]
-    gap_y = _axis_gaps(point[:, 1], cy, steps, y_low, sy)
-    wx, wy = cx[:, None, None] + steps[:, None], cy[:, None, None] + steps  # [S, 2R + 1, 1], [S, 1, 2R + 1]
-    inside = (wx >= 0) & (wx < nx) & (wy >= 0) & (wy < ny)
-    cells = torch.where(inside, wx * ny + wy, grid.num_cells).flatten(1)  # [S, W], x-major: numbers increase
-    flat = cells + (batch * (grid.num_cells + 1))[:, None]  # into the flattened [B * (G + 1)] maps
-    z = point[:, 2, None]
-    gap_z = torch.clamp(torch.take(maps.z_low, flat) - z, min=0) + torch.clamp(z - torch.take(maps.z_high, flat), min=0)
-    dist = ((gap_x * gap_x)[:, :, None] + (gap_y * gap_y)[:, None, :]).flatten(1) + gap_z * gap_z
-    best, k = dist.min(dim=-1)  # first minimum: the lowest cell number among ties
-    index = torch.take(maps.slot, torch.gather(flat, 1, k[:, None])[:, 0])
-    # distance from the point to the window's edge; no limit on a side past the grid's edge
-    inf = point.new_tensor(float("inf"))
-    px, py = point[:, 0], point[:, 1]
-    margin = torch.stack(
-        [
-            torch.where(cx - radius <= 0, inf, px - (x_low + (cx - radius).to(point.dtype) * sx)),
-            torch.where(cx + radius >= nx - 1, inf, x_low + (cx + radius + 1).to(point.dtype) * sx - px),
-            torch.where(cy - radius <= 0, inf, py - (y_low + (cy - radius).to(point.dtype) * sy)),
-            torch.where(cy + radius >= ny - 1, inf, y_low + (cy + radius + 1).to(point.dtype) * sy - py),
-        ],
-        dim=-1,
-    ).amin(-1)
-    proven = best < margin.clamp(min=0) ** 2  # strict: an equal pillar outside could have a lower cell number
-    return index, best, proven
+    ny = top.shape[1]
+    best, k = top.flatten(0, 1).min(dim=0)
+    jx, jy = k // ny, k % ny
+    for coarse, fine in itertools.pairwise(levels):
+        f = coarse.side // fine.side
+        cx, cy = _children(jx, jy, f)
+        dist, k = fine.distance_sq(point, batch, cx, cy, edges).flatten(0, 1).min(dim=0)
+        jx, jy = jx * f + k // f, jy * f + k % f
+    return torch.where(torch.isfinite(best), dist, -1.0)
 
 
-def _needed_radius(best: Tensor, radius: int, grid: PillarGrid) -> Tensor:
-    """``[S]`` window radius (cells) that can prove a row whose best squared distance so far is ``best [S]``.
+def _lowest_per_row(rows: int, row: Tensor, dist: Tensor, cell: Tensor) -> tuple[Tensor, Tensor]:
+    """Per row of ``rows``: the smallest of ``dist [P]`` over its entries ``row [P]``, ties to the lowest ``cell``.
 
-    A window's edge must lie farther than the candidate: its distance in cells plus one, plus one for the
-    point's offset inside its own cell. A row with no candidate doubles the radius.
+    Returns ``[rows]`` squared distances (inf where a row has no entry) and cells (-1 there).
     """
-    reach = torch.floor(best.sqrt() / min(grid.pillar_size[:2])).clamp(max=1e6).long() + 2
-    return torch.where(torch.isfinite(best), reach.clamp(min=radius + 1), torch.full_like(reach, 2 * radius))
+    best = dist.new_full((rows,), float("inf")).scatter_reduce(0, row, dist, reduce="amin")
+    big = torch.iinfo(torch.long).max
+    keyed = torch.where(dist == best.index_select(0, row), cell, big)
+    lowest = torch.full((rows,), big, dtype=torch.long, device=cell.device).scatter_reduce(0, row, keyed, reduce="amin")
+    return best, torch.where(lowest == big, -1, lowest)
+
+
+def _pyramid_search(
+    point: Tensor, batch: Tensor, levels: list[_Level], slot: Tensor, edges: _Edges
+) -> tuple[Tensor, Tensor]:
+    """Exact nearest pillar of each of ``point [S, 3]`` (sample ``batch [S]``): slot ``[S]`` and squared distance.
+
+    Every block whose distance does not exceed the greedy bound is opened, down to single cells; -1 / inf
+    for a row whose sample has no pillar.
+    """
+    _, nx, ny = levels[0].z_low.shape
+    s, device = point.shape[0], point.device
+    columns, rows = torch.arange(nx, device=device)[:, None], torch.arange(ny, device=device)[:, None]
+    top = levels[0].distance_sq(point, batch, columns.expand(nx, s), rows.expand(ny, s), edges)  # [nx, ny, S]
+    bound = _greedy_bound(point, batch, top, levels, edges)
+    jx, jy, row = torch.nonzero(top <= bound, as_tuple=True)
+    for coarse, fine in itertools.pairwise(levels):
+        f = coarse.side // fine.side
+        cx, cy = _children(jx, jy, f)
+        dist = fine.distance_sq(point.index_select(0, row), batch.index_select(0, row), cx, cy, edges)  # [f, f, P]
+        if fine is levels[-1]:
+            dist, k = dist.flatten(0, 1).min(dim=0)  # children x-major: the first minimum is the lowest cell number
+            jx, jy = jx * f + k // f, jy * f + k % f
+            break
+        a, c, pair = torch.nonzero(dist <= bound.index_select(0, row), as_tuple=True)
+        row, jx, jy = row.index_select(0, pair), jx.index_select(0, pair) * f + a, jy.index_select(0, pair) * f + c
+    _, nx, ny = slot.shape
+    cell = (batch.index_select(0, row) * nx + jx) * ny + jy
+    best, cell = _lowest_per_row(s, row, dist, cell)
+    return torch.where(cell >= 0, torch.take(slot, cell.clamp(min=0)), -1), best
 
 
 @torch.no_grad()
 def _nearest(roi: Tensor, pillars: Pillars, grid: PillarGrid | None = None) -> tuple[Tensor, Tensor]:
     """Slot ``[B, Q]`` and box distance ``[B, Q]`` (m, inf where none) of each ROI point's nearest pillar.
 
-    With ``grid``: windows of radius 3, 6, 12 and 24 cells, each for the rows that the smaller ones left
-    unproven and that it can prove, then every pillar for the rest. Without: every pillar for every row.
+    With ``grid``: the pyramid search. Without: every pillar for every row.
     """
     b, q, _ = roi.shape
     if pillars.lower.shape[1] == 0:
         return torch.full((b, q), -1, dtype=torch.long, device=roi.device), roi.new_full((b, q), float("inf"))
     roi = roi.to(pillars.lower.dtype)
-    index = torch.zeros(b * q, dtype=torch.long, device=roi.device)
-    best = roi.new_full((b * q,), float("inf"))
-    rows = torch.arange(b * q, device=roi.device)  # rows (b * Q + q) not yet proven
-    if grid is not None:
-        maps = _CellMaps.of(pillars, grid)
-        flat = roi.reshape(b * q, 3)
-        needed = torch.full_like(rows, WINDOW_RADIUS)
-        for radius in WINDOW_RADII:
-            here = needed <= radius
-            if not bool(here.any()):
-                continue
-            sel = rows[here]
-            found, dist, proven = _window_search(flat[sel], sel // q, maps, grid, radius)
-            index[sel], best[sel] = found, dist
-            needed[here] = _needed_radius(dist, radius, grid)
-            keep = ~here
-            keep[here] = ~proven
-            rows, needed = rows[keep], needed[keep]
-            if not rows.numel():
-                break
-    if rows.numel():
-        rb, rq = rows // q, rows % q
-        dist = box_distance_sq(roi[rb, rq][:, None], pillars.lower[rb], pillars.upper[rb])[:, 0]  # [S, M]
-        dist = dist.masked_fill(~pillars.valid[rb], float("inf"))
-        best[rows], index[rows] = dist.min(dim=-1)
+    if grid is None:
+        dist = box_distance_sq(roi, pillars.lower, pillars.upper).masked_fill(~pillars.valid[:, None], float("inf"))
+        best, index = dist.min(dim=-1)
+        return index, best.sqrt()
+    levels, slot, edges = _levels(pillars, grid)
+    batch = torch.arange(b, device=roi.device).repeat_interleave(q)
+    index, best = _pyramid_search(roi.reshape(b * q, 3), batch, levels, slot, edges)
     return index.view(b, q), best.view(b, q).sqrt()
 
 
