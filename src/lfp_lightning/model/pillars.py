@@ -6,7 +6,7 @@ up to ``counts[b]``, are binned into pillars of ``pillar_size`` (default
 dropped. Each non-empty pillar's vertical extent is set from its own points
 (``z_min``..``z_max``) instead of the nominal 8 m. Per pillar, the first
 ``max_points`` points in sweep order are kept (OpenPCDet keeps the first 32
-as well). Only ``Tensor.scatter_reduce``/``scatter_add``/``searchsorted`` are
+as well). Only ``Tensor.scatter_reduce``/``scatter_add``/``sort``/``cumsum`` are
 used: no compiled extension, the same code on CPU and CUDA.
 
 Cells are numbered ``ix * ny + iy`` with ``ix`` along x and ``iy`` along y.
@@ -92,16 +92,61 @@ class Pillars:
 
 
 def point_cells(points: Tensor, counts: Tensor, grid: PillarGrid) -> Tensor:
-    """``[B, N]`` long cell number of each point, -1 for padding or out-of-range points."""
-    low = points.new_tensor(grid.bev_min)
-    size = points.new_tensor(grid.pillar_size)
-    xyz = points[..., :3]
+    """``[B, N]`` long cell number of each point, -1 for padding or out-of-range points.
+
+    One coordinate at a time (``[B, N]`` planes: a reduction over a size-3 last axis is slow on a CPU).
+    """
     real = torch.arange(points.shape[1], device=points.device)[None, :] < counts[:, None]
-    inside = real & (xyz >= low).all(-1) & (xyz < points.new_tensor(grid.bev_max)).all(-1)
-    index = torch.floor((xyz - low) / size).long()
-    ix = index[..., 0].clamp(0, grid.nx - 1)
-    iy = index[..., 1].clamp(0, grid.ny - 1)
-    return torch.where(inside, ix * grid.ny + iy, torch.full_like(ix, -1))
+    inside, index = real, []
+    for axis in range(3):
+        c = points[..., axis]
+        inside = inside & (c >= grid.bev_min[axis]) & (c < grid.bev_max[axis])
+        if axis < 2:
+            index.append(torch.floor((c - grid.bev_min[axis]) / grid.pillar_size[axis]).long())
+    ix = index[0].clamp(0, grid.nx - 1)
+    iy = index[1].clamp(0, grid.ny - 1)
+    return torch.where(inside, ix * grid.ny + iy, -1)
+
+
+def _occupied_slots(occupied: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Non-empty cells of ``occupied [B, G]`` in increasing cell order, padded to ``M`` (the most of any sample).
+
+    Returns ``cell [B, M]`` (-1 padding), ``valid [B, M]`` and ``slot_of_cell [B, G]`` (a non-empty cell's slot).
+    """
+    b = occupied.shape[0]
+    slot_of_cell = torch.cumsum(occupied, dim=1) - 1  # [B, G]
+    m = int(slot_of_cell[:, -1].max()) + 1 if b > 0 and occupied.shape[1] > 0 else 0
+    bi, ci = torch.nonzero(occupied, as_tuple=True)  # row-major: increasing cells per sample
+    cell = torch.full((b, m), -1, dtype=torch.long, device=occupied.device)
+    cell.index_put_((bi, slot_of_cell[bi, ci]), ci)
+    return cell, cell >= 0, slot_of_cell
+
+
+def _point_table(
+    points: Tensor, bins: Tensor, num: Tensor, slot_of_cell: Tensor, m: int, max_points: int
+) -> tuple[Tensor, Tensor]:
+    """The first ``max_points`` points of each pillar in sweep order: ``[B, M, T, 4]`` and their mask ``[B, M, T]``.
+
+    ``bins [B, N]`` is each point's cell (``G`` for a dropped point) and ``num [B, G + 1]`` the points per bin.
+    A stable sort by bin puts each pillar's points together in sweep order; a point's rank is its sorted
+    position minus its bin's first position (from the running count of ``num``).
+    """
+    b, n = bins.shape
+    g = slot_of_cell.shape[1]
+    order = torch.sort(bins, dim=1, stable=True)
+    start = torch.cumsum(num, dim=1) - num  # [B, G + 1] first sorted position of each bin
+    rank = torch.arange(n, device=bins.device) - torch.gather(start, 1, order.values)  # [B, N] in sorted order
+    keep = torch.nonzero(((order.values < g) & (rank < max_points)).view(-1), as_tuple=True)[0]  # into [B * N]
+    batch = torch.div(keep, n, rounding_mode="floor")
+    cell = order.values.view(-1).index_select(0, keep)
+    slot = slot_of_cell.view(-1).index_select(0, batch * g + cell)
+    dest = (batch * m + slot) * max_points + rank.view(-1).index_select(0, keep)  # into [B * M * T]
+    source = batch * n + order.indices.view(-1).index_select(0, keep)  # into [B * N]
+    table = points.new_zeros((b * m * max_points, 4)).index_copy_(
+        0, dest, points.reshape(-1, 4).index_select(0, source)
+    )
+    mask = torch.zeros(b * m * max_points, dtype=torch.bool, device=points.device).index_fill_(0, dest, True)
+    return table.view(b, m, max_points, 4), mask.view(b, m, max_points)
 
 
 def pillarize(points: Tensor, counts: Tensor, grid: PillarGrid, max_points: int = 32) -> Pillars:
@@ -110,38 +155,18 @@ def pillarize(points: Tensor, counts: Tensor, grid: PillarGrid, max_points: int 
         raise ValueError(f"pillarize: points must be [B, N, 4], got {list(points.shape)}")
     if counts.shape != points.shape[:1]:
         raise ValueError(f"pillarize: counts must be [B]={list(points.shape[:1])}, got {list(counts.shape)}")
-    b, n = points.shape[:2]
+    b = points.shape[0]
     g = grid.num_cells
     device = points.device
     cells = point_cells(points, counts.to(device), grid)  # [B, N]
-    bins = torch.where(cells >= 0, cells, torch.full_like(cells, g))  # dump bin g for dropped points
+    bins = torch.where(cells >= 0, cells, g)  # dump bin g for dropped points
     z = points[..., 2]
     num = torch.zeros((b, g + 1), dtype=torch.long, device=device).scatter_add_(1, bins, torch.ones_like(bins))
     inf = torch.full((b, g + 1), float("inf"), dtype=points.dtype, device=device)
     z_lo = inf.scatter_reduce(1, bins, z, reduce="amin", include_self=True)[:, :g]
     z_hi = (-inf).scatter_reduce(1, bins, z, reduce="amax", include_self=True)[:, :g]
-    num = num[:, :g]
-    occupied = num > 0  # [B, G]
-    m = int(occupied.sum(1).max()) if b > 0 else 0
-    # non-empty cells first, in increasing cell order (stable sort of the empty flags)
-    order = torch.sort((~occupied).to(torch.uint8), dim=1, stable=True).indices[:, :m]  # [B, M]
-    valid = torch.gather(occupied, 1, order)
-    cell = torch.where(valid, order, torch.full_like(order, -1))
-    slot_of_cell = torch.cumsum(occupied.long(), dim=1) - 1  # [B, G] slot of a non-empty cell
-
-    # rank of each point inside its pillar (sweep order), via a stable sort by cell
-    sort = torch.sort(bins, dim=1, stable=True)
-    sorted_bins = sort.values
-    first = torch.searchsorted(sorted_bins, sorted_bins, right=False)
-    rank_sorted = torch.arange(n, device=device)[None, :] - first
-    rank = torch.empty_like(rank_sorted).scatter_(1, sort.indices, rank_sorted)
-    keep = (cells >= 0) & (rank < max_points)
-    table = points.new_zeros((b, m, max_points, 4))
-    mask = torch.zeros((b, m, max_points), dtype=torch.bool, device=device)
-    bi, pi = torch.nonzero(keep, as_tuple=True)
-    slot = slot_of_cell[bi, cells[bi, pi]]
-    table[bi, slot, rank[bi, pi]] = points[bi, pi]
-    mask[bi, slot, rank[bi, pi]] = True
+    cell, valid, slot_of_cell = _occupied_slots(num[:, :g] > 0)
+    table, mask = _point_table(points, bins, num, slot_of_cell, cell.shape[1], max_points)
 
     safe = cell.clamp(min=0)
     ix, iy = safe // grid.ny, safe % grid.ny
