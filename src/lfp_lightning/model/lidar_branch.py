@@ -7,6 +7,16 @@ those only -> ``f_lane [B, N_d, N_p, C]``; ``q_lidar`` is a linear map of
 ``refine``: the LiDAR transformer block (``K`` decoder layers: self-attention
 over the integrated queries, cross-attention to ``f_lane``) -> ``f_lidar``.
 
+Outside training both run a leaner but equal computation (same parameters,
+same result up to float summation order): two ROI points that keep the same
+pillar get the same ``f_lane`` row, so the pillar encoder runs once per
+distinct kept pillar, and cross-attention attends to the distinct memory
+rows only, each with the log of its multiplicity added to its score
+(``softmax`` over repeated keys equals that). The layers then call
+``scaled_dot_product_attention`` on batch-first tensors directly
+(``decoder_inference``). Training keeps ``nn.TransformerDecoder`` (dropout
+acts per key; BatchNorm statistics count every kept point).
+
 An empty or all-out-of-range sweep is valid input: its lanes get zero
 pillar features and ``empty`` is set in the diagnostics (``LidarDiagnostics``).
 """
@@ -16,16 +26,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
-from lfp_lightning.model.lane_sampling import sample_lane_pillars
+from lfp_lightning.model.lane_sampling import LanePillars, sample_lane_pillars
 from lfp_lightning.model.pillar_encoder import PillarVFE
 from lfp_lightning.model.pillars import PillarGrid, pillarize
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.structures import LidarDiagnostics, SensorBatch
 
-__all__ = ["LaneLidarFeatures", "LidarBranch"]
+__all__ = ["LaneLidarFeatures", "LidarBranch", "decoder_inference", "distinct_rows"]
 
 
 @dataclass
@@ -36,6 +47,90 @@ class LaneLidarFeatures:
     query: Tensor
     memory: Tensor
     diagnostics: LidarDiagnostics
+
+
+def distinct_rows(memory: Tensor) -> tuple[Tensor, Tensor] | None:
+    """Bitwise-distinct rows of ``memory [B, M, E]``: ``[B, U, E]`` and a score bias ``[B, 1, 1, U]``.
+
+    The bias is ``log(multiplicity)`` (``-inf`` on the padding of samples with fewer than ``U`` distinct
+    rows). Rows are grouped by an exact integer hash of their bits and checked equal to their group's
+    first row; None when no row repeats or a hash collides (then attend to every row).
+    """
+    b, m, e = memory.shape
+    bits = memory.contiguous().view(torch.int32).to(torch.int64)
+    weights = torch.arange(1, 2 * e, 2, device=memory.device, dtype=torch.int64) * 0x9E3779B1
+    key = (bits * weights).sum(-1)  # [B, M], wraps around: only equality matters
+    order = key.sort(dim=1, stable=True)
+    sorted_key = order.values
+    new = torch.ones_like(sorted_key, dtype=torch.bool)
+    new[:, 1:] = sorted_key[:, 1:] != sorted_key[:, :-1]
+    group = new.cumsum(1) - 1  # [B, M] group of each sorted row
+    counts = new.sum(1)  # [B] distinct rows per sample
+    u = int(counts.max())
+    if u == m:
+        return None
+    batch = torch.arange(b, device=memory.device)[:, None]
+    first = torch.full((b, u), m, dtype=torch.long, device=memory.device)
+    first = first.scatter_reduce(1, group, order.indices, reduce="amin")  # lowest original row of each group
+    owner = torch.gather(first, 1, group)  # [B, M] representative of each sorted row
+    if not bool((memory[batch, order.indices] == memory[batch, owner]).all()):
+        return None  # a hash collision: rows with one key differ
+    multiplicity = torch.zeros((b, u), dtype=memory.dtype, device=memory.device)
+    multiplicity = multiplicity.scatter_add(1, group, torch.ones_like(sorted_key, dtype=memory.dtype))
+    rows = memory[batch, first.clamp(max=m - 1)]  # [B, U, E]
+    return rows, multiplicity.log()[:, None, None, :]
+
+
+def _attend(attn: nn.MultiheadAttention, x: Tensor, memory: Tensor | None, bias: Tensor | None) -> Tensor:
+    """``attn`` (batch-first, eval) on ``x [B, T, E]``: self-attention, or cross-attention to ``memory [B, U, E]``.
+
+    The projections of ``nn.MultiheadAttention`` (packed ``in_proj``, ``out_proj``) and
+    ``scaled_dot_product_attention`` with the additive ``bias [B, 1, 1, U]`` on the scores.
+    """
+    b, t, e = x.shape
+    h = attn.num_heads
+    w, w_bias = attn.in_proj_weight, attn.in_proj_bias
+    if memory is None:
+        q, k, v = F.linear(x, w, w_bias).chunk(3, dim=-1)
+    else:
+        q = F.linear(x, w[:e], None if w_bias is None else w_bias[:e])
+        k, v = F.linear(memory, w[e:], None if w_bias is None else w_bias[e:]).chunk(2, dim=-1)
+
+    def heads(z: Tensor) -> Tensor:
+        return z.unflatten(-1, (h, e // h)).transpose(1, 2)  # [B, H, L, E / H]
+
+    out = F.scaled_dot_product_attention(heads(q), heads(k), heads(v), attn_mask=bias)
+    return attn.out_proj(out.transpose(1, 2).reshape(b, t, e))
+
+
+def inference_supported(block: nn.TransformerDecoder) -> bool:
+    """Whether ``decoder_inference`` computes what ``block`` does: post-norm, ReLU, batch-first layers."""
+    return all(
+        isinstance(layer, nn.TransformerDecoderLayer)
+        and not layer.norm_first
+        and layer.activation is F.relu
+        and layer.self_attn.batch_first
+        and layer.self_attn._qkv_same_embed_dim
+        and layer.multihead_attn._qkv_same_embed_dim
+        and layer.self_attn.bias_k is None
+        and layer.multihead_attn.bias_k is None
+        for layer in block.layers
+    )
+
+
+def decoder_inference(block: nn.TransformerDecoder, query: Tensor, memory: Tensor) -> Tensor:
+    """``block(query, memory)`` in eval mode (``[B, T, E]``, ``[B, M, E]`` -> ``[B, T, E]``), repeated memory rows once.
+
+    Needs ``inference_supported(block)``; dropout is not applied (eval).
+    """
+    distinct = distinct_rows(memory)
+    rows, bias = distinct if distinct is not None else (memory, None)
+    x = query
+    for layer in block.layers:
+        x = layer.norm1(x + _attend(layer.self_attn, x, None, None))
+        x = layer.norm2(x + _attend(layer.multihead_attn, x, rows, bias))
+        x = layer.norm3(x + layer.linear2(F.relu(layer.linear1(x))))
+    return block.norm(x) if block.norm is not None else x
 
 
 class LidarBranch(RecordsInitArgs, nn.Module):
@@ -72,7 +167,7 @@ class LidarBranch(RecordsInitArgs, nn.Module):
         lidar = sensors.lidar.to(lane_prior.dtype)
         pillars = pillarize(lidar, sensors.lidar_counts, self.grid, self.max_points)
         kept = sample_lane_pillars(lane_prior, pillars, self.grid)
-        f_lane = self.pillar_encoder(kept.points, kept.point_mask, kept.center)  # [B, Q, C]
+        f_lane = self._encode_pillars(kept)  # [B, Q, C]
         diagnostics = LidarDiagnostics(
             empty=pillars.count == 0,
             points_in_range=pillars.points_in_range,
@@ -88,6 +183,24 @@ class LidarBranch(RecordsInitArgs, nn.Module):
             diagnostics=diagnostics,
         )
 
+    def _encode_pillars(self, kept: LanePillars) -> Tensor:
+        """``f_lane [B, Q, C]`` of the kept pillars; outside training once per distinct (sample, pillar)."""
+        if self.training:
+            return self.pillar_encoder(kept.points, kept.point_mask, kept.center)
+        b, q = kept.index.shape
+        stride = int(kept.index.max()) + 2 if kept.index.numel() else 1  # slots, and -1 (no pillar), per sample
+        key = (torch.arange(b, device=kept.index.device)[:, None] * stride + kept.index + 1).view(-1)
+        _, inverse = torch.unique(key, return_inverse=True)
+        first = torch.full((int(inverse.max()) + 1,), b * q, dtype=torch.long, device=key.device)
+        first = first.scatter_reduce(0, inverse, torch.arange(b * q, device=key.device), reduce="amin")
+        t = kept.points.shape[2]
+        points = kept.points.reshape(b * q, t, 4).index_select(0, first)[None]
+        mask = kept.point_mask.reshape(b * q, t).index_select(0, first)[None]
+        center = kept.center.reshape(b * q, 3).index_select(0, first)[None]
+        return self.pillar_encoder(points, mask, center)[0].index_select(0, inverse).view(b, q, -1)
+
     def refine(self, query: Tensor, memory: Tensor) -> Tensor:
         """LiDAR transformer block: ``q_integrated [B, Q, E]`` attends to ``memory [B, Q, E]`` -> ``f_lidar``."""
-        return self.block(query, memory)
+        if self.training or not inference_supported(self.block):
+            return self.block(query, memory)
+        return decoder_inference(self.block, query, memory)

@@ -1,0 +1,90 @@
+"""The LiDAR branch's inference path (distinct pillars once, distinct memory rows once) against the plain modules."""
+
+from __future__ import annotations
+
+import torch
+
+from lfp_lightning.model.lane_sampling import sample_lane_pillars
+from lfp_lightning.model.lidar_branch import LidarBranch, decoder_inference, distinct_rows
+from lfp_lightning.model.pillars import pillarize
+from lfp_lightning.structures import SensorBatch
+from model_helpers import random_lidar
+
+
+def _repeated_memory(g: torch.Generator, b: int, m: int, e: int, distinct: tuple[int, ...]) -> torch.Tensor:
+    """``[B, M, E]`` whose sample ``i`` has ``distinct[i]`` distinct rows (each used at least once)."""
+    rows = []
+    for u in distinct:
+        pool = torch.randn(u, e, generator=g)
+        pick = torch.cat([torch.arange(u), torch.randint(0, u, (m - u,), generator=g)])
+        rows.append(pool[pick[torch.randperm(m, generator=g)]])
+    return torch.stack(rows)
+
+
+def test_distinct_rows_counts_every_repeat() -> None:
+    g = torch.Generator().manual_seed(0)
+    memory = _repeated_memory(g, 2, 30, 8, (5, 12))
+    rows, bias = distinct_rows(memory)
+    assert rows.shape == (2, 12, 8) and bias.shape == (2, 1, 1, 12)
+    for s, u in enumerate((5, 12)):
+        mult = bias[s, 0, 0].exp()
+        assert torch.isfinite(bias[s, 0, 0, :u]).all() and (mult[u:] == 0).all()  # padding: -inf, weight 0
+        for r in range(u):
+            expected = int((memory[s] == rows[s, r]).all(-1).sum())
+            assert round(float(mult[r])) == expected
+        assert int(mult.sum().round()) == 30
+    assert distinct_rows(torch.randn(2, 30, 8, generator=g)) is None  # nothing repeats
+
+
+def test_decoder_inference_equals_the_decoder_module() -> None:
+    g = torch.Generator().manual_seed(1)
+    torch.manual_seed(1)
+    branch = LidarBranch(embed_dim=32, num_layers=2, num_heads=4, dropout=0.1).eval()
+    query = torch.randn(2, 40, 32, generator=g)
+    for memory in (_repeated_memory(g, 2, 40, 32, (7, 23)), torch.randn(2, 40, 32, generator=g)):
+        with torch.no_grad():
+            expected = branch.block(query, memory)
+            got = decoder_inference(branch.block, query, memory)
+            assert torch.allclose(got, expected, atol=1e-5, rtol=1e-5)
+            assert torch.allclose(branch.refine(query, memory), expected, atol=1e-5, rtol=1e-5)
+    branch.train()  # training keeps the module (dropout acts per key)
+    torch.manual_seed(3)
+    trained = branch.refine(query, memory)
+    torch.manual_seed(3)
+    assert torch.equal(trained, branch.block(query, memory))
+
+
+def test_eval_encode_runs_each_distinct_pillar_once_with_the_same_result() -> None:
+    """Two samples with many pillars (slot numbers beyond N_d * N_p) and ROI points sharing pillars."""
+    g = torch.Generator().manual_seed(2)
+    torch.manual_seed(2)
+    branch = LidarBranch(embed_dim=32, num_layers=1, num_heads=4).eval()
+    lidar = random_lidar(g, 2, 4000)
+    counts = torch.tensor([4000, 2500])
+    sensors = SensorBatch(
+        images=torch.zeros(2, 1, 3, 8, 8, dtype=torch.uint8),
+        intrinsics=torch.eye(3).expand(2, 1, 3, 3),
+        extrinsics=torch.eye(4).expand(2, 1, 4, 4),
+        lidar=lidar,
+        lidar_counts=counts,
+        target_point=torch.zeros(2, 2),
+        ego_speed=torch.zeros(2),
+    )
+    prior = torch.rand(2, 6, 20, 3, generator=g) * torch.tensor([80.0, 60.0, 8.0]) + torch.tensor([-20.0, -30.0, -4.0])
+    pillars = pillarize(lidar, counts, branch.grid)
+    q = prior.shape[1] * prior.shape[2]
+    for i, offset in enumerate((q, 2 * q, q + 1, 3 * q)):  # sample 0 at slot s + offset, sample 1 at slot s
+        prior[0, 0, i] = pillars.center[0, 5 + offset]
+        prior[1, 0, i] = pillars.center[1, 5]
+    prior[:, 3:] = prior[:, :3]  # half the ROI points repeat: their pillars repeat
+    with torch.no_grad():
+        features = branch.encode(sensors, prior)
+        kept = sample_lane_pillars(prior, pillars, branch.grid)
+        assert int(kept.index[0, :4].min()) > q  # slots beyond Q: (sample, slot) keys must not collide
+        expected = branch.pillar_encoder(kept.points, kept.point_mask, kept.center)
+        assert torch.allclose(features.lane_features.flatten(1, 2), expected, atol=1e-6)
+        assert torch.equal(features.lane_features[:, 3:], features.lane_features[:, :3])
+        query = torch.randn(2, 120, 32, generator=g)
+        assert torch.allclose(
+            branch.refine(query, features.memory), branch.block(query, features.memory), atol=1e-5, rtol=1e-5
+        )
