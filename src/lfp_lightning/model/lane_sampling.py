@@ -22,6 +22,7 @@ equals the brute force bit for bit, ties included.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -149,6 +150,13 @@ class _Level:
         return ((gap_x * gap_x)[:, None] + (gap_y * gap_y)[None]) + gap_z * gap_z
 
 
+@functools.lru_cache(maxsize=16)
+def _edges(grid: PillarGrid, nx: int, ny: int, dtype: torch.dtype, device: torch.device) -> _Edges:
+    """``_Edges.of`` once per grid, padded size, dtype and device (they do not depend on the sweep)."""
+    with torch.inference_mode(False), torch.no_grad():
+        return _Edges.of(grid, nx, ny, dtype, device)
+
+
 def _levels(pillars: Pillars, grid: PillarGrid) -> tuple[list[_Level], Tensor, _Edges]:
     """The pyramid of ``LEVELS`` (coarse to fine) over the grid padded to whole top blocks, and the slot map.
 
@@ -171,7 +179,7 @@ def _levels(pillars: Pillars, grid: PillarGrid) -> tuple[list[_Level], Tensor, _
         z_low = levels[-1].z_low.view(b, fx // f, f, fy // f, f).amin(dim=(2, 4))
         z_high = levels[-1].z_high.view(b, fx // f, f, fy // f, f).amax(dim=(2, 4))
         levels.append(_Level(side, z_low, z_high))
-    return levels[::-1], slot, _Edges.of(grid, nx, ny, dtype, device)
+    return levels[::-1], slot, _edges(grid, nx, ny, dtype, device)
 
 
 def _children(jx: Tensor, jy: Tensor, factor: int) -> tuple[Tensor, Tensor]:
@@ -253,10 +261,12 @@ def _nearest(roi: Tensor, pillars: Pillars, grid: PillarGrid | None = None) -> t
         dist = box_distance_sq(roi, pillars.lower, pillars.upper).masked_fill(~pillars.valid[:, None], float("inf"))
         best, index = dist.min(dim=-1)
         return index, best.sqrt()
-    levels, slot, edges = _levels(pillars, grid)
-    batch = torch.arange(b, device=roi.device).repeat_interleave(q)
-    index, best = _pyramid_search(roi.reshape(b * q, 3), batch, levels, slot, edges)
-    return index.view(b, q), best.view(b, q).sqrt()
+    with torch.inference_mode():  # fewer dispatcher steps; the outputs are cloned into ordinary tensors
+        levels, slot, edges = _levels(pillars, grid)
+        batch = torch.arange(b, device=roi.device).repeat_interleave(q)
+        index, best = _pyramid_search(roi.reshape(b * q, 3), batch, levels, slot, edges)
+        distance = best.view(b, q).sqrt()
+    return index.view(b, q).clone(), distance.clone()
 
 
 def sample_lane_pillars(lane_prior: Tensor, pillars: Pillars, grid: PillarGrid | None = None) -> LanePillars:
