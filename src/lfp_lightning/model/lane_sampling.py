@@ -133,20 +133,21 @@ class _Level:
     z_low: Tensor
     z_high: Tensor
 
-    def distance_sq(self, point: Tensor, batch: Tensor, jx: Tensor, jy: Tensor, edges: _Edges) -> Tensor:
-        """``[A, C, P]`` squared distance (m^2) from ``point [P, 3]`` (sample ``batch [P]``) to the blocks.
+    def distance_sq(self, coords: Tensor, batch: Tensor, jx: Tensor, jy: Tensor, edges: _Edges) -> Tensor:
+        """``[A, C, P]`` squared distance (m^2) from points ``coords [3, P]`` (sample ``batch [P]``) to the blocks.
 
-        The blocks are the columns ``jx [A, P]`` times the rows ``jy [C, P]`` (the rows last: long inner
+        The blocks are the columns ``jx [A, P]`` times the rows ``jy [C, P]`` (the points last: long inner
         loops). The sum runs in the brute force's order (x, y, z), so on single cells it equals it bit for bit.
         """
-        gap_x = _gap(point[:, 0], *edges.x(jx, self.side))  # [A, P]
-        gap_y = _gap(point[:, 1], *edges.y(jy, self.side))  # [C, P]
-        _, nx, ny = self.z_low.shape
-        flat = ((jx * ny + batch * (nx * ny))[:, None] + jy[None]).flatten()  # [A * C * P]
-        shape = (jx.shape[0], jy.shape[0], point.shape[0])
+        gap_x = _gap(coords[0], *edges.x(jx, self.side))  # [A, P]
+        gap_y = _gap(coords[1], *edges.y(jy, self.side))  # [C, P]
+        b, nx, ny = self.z_low.shape
+        column = jx * ny if b == 1 else jx * ny + batch * (nx * ny)
+        flat = (column[:, None] + jy[None]).flatten()  # [A * C * P]
+        shape = (jx.shape[0], jy.shape[0], coords.shape[1])
         z_low = self.z_low.view(-1).index_select(0, flat).view(shape)
         z_high = self.z_high.view(-1).index_select(0, flat).view(shape)
-        gap_z = _gap(point[:, 2], z_low, z_high)
+        gap_z = _gap(coords[2], z_low, z_high)
         return ((gap_x * gap_x)[:, None] + (gap_y * gap_y)[None]) + gap_z * gap_z
 
 
@@ -188,7 +189,7 @@ def _children(jx: Tensor, jy: Tensor, factor: int) -> tuple[Tensor, Tensor]:
     return jx * factor + steps, jy * factor + steps
 
 
-def _greedy_bound(point: Tensor, batch: Tensor, top: Tensor, levels: list[_Level], edges: _Edges) -> Tensor:
+def _greedy_bound(coords: Tensor, batch: Tensor, top: Tensor, levels: list[_Level], edges: _Edges) -> Tensor:
     """``[S]`` squared distance to one pillar per row: the nearest top block's nearest sub-block's ... nearest cell.
 
     ``top [nx, ny, S]`` are the rows' distances to the top blocks. A non-empty block has a non-empty sub-block,
@@ -200,7 +201,7 @@ def _greedy_bound(point: Tensor, batch: Tensor, top: Tensor, levels: list[_Level
     for coarse, fine in itertools.pairwise(levels):
         f = coarse.side // fine.side
         cx, cy = _children(jx, jy, f)
-        dist, k = fine.distance_sq(point, batch, cx, cy, edges).flatten(0, 1).min(dim=0)
+        dist, k = fine.distance_sq(coords, batch, cx, cy, edges).flatten(0, 1).min(dim=0)
         jx, jy = jx * f + k // f, jy * f + k % f
     return torch.where(torch.isfinite(best), dist, -1.0)
 
@@ -227,14 +228,15 @@ def _pyramid_search(
     """
     _, nx, ny = levels[0].z_low.shape
     s, device = point.shape[0], point.device
+    coords = point.t().contiguous()  # [3, S]: each coordinate contiguous
     columns, rows = torch.arange(nx, device=device)[:, None], torch.arange(ny, device=device)[:, None]
-    top = levels[0].distance_sq(point, batch, columns.expand(nx, s), rows.expand(ny, s), edges)  # [nx, ny, S]
-    bound = _greedy_bound(point, batch, top, levels, edges)
+    top = levels[0].distance_sq(coords, batch, columns.expand(nx, s), rows.expand(ny, s), edges)  # [nx, ny, S]
+    bound = _greedy_bound(coords, batch, top, levels, edges)
     jx, jy, row = torch.nonzero(top <= bound, as_tuple=True)
     for coarse, fine in itertools.pairwise(levels):
         f = coarse.side // fine.side
         cx, cy = _children(jx, jy, f)
-        dist = fine.distance_sq(point.index_select(0, row), batch.index_select(0, row), cx, cy, edges)  # [f, f, P]
+        dist = fine.distance_sq(coords.index_select(1, row), batch.index_select(0, row), cx, cy, edges)  # [f,f,P]
         if fine is levels[-1]:
             dist, k = dist.flatten(0, 1).min(dim=0)  # children x-major: the first minimum is the lowest cell number
             jx, jy = jx * f + k // f, jy * f + k % f
@@ -286,10 +288,11 @@ def sample_lane_pillars(lane_prior: Tensor, pillars: Pillars, grid: PillarGrid |
         mask = torch.zeros((b, roi.shape[1], t), dtype=torch.bool, device=roi.device)
         center = pillars.points.new_zeros((b, roi.shape[1], 3))
     else:
-        batch = torch.arange(b, device=roi.device)[:, None]
-        points = pillars.points[batch, safe]
-        mask = pillars.point_mask[batch, safe] & found[..., None]
-        center = pillars.center[batch, safe]
+        m, t = pillars.points.shape[1:3]
+        flat = (torch.arange(b, device=roi.device)[:, None] * m + safe).view(-1)  # into [B * M]
+        points = pillars.points.reshape(b * m, t, 4).index_select(0, flat).view(b, -1, t, 4)
+        mask = pillars.point_mask.reshape(b * m, t).index_select(0, flat).view(b, -1, t) & found[..., None]
+        center = pillars.center.reshape(b * m, 3).index_select(0, flat).view(b, -1, 3)
     return LanePillars(
         index=torch.where(found, index, torch.full_like(index, -1)),
         found=found,
