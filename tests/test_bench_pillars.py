@@ -90,6 +90,15 @@ def test_throughput_quick_structure():
         assert set(row["ms"]) >= {"ours_pillarize", "ours_pillarize_sample", "ref_pillar_generation", "encoder_on_kept"}
         assert row["pillars"] == row["reference_pillars"]
         assert row["speedup_pillarize_vs_ref_generation"] > 0
+        assert {"sample_on_pillars", "sample_on_pillars_brute_force"} <= set(row["ms"])
+        assert row["speedup_sample_vs_brute_force"] > 0 and set(row["points_per_s"]) == {
+            "ours_pillarize",
+            "ours_pillarize_sample",
+            "ours_lfe_front",
+            "ref_pillar_generation",
+            "ref_pillar_generation_flat_key",
+            "ref_pillar_net",
+        }
     assert set(result["scaling"]["encoder_ms_by_kept_pillars"]) == {"20", "60"}
     assert result["scaling"]["scan_growth"] == 6.0
     assert {"pillarize", "pillarize_sample", "ref_pillar_generation"} == set(result["profile_largest_scan"])

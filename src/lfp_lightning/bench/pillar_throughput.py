@@ -13,7 +13,9 @@ On the same scans, in the same run, interleaved (``timing.interleaved_samples``)
   integer pillar key (a stronger baseline than the public code);
 * ``ref_pillar_net``: + Linear-BN-ReLU + scatter max over every pillar.
 
-Throughput is scan points per second. To show that the pillar encoder's
+Alone, on the pillars already made: ``sample_on_pillars`` (the pyramid
+search) and ``sample_on_pillars_brute_force`` (every pillar, the same
+result). Throughput is scan points per second. To show that the pillar encoder's
 cost follows the kept pillars and not the scan, the encoder alone
 (``PillarVFE`` on ``Q`` kept pillars) is timed for every scan size at fixed
 ``Q``, and for several ``Q`` at one scan size; the reference PointNet's cost
@@ -144,6 +146,8 @@ def _time_scan_size(
     ref_pillars = reference_pillar_generation(points, counts, grid)
     timed = dict(
         ops,
+        sample_on_pillars=lambda: sample_lane_pillars(roi, pillars, grid),
+        sample_on_pillars_brute_force=lambda: sample_lane_pillars(roi, pillars),
         encoder_on_kept=_encoder_fn(encoder, kept),
         reference_pointnet_on_all=_reference_pointnet_fn(reference, ref_pillars),
     )
@@ -160,10 +164,9 @@ def _time_scan_size(
         "unique_kept_pillars": int(kept.unique_count()[0]),
         "kept_points": int(kept.point_mask.sum()),  # points the encoder sees, <= kept_pillars * max_points
         "ms": stats,
-        "points_per_s": {
-            name: size / (m / 1000.0) for name, m in median.items() if not name.endswith(("_kept", "_all"))
-        },
+        "points_per_s": {name: size / (m / 1000.0) for name, m in median.items() if name.startswith(("ours_", "ref_"))},
         **_speedups(median),
+        "speedup_sample_vs_brute_force": median["sample_on_pillars_brute_force"] / median["sample_on_pillars"],
     }
     return row, ops
 
