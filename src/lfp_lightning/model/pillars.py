@@ -6,7 +6,7 @@ up to ``counts[b]``, are binned into pillars of ``pillar_size`` (default
 dropped. Each non-empty pillar's vertical extent is set from its own points
 (``z_min``..``z_max``) instead of the nominal 8 m. Per pillar, the first
 ``max_points`` points in sweep order are kept (OpenPCDet keeps the first 32
-as well). Only ``Tensor.scatter_reduce``/``scatter_add``/``sort``/``cumsum`` are
+as well). Only ``sort``/``cumsum``/``cummax``/``scatter_reduce``/``index_copy_`` are
 used: no compiled extension, the same code on CPU and CUDA.
 
 Cells are numbered ``ix * ny + iy`` with ``ix`` along x and ``iy`` along y.
@@ -108,85 +108,86 @@ def point_cells(points: Tensor, counts: Tensor, grid: PillarGrid) -> Tensor:
     return torch.where(inside, ix * grid.ny + iy, -1)
 
 
-def _occupied_slots(occupied: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Non-empty cells of ``occupied [B, G]`` in increasing cell order, padded to ``M`` (the most of any sample).
+@dataclass
+class _Runs:
+    """The points of a batch sorted by cell (stable: sweep order inside a cell), as runs of one cell each.
 
-    Returns ``cell [B, M]`` (-1 padding), ``valid [B, M]`` and ``slot_of_cell [B, G]`` (a non-empty cell's slot).
+    ``cell``/``index`` ``[B, N]`` the sorted points' cells (``G`` for a dropped point, sorted last) and
+    original positions; ``slot [B, N]`` the run's number (its pillar slot: cells in increasing order);
+    ``rank [B, N]`` the point's position inside its run; ``first [B, N]`` whether it starts a run.
     """
-    b = occupied.shape[0]
-    slot_of_cell = torch.cumsum(occupied, dim=1) - 1  # [B, G]
-    m = int(slot_of_cell[:, -1].max()) + 1 if b > 0 and occupied.shape[1] > 0 else 0
-    bi, ci = torch.nonzero(occupied, as_tuple=True)  # row-major: increasing cells per sample
-    cell = torch.full((b, m), -1, dtype=torch.long, device=occupied.device)
-    cell.index_put_((bi, slot_of_cell[bi, ci]), ci)
-    return cell, cell >= 0, slot_of_cell
 
+    cell: Tensor
+    index: Tensor
+    slot: Tensor
+    rank: Tensor
+    first: Tensor
 
-def _point_table(
-    points: Tensor, bins: Tensor, num: Tensor, slot_of_cell: Tensor, m: int, max_points: int
-) -> tuple[Tensor, Tensor]:
-    """The first ``max_points`` points of each pillar in sweep order: ``[B, M, T, 4]`` and their mask ``[B, M, T]``.
-
-    ``bins [B, N]`` is each point's cell (``G`` for a dropped point) and ``num [B, G + 1]`` the points per bin.
-    A stable sort by bin puts each pillar's points together in sweep order; a point's rank is its sorted
-    position minus its bin's first position (from the running count of ``num``).
-    """
-    b, n = bins.shape
-    g = slot_of_cell.shape[1]
-    order = torch.sort(bins, dim=1, stable=True)
-    start = torch.cumsum(num, dim=1) - num  # [B, G + 1] first sorted position of each bin
-    rank = torch.arange(n, device=bins.device) - torch.gather(start, 1, order.values)  # [B, N] in sorted order
-    keep = torch.nonzero(((order.values < g) & (rank < max_points)).view(-1), as_tuple=True)[0]  # into [B * N]
-    batch = torch.div(keep, n, rounding_mode="floor")
-    cell = order.values.view(-1).index_select(0, keep)
-    slot = slot_of_cell.view(-1).index_select(0, batch * g + cell)
-    dest = (batch * m + slot) * max_points + rank.view(-1).index_select(0, keep)  # into [B * M * T]
-    source = batch * n + order.indices.view(-1).index_select(0, keep)  # into [B * N]
-    table = points.new_zeros((b * m * max_points, 4)).index_copy_(
-        0, dest, points.reshape(-1, 4).index_select(0, source)
-    )
-    mask = torch.zeros(b * m * max_points, dtype=torch.bool, device=points.device).index_fill_(0, dest, True)
-    return table.view(b, m, max_points, 4), mask.view(b, m, max_points)
+    @classmethod
+    def of(cls, bins: Tensor) -> _Runs:
+        order = torch.sort(bins, dim=1, stable=True)
+        cell = order.values
+        first = torch.ones_like(cell, dtype=torch.bool)
+        first[:, 1:] = cell[:, 1:] != cell[:, :-1]
+        position = torch.arange(cell.shape[1], device=cell.device).expand_as(cell)
+        start = torch.cummax(torch.where(first, position, 0), dim=1).values
+        return cls(cell, order.indices, torch.cumsum(first, dim=1) - 1, position - start, first)
 
 
 def pillarize(points: Tensor, counts: Tensor, grid: PillarGrid, max_points: int = 32) -> Pillars:
-    """Bin ``points [B, N, 4]`` (valid up to ``counts [B]``) into the non-empty pillars of ``grid``."""
+    """Bin ``points [B, N, 4]`` (valid up to ``counts [B]``) into the non-empty pillars of ``grid``.
+
+    One stable sort by cell: each non-empty cell is a run of the sorted points, its slot the run's number;
+    counts, z extents and the first ``max_points`` points come from the runs (no pass over the empty cells).
+    """
     if points.dim() != 3 or points.shape[-1] != 4:
         raise ValueError(f"pillarize: points must be [B, N, 4], got {list(points.shape)}")
     if counts.shape != points.shape[:1]:
         raise ValueError(f"pillarize: counts must be [B]={list(points.shape[:1])}, got {list(counts.shape)}")
-    b = points.shape[0]
-    g = grid.num_cells
-    device = points.device
+    b, n = points.shape[:2]
+    g, t, device = grid.num_cells, max_points, points.device
     cells = point_cells(points, counts.to(device), grid)  # [B, N]
-    bins = torch.where(cells >= 0, cells, g)  # dump bin g for dropped points
-    z = points[..., 2]
-    num = torch.zeros((b, g + 1), dtype=torch.long, device=device).scatter_add_(1, bins, torch.ones_like(bins))
-    inf = torch.full((b, g + 1), float("inf"), dtype=points.dtype, device=device)
-    z_lo = inf.scatter_reduce(1, bins, z, reduce="amin", include_self=True)[:, :g]
-    z_hi = (-inf).scatter_reduce(1, bins, z, reduce="amax", include_self=True)[:, :g]
-    cell, valid, slot_of_cell = _occupied_slots(num[:, :g] > 0)
-    table, mask = _point_table(points, bins, num, slot_of_cell, cell.shape[1], max_points)
-
-    safe = cell.clamp(min=0)
-    ix, iy = safe // grid.ny, safe % grid.ny
+    runs = _Runs.of(torch.where(cells >= 0, cells, g))  # dump bin g for dropped points: sorted last
+    kept = runs.cell < g
+    pillars = (runs.first & kept).sum(1)  # [B]
+    m = int(pillars.max()) if b > 0 and n > 0 else 0
+    batch = torch.arange(b, device=device)[:, None].expand(b, n)
+    sel = torch.nonzero(kept.view(-1), as_tuple=True)[0]  # sorted in-range points, into [B * N]
+    sel_batch, sel_slot = batch.reshape(-1).index_select(0, sel), runs.slot.view(-1).index_select(0, sel)
+    flat_slot = sel_batch * m + sel_slot  # into [B * M]
+    source = sel_batch * n + runs.index.view(-1).index_select(0, sel)  # into [B * N]
+    z = points[..., 2].reshape(-1).index_select(0, source)
+    inf = torch.full((b * m,), float("inf"), dtype=points.dtype, device=device)
+    z_min = inf.scatter_reduce(0, flat_slot, z, reduce="amin").view(b, m)
+    z_max = (-inf).scatter_reduce(0, flat_slot, z, reduce="amax").view(b, m)
+    num = torch.zeros(b * m, dtype=torch.long, device=device).scatter_add_(0, flat_slot, torch.ones_like(flat_slot))
+    cell = torch.full((b * m,), -1, dtype=torch.long, device=device).scatter_(
+        0, flat_slot, runs.cell.view(-1).index_select(0, sel)
+    )
+    in_table = runs.rank.view(-1).index_select(0, sel)
+    capped = torch.nonzero(in_table < t, as_tuple=True)[0]
+    dest = flat_slot.index_select(0, capped) * t + in_table.index_select(0, capped)  # into [B * M * T]
+    table = points.new_zeros((b * m * t, 4)).index_copy_(
+        0, dest, points.reshape(-1, 4).index_select(0, source.index_select(0, capped))
+    )
+    mask = torch.zeros(b * m * t, dtype=torch.bool, device=device).index_fill_(0, dest, True)
+    cell = cell.view(b, m)
+    valid = cell >= 0
     zero = points.new_zeros(())
-    z_min = torch.where(valid, torch.gather(z_lo, 1, safe), zero)
-    z_max = torch.where(valid, torch.gather(z_hi, 1, safe), zero)
+    z_min, z_max = torch.where(valid, z_min, zero), torch.where(valid, z_max, zero)
+    safe = cell.clamp(min=0)
     sx, sy = grid.pillar_size[0], grid.pillar_size[1]
-    x0 = grid.bev_min[0] + ix.to(points.dtype) * sx
-    y0 = grid.bev_min[1] + iy.to(points.dtype) * sy
-    lower = torch.stack([x0, y0, z_min], dim=-1)
-    upper = torch.stack([x0 + sx, y0 + sy, z_max], dim=-1)
+    x0 = grid.bev_min[0] + (safe // grid.ny).to(points.dtype) * sx
+    y0 = grid.bev_min[1] + (safe % grid.ny).to(points.dtype) * sy
     return Pillars(
-        points=table,
-        point_mask=mask,
+        points=table.view(b, m, t, 4),
+        point_mask=mask.view(b, m, t),
         cell=cell,
         valid=valid,
-        num_points=torch.where(valid, torch.gather(num, 1, safe), torch.zeros_like(safe)),
+        num_points=num.view(b, m),
         z_min=z_min,
         z_max=z_max,
-        lower=lower,
-        upper=upper,
+        lower=torch.stack([x0, y0, z_min], dim=-1),
+        upper=torch.stack([x0 + sx, y0 + sy, z_max], dim=-1),
         points_in_range=(cells >= 0).sum(1),
     )
