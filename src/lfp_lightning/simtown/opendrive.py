@@ -17,7 +17,7 @@ from lfp_lightning.simtown.sumo_tools import run_network_tool, sumo_binary
 __all__ = ["OPENDRIVE_OPTIONS", "convert_opendrive", "network_cache_dir"]
 
 OPENDRIVE_OPTIONS: tuple[str, ...] = (
-    "--no-turnarounds.except-deadend",  # as CARLA's maps were converted for ../shared/carla/towns (README there)
+    "--no-turnarounds.except-deadend",  # U-turns only at dead ends, as in the public SUMO conversions of CARLA's towns
     "--sidewalks.guess",  # CARLA's sidewalks are not driving lanes: SUMO's guessed ones carry the pedestrians
     "--crossings.guess",
 )  # traffic lights: netconvert keeps the OpenDRIVE signals' programs (``load_opendrive_town`` guesses if none)
