@@ -318,6 +318,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command line; a user error (a bad value, a missing or corrupt file) is one line on stderr, exit 2."""
+    from lfp_lightning.cli import run_command
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    return run_command("ablations", _main, args, prog="python -m sweeps.ablations")
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     profile = get_profile(args.profile)
     seeds = args.seeds if args.seeds is not None else profile.seeds

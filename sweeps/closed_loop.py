@@ -62,10 +62,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command line; a user error (a bad value, a missing or corrupt file) is one line on stderr, exit 2."""
+    from lfp_lightning.cli import run_command
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    return run_command("closed_loop", _main, args, prog="python -m sweeps.closed_loop")
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     profile = get_profile(args.profile)
     try:
         routes = RouteSource(args.suite, args.net, args.routes)
+        runner = RunnerConfig(seed=args.seed, vehicles_per_lane_km=args.traffic, max_steps=args.max_steps)
         if args.workers < 1:
             raise ValueError(f"--workers: expected at least 1, got {args.workers}")
     except ValueError as err:
@@ -83,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows += [AgentSpec(kind, kind) for kind in args.references]
     setup = EvaluationSetup(
         routes,
-        RunnerConfig(seed=args.seed, vehicles_per_lane_km=args.traffic, max_steps=args.max_steps),
+        runner,
         rig=str(data_dir),
         record_dir=args.record,
     )

@@ -106,7 +106,7 @@ class SweepConfig:
             raise ValueError(f"search: expected one of {SEARCHES}, got {self.search!r}")
         if self.variant not in VARIANTS:
             raise ValueError(f"variant: expected one of {list(VARIANTS)}, got {self.variant!r}")
-        if self.spread <= 1.0:
+        if not (math.isfinite(self.spread) and self.spread > 1.0):
             raise ValueError(f"spread: expected a factor > 1, got {self.spread}")
         if self.seeds < 1:
             raise ValueError(f"seeds: expected >= 1, got {self.seeds}")
@@ -387,6 +387,14 @@ def _spawn_workers(argv: Sequence[str], args: argparse.Namespace, storage: str, 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The command line; a user error (a bad value, a missing or corrupt file) is one line on stderr, exit 2."""
+    from lfp_lightning.cli import run_command
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    return run_command("loss_sweep", _main, args, prog="python -m sweeps.loss_sweep")
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     if args.workers < 1:
@@ -395,6 +403,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.trials is not None and args.trials < 1:
         print(f"sweeps.loss_sweep: --trials: expected >= 1 finished trials, got {args.trials}", file=sys.stderr)
         return 2
+    if not (math.isfinite(args.spread) and args.spread > 1.0):  # before any data is generated
+        raise ValueError(f"--spread: expected a finite factor > 1, got {args.spread}")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds: expected >= 1, got {args.seeds}")
     if args.trials is None and args.search == "loss":
         args.trials = 20
     study_name = args.study or f"lfp-{args.search}" + ("-latency" if args.multi_objective else "")

@@ -54,6 +54,16 @@ def open_storage(url: str, heartbeat_interval: int = 60, grace_period: int = 180
         path = Path(url.removeprefix("journal:")).expanduser()
         path.parent.mkdir(parents=True, exist_ok=True)
         return JournalStorage(JournalFileBackend(str(path)))
+    try:
+        return _rdb_storage(url, heartbeat_interval, grace_period, max_retry)
+    except Exception as err:  # SQLAlchemy's: an unknown dialect, a malformed URL, a database it cannot open
+        if not type(err).__module__.startswith("sqlalchemy"):
+            raise
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ValueError(f"--storage {url!r}: cannot open it as an SQLAlchemy database ({first})") from err
+
+
+def _rdb_storage(url: str, heartbeat_interval: int, grace_period: int, max_retry: int) -> BaseStorage:
     try:  # Optuna >= 4.9 names the stale-trial hook this way
         from optuna.storages import RetryHeartbeatStaleTrialCallback
 

@@ -76,35 +76,38 @@ def _root_cause(err: BaseException) -> BaseException:
     return err
 
 
-def _error_line(command: str, err: BaseException) -> int:
-    """Print ``err`` as one line ``lfp <command>: error: ...`` on stderr; return the exit status 2."""
+def _error_line(command: str, err: BaseException, prog: str | None = None) -> int:
+    """Print ``err`` as one line ``lfp <command>: error: ...`` (or ``<prog>: error: ...``) on stderr; return 2."""
     lines = str(err).strip().splitlines() or [type(err).__name__]
     more = " ..." if len(lines) > 1 else ""
     why = f" ({type(err).__name__}; LFP_DEBUG=1 shows the traceback)"
     if isinstance(err, extras.MissingExtraError):  # the line ends with its pip install command
         why = ""
-    print(f"lfp {command}: error: {lines[0]}{more}{why}", file=sys.stderr)
+    print(f"{prog or f'lfp {command}'}: error: {lines[0]}{more}{why}", file=sys.stderr)
     return 2
 
 
-def run_command(command: str, function: Callable[[list[str]], int | None], args: list[str]) -> int:
+def run_command(
+    command: str, function: Callable[[list[str]], int | None], args: list[str], prog: str | None = None
+) -> int:
     """``function(args)`` as an exit status; a user error becomes one line on stderr and status 2.
 
     A missing module of an optional extra is a user error: the line names the extra's ``pip install``.
+    The line starts ``lfp <command>: error:``, or ``<prog>: error:`` (the sweep drivers).
     """
     if os.environ.get("LFP_DEBUG"):
         return int(function(args) or 0)
     try:
         return int(function(args) or 0)
     except _user_errors() as err:
-        return _error_line(command, _root_cause(err))
+        return _error_line(command, _root_cause(err), prog)
     except ImportError as err:
         if isinstance(err, extras.MissingExtraError):
-            return _error_line(command, err)
+            return _error_line(command, err, prog)
         extra = extras.extra_of(err)
         if extra is None:
             raise
-        return _error_line(command, extras.missing_extra(extra, err))
+        return _error_line(command, extras.missing_extra(extra, err), prog)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -119,7 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # LightningCLI reads sys.argv itself when run as the console script (args given twice warns)
         return run_command(command, lambda given: lightning_main(None if argv is None else given), args)
     if command not in COMMANDS:
-        print(f"lfp: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
+        print(f"lfp: error: unknown command {command!r} (lfp --help lists the commands)", file=sys.stderr)
         return 2
     if command in SIMTOWN_COMMANDS:
         try:  # before the module is imported: SimTown modules import SUMO, Panda3D, embree at the top

@@ -30,6 +30,7 @@ import torch
 
 from lfp_lightning.atomic import atomic_write
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.trusted import check_class_paths
 
 __all__ = ["RIG_KEY", "checkpoint_rig", "export_checkpoint", "main", "sha256"]
 
@@ -51,6 +52,7 @@ def export_checkpoint(
     missing = [key for key in ("state_dict", "hyper_parameters") if key not in checkpoint]
     if missing:
         raise ValueError(f"{source}: not an LFPModule checkpoint (missing {missing})")
+    check_class_paths(checkpoint["hyper_parameters"], f"checkpoint {source}")  # as loading it would refuse it
     kept = {key: checkpoint[key] for key in _KEPT if key in checkpoint}
     if rig is not None:
         kept[RIG_KEY] = rig.to_json()

@@ -14,8 +14,13 @@ The data is any ``LightningDataModule`` given by ``data.class_path``
 
 from __future__ import annotations
 
+import math
+import os
+import re
+import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from jsonargparse import Namespace
 from lightning.pytorch import LightningDataModule
@@ -25,7 +30,36 @@ from lfp_lightning.metrics import report_metrics
 from lfp_lightning.module import LFPModule
 from lfp_lightning.trusted import check_checkpoint_classes
 
-__all__ = ["LFPLightningCLI", "main"]
+__all__ = ["LFPArgumentParser", "LFPLightningCLI", "main"]
+
+# lines of a jsonargparse message that say nothing about what was wrong
+_UNION_NOISE = re.compile(
+    r"^(Does not validate against any of the Union subtypes|Subtypes:|Errors:|Given value type:|Given value:|"
+    r"- Expected a <class 'NoneType'>)"
+)
+_SUBCOMMANDS = ("fit", "validate", "test", "predict")
+
+
+def one_line_parser_error(message: str) -> str:
+    """A jsonargparse error message (often nested over many lines for a ``class_path`` union) as one line."""
+    lines = [line.strip() for line in message.strip().splitlines()]
+    kept = [line for line in lines if line and not _UNION_NOISE.match(line)]
+    text = " ".join(kept) or message.strip()
+    return text if len(text) <= 400 else text[:397] + "..."
+
+
+class LFPArgumentParser(LightningArgumentParser):
+    """Lightning's parser, whose errors are one line ``lfp <command>: error: ...`` on stderr and exit status 2
+    (jsonargparse prints the whole usage, tens of lines, and a nested message); ``LFP_DEBUG=1`` keeps its own."""
+
+    def error(self, message: str, ex: Exception | None = None) -> NoReturn:
+        if not self.exit_on_error or os.environ.get("LFP_DEBUG"):
+            super().error(message, ex)
+        words = self.prog.replace(" [options]", "").split()
+        command = f"lfp {words[-1]}" if words and words[-1] in _SUBCOMMANDS else "lfp"
+        help_hint = f"{command} --help" if command != "lfp" else "lfp fit --help"
+        print(f"{command}: error: {one_line_parser_error(message)} (see {help_hint})", file=sys.stderr)
+        self.exit(2)
 
 
 class LFPLightningCLI(LightningCLI):
@@ -50,6 +84,14 @@ class LFPLightningCLI(LightningCLI):
         else:
             self.config = parser.parse_args(args)
 
+    def before_instantiate_classes(self) -> None:
+        """Refuse trainer values that Lightning takes silently (a negative ``gradient_clip_val`` clips nothing)."""
+        subcommand = self.config.get("subcommand")
+        config = self.config[subcommand] if subcommand else self.config
+        clip = config.get("trainer.gradient_clip_val")
+        if clip is not None and not (math.isfinite(float(clip)) and float(clip) >= 0):
+            raise ValueError(f"trainer.gradient_clip_val: expected a finite value >= 0 (or null), got {clip}")
+
     def _parse_ckpt_path(self) -> None:
         subcommand = self.config.get("subcommand")
         ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
@@ -73,6 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             LFPModule,
             LightningDataModule,
             subclass_mode_data=True,
+            parser_class=LFPArgumentParser,
             args=None if argv is None else list(argv),
             save_config_kwargs={"overwrite": True},
             auto_configure_optimizers=False,

@@ -7,12 +7,17 @@ names, untrusted files); each case names the fragment its message must contain. 
 
 from __future__ import annotations
 
+import json
+import shutil
 import sys
+import zlib
 from pathlib import Path
 
 import lightning.pytorch  # noqa: F401  # its log handler must bind to pytest's session stream, not to one capsys
+import numpy as np
 import pytest
 import torch
+from PIL import Image
 
 from lfp_lightning.cli import main
 from paths import CONFIGS
@@ -28,7 +33,49 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     (root / "text.ckpt").write_text("not a checkpoint\n")
     hostile = {"hyper_parameters": {"net": {"class_path": "this.LFPNet", "init_args": {}}}, "state_dict": {}}
     torch.save(hostile, root / "hostile.ckpt")
-    return {"root": root, "data": root / "data", "text": root / "text.ckpt", "hostile": root / "hostile.ckpt"}
+    (root / "a_file").write_text("a file, not a folder\n")
+    write_dataset(root / "one", towns=("t",), routes_per_town=1, frames=1)
+    found = {"root": root, "data": root / "data", "text": root / "text.ckpt", "hostile": root / "hostile.ckpt"}
+    found.update({"file": root / "a_file", "one": root / "one"})
+    found.update(_corrupt_copies(root))
+    return found
+
+
+def _corrupt_copies(root: Path) -> dict[str, Path]:
+    """Copies of ``root/data`` with one kind of damage each (every route's frame 0)."""
+    made: dict[str, Path] = {}
+
+    def copy(name: str) -> Path:
+        made[name] = shutil.copytree(root / "data", root / name)
+        return made[name]
+
+    (copy("as_list") / "dataset.json").write_text("[]\n")
+    index = json.loads((root / "data" / "dataset.json").read_text())
+    index["routes"][0]["name"] = "../../.."
+    (copy("dotdot") / "dataset.json").write_text(json.dumps(index))
+    routes = [r["name"] for r in json.loads((root / "data" / "dataset.json").read_text())["routes"]]
+    for route in routes:
+        labels = copy("npz") if route == routes[0] else made["npz"]
+        path = labels / route / "labels" / "0000.npz"
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    for route in routes:
+        folder = copy("far") if route == routes[0] else made["far"]
+        path = folder / route / "labels" / "0000.npz"
+        with np.load(path) as archive:
+            arrays = {k: archive[k] for k in archive.files}
+        arrays["points"] = np.full_like(arrays["points"], 1e30)
+        np.savez(path, **arrays)
+        scan = folder / route / "lidar" / "0000.npy"
+        np.save(scan, np.full((4, 4), 1e30, np.float32))
+    for route in routes:
+        folder = copy("bomb") if route == routes[0] else made["bomb"]
+        Image.new("RGB", (8, 8)).save(folder / route / "rgb_front" / "0000.png")
+        path = folder / route / "rgb_front" / "0000.png"
+        data = bytearray(path.read_bytes())
+        data[16:24] = (15000).to_bytes(4, "big") + (15000).to_bytes(4, "big")  # IHDR width, height
+        data[29:33] = zlib.crc32(bytes(data[12:29])).to_bytes(4, "big")  # the chunk's CRC
+        path.write_bytes(bytes(data))
+    return made
 
 
 FIT = ["fit", "--config", CONFIG, "--trainer.logger=false", "--trainer.enable_checkpointing=false"]
@@ -90,6 +137,61 @@ CASES: dict[str, tuple[list[str], str]] = {
         "not among --towns",
     ),
     "lfp: unknown command": (["frobnicate"], "unknown command"),
+    # parse errors of LightningCLI: one line, not the whole usage and a nested union message
+    "fit: wrong type in a data key": (
+        [*FIT, "--data.data_dir", "{data}", "--data.init_args.batch_size=abc"],
+        "Parser key \"batch_size\": Expected a <class 'int'>. Got value: abc",
+    ),
+    "fit: negative gradient_clip_val": (
+        [*FIT, "--data.data_dir", "{data}", "--trainer.gradient_clip_val=-1"],
+        "trainer.gradient_clip_val: expected a finite value >= 0",
+    ),
+    # paths: a file where a folder is expected, an empty path
+    "generate: --out under a file": (["generate", "--out", "{file}/ds", "--routes", "1"], "is a file, not a folder"),
+    "evaluate: empty --out": (
+        ["evaluate", "--suite", "short", "--agent", "brake", "--out", ""],
+        "--out: give a folder",
+    ),
+    "evaluate: --record under a file": (
+        ["evaluate", "--suite", "short", "--agent", "brake", "--record", "{file}/v", "--out", "{root}/e4"],
+        "--record",
+    ),
+    "bench: --dataset missing": (["bench", "--only", "features", "--dataset", "{root}/nope"], "does not exist"),
+    "export: checkpoint naming an untrusted class": (["export", "{hostile}", "{root}/x.ckpt"], "this.LFPNet"),
+    # unknown names
+    "bench: unknown device": (["bench", "--device", "tpu"], "--device: expected cpu or cuda"),
+    "bench: unknown town": (["bench", "--town", "nowhere"], "--town: unknown town 'nowhere'"),
+    "evaluate: unknown weather": (
+        ["evaluate", "--suite", "short", "--agent", "brake", "--weather", "Sunny", "--out", "{root}/e5"],
+        "unknown preset 'Sunny'",
+    ),
+    "evaluate: unknown device": (
+        ["evaluate", "--suite", "short", "--untrained", "D", "--device", "tpu", "--out", "{root}/e6"],
+        "--device: expected cpu or cuda",
+    ),
+    # numbers: huge sizes refused up front
+    "generate: huge --width": (["generate", "--out", "{root}/g", "--width", "1000000"], "pixels a camera image"),
+    # corrupt data (dataset.json, route names, labels, LiDAR, image headers)
+    "baseline: dataset.json holding a list": (
+        ["baseline", "--train", "{as_list}", "--test", "{as_list}"],
+        "expected a JSON object",
+    ),
+    "show: route name '../../..'": (
+        ["show", "{dotdot}", "--frame", "route_0001/0", "--out", "{root}/s.png"],
+        "not a plain folder name",
+    ),
+    "baseline: truncated labels": (["baseline", "--train", "{npz}", "--test", "{npz}"], "corrupt or truncated .npz"),
+    "baseline: label points of 1e30": (["baseline", "--train", "{far}", "--test", "{far}"], "outside the BEV range"),
+    "show: LiDAR of 1e30": (
+        ["show", "{far}", "--frame", "route_0000/0", "--out", "{root}/s.png"],
+        "beyond the rig's range",
+    ),
+    "show: 15000x15000 image header": (
+        ["show", "{bomb}", "--frame", "route_0000/0", "--out", "{root}/s.png"],
+        "DecompressionBombError",  # PIL refuses the header before the pixel check
+    ),
+    # empty splits
+    "baseline: one route, empty test split": (["baseline", "--train", "{one}", "--test", "{one}"], "split is empty"),
 }
 
 
@@ -119,9 +221,26 @@ def test_lfp_debug_keeps_the_traceback(files: dict[str, Path], monkeypatch: pyte
 
 
 @pytest.mark.parametrize(("argv", "fragment"), [(["--trials", "-1"], "--trials: expected >= 1"),
-                                                (["--workers", "0"], "--workers: expected >= 1")])  # fmt: skip
+                                                (["--workers", "0"], "--workers: expected >= 1"),
+                                                (["--spread", "nan"], "--spread: expected a finite factor > 1"),
+                                                (["--seeds", "0"], "--seeds: expected >= 1")])  # fmt: skip
 def test_sweep_cli_refuses_nonsense_counts(argv: list[str], fragment: str, capsys: pytest.CaptureFixture[str]) -> None:
     from sweeps.loss_sweep import main as sweep_main
 
     assert sweep_main(argv) == 2
     assert fragment in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("module", ["loss_sweep", "ablations", "closed_loop"])
+def test_sweep_cli_bad_data_is_one_line(
+    module: str, files: dict[str, Path], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import importlib
+
+    monkeypatch.delenv("LFP_DEBUG", raising=False)
+    sweep_main = importlib.import_module(f"sweeps.{module}").main
+    argv = ["--profile", "test", "--data", str(files["as_list"]), "--no-wandb", "--out", str(files["root"] / "sw")]
+    assert sweep_main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and f"python -m sweeps.{module}: error:" in err, err
+    assert "expected a JSON object" in err

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from lfp_lightning.data.format_schema import DatasetFormatError
 from lfp_lightning.variants import PRESETS, VARIANTS
 
 __all__ = ["BENCHMARKS", "main"]
@@ -68,7 +69,10 @@ def _check(args: argparse.Namespace) -> None:
         unknown = sorted(set(values) - set(known))
         if unknown or not values:
             raise ValueError(f"{name}: expected a non-empty subset of {','.join(known)}, got {','.join(values)}")
-    device = torch.device(args.device)
+    try:
+        device = torch.device(args.device)
+    except RuntimeError as err:  # torch's message lists some twenty device types
+        raise ValueError(f"--device: expected cpu or cuda[:i], got {args.device!r}") from err
     if device.type not in ("cpu", "cuda"):
         raise ValueError(f"--device: expected cpu or cuda, got {args.device!r}")
     if device.type == "cuda" and not torch.cuda.is_available():
@@ -84,6 +88,15 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(f"{option}: expected >= 1, got {value}")
     if args.warmup is not None and args.warmup < 0:
         raise ValueError(f"--warmup: expected >= 0, got {args.warmup}")
+    if args.dataset is not None and "features" in args.only:  # before the other benchmarks run
+        from lfp_lightning.data.format import read_dataset_info
+
+        if not read_dataset_info(args.dataset).routes:
+            raise ValueError(f"--dataset: {args.dataset} indexes no route")
+    from lfp_lightning.simtown.towns import TOWN_PRESETS
+
+    if args.town not in TOWN_PRESETS:  # checked before any benchmark runs (only some of them read it)
+        raise ValueError(f"--town: unknown town {args.town!r}; known: {', '.join(TOWN_PRESETS)}")
 
 
 class _Inputs:
@@ -205,6 +218,8 @@ def _run_all(args: argparse.Namespace, device: torch.device) -> int:
             run[name] = _run_one(name, args, inputs, device)
             run[name]["machine"] = machine_info(device)  # load and threads at the time of this benchmark
             run[name]["arguments"] = vars(args)
+        except DatasetFormatError:  # the user's --dataset: one line and exit 2 (lfp_lightning.cli)
+            raise
         except Exception as err:  # a failed benchmark is reported, the others still run
             run["errors"][name] = f"{type(err).__name__}: {err}"
             traceback.print_exc()

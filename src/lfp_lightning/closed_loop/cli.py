@@ -102,6 +102,27 @@ def _checkpoint_rig_source(rows: list[Any]) -> str | None:
     return None
 
 
+def _check_paths(args: argparse.Namespace) -> None:
+    """``ValueError`` for a ``--device`` torch does not know or an ``--out``/``--record`` folder that cannot be made,
+    before any route is driven."""
+    import torch
+
+    try:
+        torch.device(args.device)
+    except RuntimeError as err:  # torch's message lists some twenty device types
+        raise ValueError(f"--device: expected cpu or cuda[:i], got {args.device!r}") from err
+    for option, folder in (("--out", args.out), ("--record", args.record)):
+        if folder is None:
+            continue
+        if not str(folder).strip():
+            raise ValueError(f"{option}: give a folder; an empty path would write into the current folder")
+        existing = Path(folder)
+        while not existing.exists() and existing.parent != existing:
+            existing = existing.parent
+        if existing != Path(folder) and not existing.is_dir():
+            raise ValueError(f"{option}: {folder} cannot be created: {existing} is a file, not a folder")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from lfp_lightning.closed_loop.evaluation import EvaluationSetup, RouteSource, load_rig, route_ids
@@ -109,6 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from lfp_lightning.closed_loop.runner import RunnerConfig
 
     try:
+        _check_paths(args)
         rows = _rows(args)
         if args.rig is None:
             args.rig = _checkpoint_rig_source(rows)

@@ -105,6 +105,7 @@ class RunnerConfig:
                 raise ValueError(f"{name}: must lie in [0, 1000], got {value}")
         if not (math.isfinite(self.warmup_s) and self.warmup_s >= 0):
             raise ValueError(f"warmup_s: must be >= 0 s, got {self.warmup_s}")
+        weather_by_name(self.weather)  # an unknown preset is refused before any route starts
 
 
 @dataclass

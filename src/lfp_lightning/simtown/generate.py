@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from lfp_lightning.data.format import DatasetInfo, DatasetWriter, FrameRecord
+from lfp_lightning.data.format import MAX_IMAGE_PIXELS, DatasetInfo, DatasetWriter, FrameRecord
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
@@ -332,6 +332,10 @@ class GenerateConfig:
             )
         if self.width < 16 or self.height < 16:
             raise ValueError(f"--width/--height: images must be at least 16x16 pixels, got {self.width}x{self.height}")
+        if self.width * self.height > MAX_IMAGE_PIXELS:  # the reader refuses larger images (format_schema)
+            raise ValueError(
+                f"--width/--height: at most {MAX_IMAGE_PIXELS} pixels a camera image, got {self.width}x{self.height}"
+            )
         try:
             self.stations()
             self.perturbation()

@@ -316,7 +316,13 @@ class Town:
 
 
 def _read_net(path: Path) -> Any:
-    return sumolib.net.readNet(str(path), withInternal=True, withPedestrianConnections=True)
+    """The SUMO network in ``path``; ``ValueError`` naming the file when it is not one (not XML, not a network)."""
+    import xml.sax
+
+    try:
+        return sumolib.net.readNet(str(path), withInternal=True, withPedestrianConnections=True)
+    except xml.sax.SAXException as err:
+        raise ValueError(f"{path}: not a SUMO network file ({err.getMessage()})") from err
 
 
 def load_town(name: str, cache_dir: str | os.PathLike[str] | None = None) -> Town:
