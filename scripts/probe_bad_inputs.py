@@ -46,6 +46,10 @@ TINY = str(REPO / "configs" / "tiny.yaml")
 LFP = "import sys; from lfp_lightning.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
+# outputs the cases write under the fixture folder, removed before each case so that every case starts the same
+SCRATCH = ("g", "e", "qs", "qd", "sw", "b", "x.ckpt", "s.png", "s.jpg", "m.json", "b.json")
+
+
 @dataclass(frozen=True)
 class Case:
     command: str  # the command probed (table column)
@@ -288,8 +292,12 @@ def _cases() -> list[Case]:
         "--model.net.init_args.heads.init_args.points_per_lane=7")  # fmt: skip
     add("test", "sizes", "4-lane data with tiny.yaml", "test", "--config", TINY, *lim, "--data.data_dir", "{data}")
     add("baseline", "sizes", "prior of 4 lanes scored on 12-lane data", *bl, "--prior", "{prior4}")
+    rig_note = (
+        "open: refused (exit 2, one error line) only when the first frame reaches the network, after the route's "
+        "progress line; the rig is not checked against the model before driving"
+    )
     add("evaluate", "sizes", "--rig with a different camera count", *ev, "--untrained", "D", "--rig", "{rig2}",
-        "--out", "{root}/e")  # fmt: skip
+        "--out", "{root}/e", note=rig_note)  # fmt: skip
 
     # ---- corrupt data ----
     corrupt = {
@@ -748,6 +756,12 @@ def main(argv: list[str] | None = None) -> int:
             preimport()
         runner = fork_case if args.fork else run_case
         for i, case in enumerate(cases, 1):
+            for scratch in SCRATCH:  # what an earlier case wrote (e.g. a dataset in {root}/g) must not answer this one
+                path = Path(fixtures["root"]) / scratch
+                if path.is_dir():
+                    shutil.rmtree(path)
+                elif path.exists():
+                    path.unlink()
             rc, err, seconds = runner(case, fixtures, cwd, args.timeout)
             klass, detail = classify(case, rc, err)
             row = {"command": case.command, "category": case.category, "name": case.name, "class": klass}

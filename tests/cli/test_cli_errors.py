@@ -171,6 +171,10 @@ CASES: dict[str, tuple[list[str], str]] = {
     ),
     # numbers: huge sizes refused up front
     "generate: huge --width": (["generate", "--out", "{root}/g", "--width", "1000000"], "pixels a camera image"),
+    "generate: negative --perturb-lateral": (
+        ["generate", "--out", "{root}/g", "--perturb-lateral", "-1"],
+        "lateral_m must be a finite number >= 0",
+    ),
     # corrupt data (dataset.json, route names, labels, LiDAR, image headers)
     "baseline: dataset.json holding a list": (
         ["baseline", "--train", "{as_list}", "--test", "{as_list}"],

@@ -338,7 +338,8 @@ class GenerateConfig:
             )
         try:
             self.stations()
-            self.perturbation()
+            # the sizes are checked even when no frame is perturbed (--perturb 0): a bad value is a mistake
+            PosePerturbation(self.perturb_probability, self.perturb_lateral_m, self.perturb_yaw_deg)
         except ValueError as err:
             raise ValueError(f"--station-spacing/--perturb-*: {err}") from err
         return self
