@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from lfp_lightning.data.format import DatasetInfo, DatasetWriter, FrameRecord
+from lfp_lightning.data.format import MAX_IMAGE_PIXELS, DatasetInfo, DatasetWriter, FrameRecord
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
@@ -332,9 +332,14 @@ class GenerateConfig:
             )
         if self.width < 16 or self.height < 16:
             raise ValueError(f"--width/--height: images must be at least 16x16 pixels, got {self.width}x{self.height}")
+        if self.width * self.height > MAX_IMAGE_PIXELS:  # the reader refuses larger images (format_schema)
+            raise ValueError(
+                f"--width/--height: at most {MAX_IMAGE_PIXELS} pixels a camera image, got {self.width}x{self.height}"
+            )
         try:
             self.stations()
-            self.perturbation()
+            # the sizes are checked even when no frame is perturbed (--perturb 0): a bad value is a mistake
+            PosePerturbation(self.perturb_probability, self.perturb_lateral_m, self.perturb_yaw_deg)
         except ValueError as err:
             raise ValueError(f"--station-spacing/--perturb-*: {err}") from err
         return self
