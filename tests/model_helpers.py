@@ -80,3 +80,17 @@ def driving_labels(config: ModelConfig, batch: int = 2, seed: int = 1, lanes: in
 
 def labelled_batch(config: ModelConfig, batch: int = 2, seed: int = 0) -> LFPBatch:
     return LFPBatch(sensor_batch(config, batch, seed=seed), driving_labels(config, batch, seed=seed + 1)).validate()
+
+
+def blank_sensors() -> SensorBatch:
+    """One frame of one 2×2 black camera, no LiDAR, target point 20 m ahead, ego at 2 m/s: for loss and matching
+    tests that read only the labels and the predictions."""
+    return SensorBatch(
+        images=torch.zeros(1, 1, 3, 2, 2, dtype=torch.uint8),
+        intrinsics=torch.eye(3)[None, None],
+        extrinsics=torch.eye(4)[None, None],
+        lidar=torch.zeros(1, 1, 4),
+        lidar_counts=torch.tensor([0]),
+        target_point=torch.tensor([[20.0, 0.0]]),
+        ego_speed=torch.tensor([2.0]),
+    )

@@ -9,6 +9,7 @@ import torch
 
 from lfp_lightning.loss import LFPLoss
 from lfp_lightning.structures import DoubleEdge, DoubleEdgeLogits, DrivingLabels, LFPBatch, LFPOutput, SensorBatch
+from model_helpers import blank_sensors
 
 
 def _sigmoid(x: float) -> float:
@@ -43,15 +44,7 @@ def _example(learned: bool = True) -> tuple[LFPOutput, LFPBatch]:
         signal=torch.tensor([1]),
         occ_agent=lanes.occ.to(torch.uint8),
     )
-    sensors = SensorBatch(
-        images=torch.zeros(1, 1, 3, 2, 2, dtype=torch.uint8),
-        intrinsics=torch.eye(3)[None, None],
-        extrinsics=torch.eye(4)[None, None],
-        lidar=torch.zeros(1, 1, 4),
-        lidar_counts=torch.tensor([0]),
-        target_point=torch.tensor([[20.0, 0.0]]),
-        ego_speed=torch.tensor([2.0]),
-    )
+    sensors = blank_sensors()
     # predicted slot 1 is the one near the ground truth; slot 0 is far away
     points = torch.tensor([[[[40.0, 20.0, 0.0]], [[40.0, 16.0, 0.0]]], [[[11.0, 2.0, 0.0]], [[10.0, -1.0, 0.5]]]])
     prior = torch.tensor([[[35.0, 20.0, 0.0], [35.0, 16.0, 0.0]], [[12.0, 2.0, 0.0], [10.0, -2.0, 1.0]]])

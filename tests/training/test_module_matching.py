@@ -22,6 +22,7 @@ from lfp_lightning.structures import (
     SensorBatch,
     StepOutput,
 )
+from model_helpers import blank_sensors
 
 # Cost weights under which the Hungarian matching picks the far, confident slot instead of the near one.
 CONFIDENCE_FIRST = {"match_point_weight": 0.01, "match_exist_weight": 10.0}
@@ -41,15 +42,7 @@ def _frame(far_first: bool = False) -> tuple[LFPOutput, LFPBatch]:
         valid=torch.tensor([[True]]),
     )
     labels = DrivingLabels(lanes, torch.tensor([3.0]), torch.tensor([1]), torch.zeros(1, 1, 2, 1, dtype=torch.uint8))
-    sensors = SensorBatch(
-        images=torch.zeros(1, 1, 3, 2, 2, dtype=torch.uint8),
-        intrinsics=torch.eye(3)[None, None],
-        extrinsics=torch.eye(4)[None, None],
-        lidar=torch.zeros(1, 1, 4),
-        lidar_counts=torch.tensor([0]),
-        target_point=torch.tensor([[20.0, 0.0]]),
-        ego_speed=torch.tensor([2.0]),
-    )
+    sensors = blank_sensors()
     near = gt_points + torch.tensor([1.0, 0.0, 0.0])
     far = gt_points + torch.tensor([0.0, 20.0, 0.0])
     order = [1, 0] if far_first else [0, 1]
