@@ -92,9 +92,14 @@ def test_resume_keeps_scored_routes_and_drives_the_rest(tmp_path, capsys):
     common = ["--agent", "expert", *SHORT, "--max-steps", "30", "--out", str(out)]
     assert main([*common, "--routes", "1"]) == 0
     first = json.loads((out / "expert.json").read_text())["_checkpoint"]["records"]
+    first_wall = json.loads((out / "summary.json").read_text())["wall_s"]
     capsys.readouterr()
     assert main([*common, "--routes", "2", "--resume"]) == 0
     assert "resuming: 1 route(s)" in capsys.readouterr().out
+    second_wall = json.loads((out / "summary.json").read_text())["wall_s"]
+    assert second_wall > first_wall  # both runs' wall time
+    assert main([*common, "--routes", "2", "--resume"]) == 0  # nothing left to drive
+    assert json.loads((out / "summary.json").read_text())["wall_s"] >= second_wall  # not reset to this run's second
     records = json.loads((out / "expert.json").read_text())["_checkpoint"]["records"]
     assert [r["route_id"] for r in records] == ["short_00", "short_01"]
     assert records[0] == first[0]  # kept as it was (its wall time too), not driven again

@@ -82,6 +82,15 @@ def _resume(
     return {"setup": current["setup"], "rows": {**earlier["rows"], **current["rows"]}}, scores
 
 
+def _earlier_wall_s(out: Path) -> float:
+    """Wall time (s) of the earlier runs in ``out`` that finished (their ``summary.json``); 0 if none."""
+    try:
+        wall = json.loads((out / "summary.json").read_text()).get("wall_s", 0.0)
+    except (OSError, ValueError, AttributeError):
+        return 0.0
+    return float(wall) if isinstance(wall, (int, float)) and math.isfinite(wall) and wall >= 0 else 0.0
+
+
 def run_and_report(
     setup: EvaluationSetup,
     rows: Sequence[AgentSpec],
@@ -101,6 +110,7 @@ def run_and_report(
         tqdm.write(f"skipped route {route_id}: {reason}")
     out.mkdir(parents=True, exist_ok=True)
     record, kept = _resume(out, setup, rows, ids) if resume else (_setup_record(setup, rows), {})
+    earlier_wall = _earlier_wall_s(out) if resume else 0.0
     atomic_write_text(out / "setup.json", json.dumps(record, indent=2))
     done: dict[str, dict[int, RouteScore]] = {row.name: dict(kept.get(row.name, {})) for row in rows}
     sensors = {row.name: [str(s.get("id")) for s in row.make_agent(rig).sensors()] for row in rows}
@@ -120,7 +130,7 @@ def run_and_report(
     if any(kept.values()):
         tqdm.write(f"resuming: {sum(len(v) for v in kept.values())} route(s) already scored in {out}")
     results = evaluate(setup, rows, len(ids), workers, on_done=on_done, on_progress=ProgressBars(labels), finished=kept)
-    wall = time.perf_counter() - started
+    wall = earlier_wall + time.perf_counter() - started  # a resumed run adds the wall of the runs before it
     table = table_rows(results, {row.name: row.description for row in rows})
     text = f"# {title}\n\n{markdown_table(table)}\nWall time {wall:.1f} s with {workers} worker(s).\n"
     if skipped:
