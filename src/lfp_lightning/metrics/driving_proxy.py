@@ -63,9 +63,6 @@ from lfp_lightning.structures import Agent, LFPBatch, LFPOutput, Signal
 
 __all__ = ["DrivingScoreProxy", "FrameDrivingScore"]
 
-PENALTY_VEHICLE = PENALTIES[InfractionKind.COLLISION_VEHICLE]
-PENALTY_PEDESTRIAN = PENALTIES[InfractionKind.COLLISION_PEDESTRIAN]
-PENALTY_RED_LIGHT = PENALTIES[InfractionKind.RED_LIGHT]
 
 _KEYS = ("RC_proxy", "IS_proxy", "DS_proxy", "rate_collision_vehicle", "rate_collision_pedestrian",
          "rate_red_light", "rate_off_lane", "off_lane_share")  # fmt: skip
@@ -84,9 +81,9 @@ class FrameDrivingScore:
     @property
     def infraction_score(self) -> float:
         score = 1.0 - self.off_lane_share
-        score *= PENALTY_VEHICLE if self.collision_vehicle else 1.0
-        score *= PENALTY_PEDESTRIAN if self.collision_pedestrian else 1.0
-        score *= PENALTY_RED_LIGHT if self.red_light else 1.0
+        score *= PENALTIES[InfractionKind.COLLISION_VEHICLE] if self.collision_vehicle else 1.0
+        score *= PENALTIES[InfractionKind.COLLISION_PEDESTRIAN] if self.collision_pedestrian else 1.0
+        score *= PENALTIES[InfractionKind.RED_LIGHT] if self.red_light else 1.0
         return score
 
     @property
