@@ -67,10 +67,15 @@ def _tangents(
     def at(offset: float) -> NDArray[np.float64]:
         return _interpolate(line[:, :2], cum, s + offset)
 
-    tangent = at(h) - at(-h)
+    ahead, behind = at(h), at(-h)
+    tangent = ahead - behind
     start, end = s - h < 0, s + h > total
-    tangent[start] = (-3 * at(0)[start] + 4 * at(h)[start] - at(2 * h)[start]) / 2
-    tangent[end] = (3 * at(0)[end] - 4 * at(-h)[end] + at(-2 * h)[end]) / 2
+    if start.any() or end.any():
+        here = at(0)
+        if start.any():
+            tangent[start] = (-3 * here[start] + 4 * ahead[start] - at(2 * h)[start]) / 2
+        if end.any():
+            tangent[end] = (3 * here[end] - 4 * behind[end] + at(-2 * h)[end]) / 2
     return tangent
 
 

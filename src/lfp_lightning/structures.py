@@ -23,13 +23,14 @@ padding LiDAR and keeping the per-sample point counts.
 from __future__ import annotations
 
 import dataclasses
-import enum
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import torch
 from torch import Tensor
+
+from lfp_lightning.label_classes import Agent, Signal
 
 __all__ = [
     "Agent",
@@ -45,23 +46,6 @@ __all__ = [
     "StepOutput",
     "collate_frames",
 ]
-
-
-class Signal(enum.IntEnum):
-    """Traffic-signal state governing the ego lane ahead."""
-
-    NONE = 0
-    GREEN = 1
-    YELLOW = 2
-    RED = 3
-
-
-class Agent(enum.IntEnum):
-    """Kind of agent occupying a lane point (``DrivingLabels.occ_agent``)."""
-
-    NONE = 0
-    VEHICLE = 1
-    PEDESTRIAN = 2
 
 
 _FLOATS = (torch.float16, torch.bfloat16, torch.float32, torch.float64)

@@ -130,3 +130,49 @@ def test_noise_dropout_mount_and_determinism() -> None:
     elevation = np.degrees(np.arcsin(offsets[:, 2] / np.linalg.norm(offsets, axis=1)))
     assert elevation.min() == pytest.approx(-30.0, abs=0.01)
     assert np.linalg.norm(offsets, axis=1).max() <= 85.0 + 1e-3
+
+
+def test_actor_beams_culled_by_azimuth_give_the_scan_of_every_beam(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Casting the actors' scene only on the beams inside their azimuth intervals changes no byte of the scan:
+    random actors all around (behind the sensor, across the +-180 degree seam, tilted mounts), a light head
+    straight over the sensor and a box around it."""
+    static = road_world(hilly=True, extent=90.0)
+    rng = np.random.default_rng(5)
+    cases = []
+    for trial in range(6):
+        ego = ego_pose(float(rng.uniform(-30, 30)), -1.75, float(rng.uniform(-np.pi, np.pi)), hilly=True)
+        actors = [
+            ActorBox(int(rng.choice([Agent.VEHICLE, Agent.PEDESTRIAN])),
+                     ego[:3, 3] + [*rng.uniform(-40, 40, 2), 0.8], float(rng.uniform(-np.pi, np.pi)),
+                     np.array([4.5, 1.9, 1.6]), (1, 2, 3))
+            for _ in range(12)
+        ]  # fmt: skip
+        behind = ego[:3, :3] @ np.array([-9.0, 0.3, 0.0]) + ego[:3, 3] + [0.0, 0.0, 0.8]  # across the seam
+        actors.append(ActorBox(Agent.VEHICLE, behind, 0.0, np.array([4.5, 1.9, 1.6]), (1, 2, 3)))
+        lights = [LightHead(ego[:3, 3] + [0.2, 0.1, 4.5], 0.3, int(Signal.GREEN))] if trial == 1 else []
+        if trial == 2:  # a box around the sensor (the ego's own footprint is not in the scene; this one is)
+            actors.append(
+                ActorBox(Agent.VEHICLE, ego[:3, 3] + [0.0, 0.0, 3.0], 0.0, np.array([3.0, 3.0, 0.5]), (1,) * 3)
+            )
+        mount = translation_matrix((0.0, 0.0, 2.5))
+        if trial == 3:
+            mount[:3, :3] = np.array([[np.cos(0.3), 0, np.sin(0.3)], [0, 1, 0], [-np.sin(0.3), 0, np.cos(0.3)]])
+        cases.append((LidarSpec(mount=mount, dropout=0.1, range_noise_m=0.02), snapshot(ego, actors, lights)))
+    culled = [LidarSimulator(static, spec).scan(snap, np.random.default_rng(3)) for spec, snap in cases]
+    subsets = [
+        len(LidarSimulator(static, spec)._rays_toward(*_box_corners(spec, snap, static))) for spec, snap in cases
+    ]
+    every = lambda self, corners, sensor_to_world: np.arange(self.spec.azimuth_steps * self.spec.channels)  # noqa: E731
+    monkeypatch.setattr(LidarSimulator, "_rays_toward", every)
+    for (spec, snap), fast in zip(cases, culled, strict=True):
+        assert fast.tobytes() == LidarSimulator(static, spec).scan(snap, np.random.default_rng(3)).tobytes()
+    total = cases[0][0].azimuth_steps * cases[0][0].channels
+    assert subsets[1] == subsets[2] == total  # over and around the sensor: every beam
+    assert min(subsets[0], subsets[3], subsets[4], subsets[5]) < total  # elsewhere a share of them
+
+
+def _box_corners(spec: LidarSpec, snap, static: StaticMesh) -> tuple[np.ndarray, np.ndarray]:
+    lidar = LidarSimulator(static, spec)
+    sensor_to_world = np.asarray(snap.ego_to_world) @ spec.mount
+    vertices, _, _ = lidar._dynamic_mesh(snap, sensor_to_world[:3, 3])
+    return vertices.reshape(-1, 8, 3), sensor_to_world

@@ -167,3 +167,21 @@ def test_a_corrupt_opendrive_file_is_a_one_line_error_naming_it(
     assert not any(p.is_file() for p in cache.rglob("*"))  # no partial network in the cache
     assert generate_main(["--out", str(tmp_path / "d"), "--towns", str(tmp_path / "Missing.xodr")]) == 2
     assert "Missing.xodr does not exist" in capsys.readouterr().err
+
+
+def test_routes_run_grouped_by_town_and_workers_do_not_import_torch() -> None:
+    """``by_town`` keeps each town's routes together in route order (a worker then builds each town's world
+    about once); the modules a generation worker imports leave torch out (seconds of start-up a process)."""
+    import subprocess
+    import sys
+
+    from lfp_lightning.simtown.generate import by_town, plan_routes
+
+    jobs = plan_routes(["town_a", "town_b", "town_c"], ["ClearNoon"], 7, 2, seed=0)
+    assert [job.name for job in by_town(jobs)] == [f"route_{i:04d}" for i in (0, 3, 6, 1, 4, 2, 5)]
+    assert sorted(by_town(jobs), key=lambda job: job.name) == jobs
+    code = (
+        "import sys, lfp_lightning.simtown.generate, lfp_lightning.simtown.camera, lfp_lightning.simtown.lidar;"
+        "print('torch' in sys.modules)"
+    )
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout == "False\n"

@@ -38,9 +38,9 @@ from PIL import Image, ImageDraw
 
 from lfp_lightning.closed_loop.carla_frame import net_offset
 from lfp_lightning.ego import EGO_SIZE
+from lfp_lightning.label_classes import Agent
 from lfp_lightning.simtown.scene import ActorBox
 from lfp_lightning.simtown.towns import Town
-from lfp_lightning.structures import Agent
 
 __all__ = [
     "BACKGROUND",

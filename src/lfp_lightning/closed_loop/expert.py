@@ -28,9 +28,9 @@ from lfp_lightning.agents.carla_io import GeoReference, flip_y
 from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, make_control, speed_from_carla
 from lfp_lightning.closed_loop.world_view import WorldView
 from lfp_lightning.ego import REAR_AXLE_X_M
+from lfp_lightning.label_classes import Agent, Signal
 from lfp_lightning.planning import PIDController, PlannedPath
 from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
-from lfp_lightning.structures import Agent, Signal
 
 __all__ = ["AlwaysBrakeAgent", "RouteExpertAgent", "SumoPassengerAgent"]
 

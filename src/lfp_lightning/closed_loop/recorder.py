@@ -46,9 +46,9 @@ from lfp_lightning.agents.carla_io import GeoReference, carla_sensor_specs, flip
 from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, sensor_reading, speed_from_carla
 from lfp_lightning.closed_loop.bev import LaneIndex, render_bev
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.label_classes import Signal
 from lfp_lightning.planning.vehicle import CONTROL_DT_S
 from lfp_lightning.simtown.towns import Town
-from lfp_lightning.structures import Signal
 
 if TYPE_CHECKING:
     from lfp_lightning.closed_loop.world_view import WorldView

@@ -68,6 +68,7 @@ from lfp_lightning.closed_loop.world_checks import RouteLanes, boxes_overlap, co
 from lfp_lightning.closed_loop.world_view import WorldView
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.ego import EGO_SIZE
+from lfp_lightning.label_classes import Agent
 from lfp_lightning.planning.polyline import cumulative_length
 from lfp_lightning.planning.vehicle import CONTROL_DT_S, VehicleControl, VehicleModel, VehicleState
 from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot
@@ -75,7 +76,6 @@ from lfp_lightning.simtown.towns import Town
 from lfp_lightning.simtown.traffic import EGO_ID, EgoState, TrafficConfig, TrafficSimulation
 from lfp_lightning.simtown.weather import weather_by_name
 from lfp_lightning.simtown.world_mesh import LightMount, traffic_light_mounts
-from lfp_lightning.structures import Agent
 
 __all__ = ["ClosedLoopRunner", "RunnerConfig", "WorldView", "boxes_overlap"]
 

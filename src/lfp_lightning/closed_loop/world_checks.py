@@ -18,10 +18,10 @@ from scipy.spatial import cKDTree
 
 from lfp_lightning.closed_loop.route_types import Route
 from lfp_lightning.closed_loop.score_types import CollisionKind, ContactEvent
+from lfp_lightning.label_classes import Agent
 from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.simtown.scene import ActorBox
 from lfp_lightning.simtown.towns import Town
-from lfp_lightning.structures import Agent
 
 __all__ = ["RouteLanes", "boxes_overlap", "contacts", "ego_arc", "red_lights_crossed"]
 

@@ -20,8 +20,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from lfp_lightning.label_classes import Agent, Signal
 from lfp_lightning.simtown.scene import ActorBox, LightHead
-from lfp_lightning.structures import Agent, Signal
 
 __all__ = [
     "BOX_FACES",

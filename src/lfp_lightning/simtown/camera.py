@@ -52,13 +52,13 @@ from panda3d.core import (
 )
 
 from lfp_lightning.data.rig import CameraSpec, SensorRig
+from lfp_lightning.label_classes import Agent, Signal
 from lfp_lightning.simtown.actor_shapes import LIGHT_LAMPS, SOLID_PARTS, VEHICLE_LAMPS, light_head_boxes, part_boxes
 from lfp_lightning.simtown.camera_lens import CV_FROM_PANDA, decal_depth_offset, panda_lens_for, panda_mat
 from lfp_lightning.simtown.image_noise import ImageNoise
 from lfp_lightning.simtown.panda_meshes import DynamicLayer, sky_dome, triangle_node
 from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass
 from lfp_lightning.simtown.weather import Weather
-from lfp_lightning.structures import Agent, Signal
 
 __all__ = ["CameraRenderer", "decal_depth_offset", "panda_lens_for"]
 

@@ -57,6 +57,7 @@ __all__ = [
     "RouteJob",
     "RouteRunner",
     "WorldCache",
+    "by_town",
     "dataset_splits",
     "generate_dataset",
     "plan_routes",
@@ -131,6 +132,17 @@ def plan_routes(towns: Sequence[str], weathers: Sequence[str], routes: int, fram
         weather = weathers[int(state[1]) % len(weathers)]
         jobs.append(RouteJob(f"route_{i:04d}", towns[i % len(towns)], weather, route_seed, frames))
     return jobs
+
+
+def by_town(jobs: Sequence[RouteJob]) -> list[RouteJob]:
+    """``jobs`` grouped by town (towns in order of first appearance, routes in order within a town).
+
+    A worker keeps one town's world (mesh, renderer, ray-casting scene) at a time and building one costs
+    seconds, while ``plan_routes`` cycles through the towns; run in this order, each worker builds each town
+    about once. A route's bytes depend only on its own job, so the order changes nothing that is written.
+    """
+    first = {town: index for index, town in reversed(list(enumerate(job.town for job in jobs)))}
+    return sorted(jobs, key=lambda job: first[job.town])  # stable: route order kept within a town
 
 
 def dataset_splits(jobs: Sequence[RouteJob], test_towns: Sequence[str] = (EVAL_TOWN,)) -> dict[str, list[str]]:
@@ -399,7 +411,7 @@ def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None
     writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
     jobs = plan_routes(config.towns, weathers, config.routes, config.frames_per_route, config.seed)
     done = _check_resumed(writer, jobs, config)
-    todo = [job for job in jobs if job.name not in done]
+    todo = by_town([job for job in jobs if job.name not in done])
     progress = _progress(config, len(jobs) * config.frames_per_route, len(done) * config.frames_per_route)
     try:
         if config.workers == 1 or len(todo) <= 1:

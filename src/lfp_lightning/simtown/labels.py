@@ -41,13 +41,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lfp_lightning.data.format import BevRange
+from lfp_lightning.label_classes import Agent, Signal
 from lfp_lightning.lanes import centerline_to_edges
 from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.simtown.ego_plan import PlanSpan, plan_path, plan_spans, via_chain
 from lfp_lightning.simtown.scene import ActorBox, world_to_ego_points
 from lfp_lightning.simtown.towns import LaneShape, Town
 from lfp_lightning.simtown.traffic import EgoState
-from lfp_lightning.structures import Agent, Signal
 
 __all__ = [
     "EqualArcStations",

@@ -26,9 +26,9 @@ from numpy.typing import NDArray
 
 from lfp_lightning.data.rig import LidarSpec
 from lfp_lightning.extras import missing_extra
+from lfp_lightning.label_classes import Agent
 from lfp_lightning.simtown.actor_shapes import BOX_FACES, SOLID_PARTS, light_head_boxes, part_boxes
 from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass
-from lfp_lightning.structures import Agent
 
 try:
     from embreex import rtcore_scene
@@ -129,6 +129,34 @@ class LidarSimulator:
         distance = np.where(hit["primID"] >= 0, hit["tfar"], _NO_HIT).astype(np.float32)
         return distance, hit["primID"], np.array(hit["Ng"], dtype=np.float32)
 
+    def _rays_toward(self, corners: NDArray[np.float32], sensor_to_world: NDArray[np.float64]) -> NDArray[np.int64]:
+        """Indices of the beams whose azimuth can meet one of the boxes ``corners [M, 8, 3]`` (world minus
+        the town origin): all channels of the azimuth steps inside each box's azimuth interval seen from the
+        sensor, one step of margin either side. A convex box seen from outside its footprint spans less than
+        half a turn, bounded by its corners' azimuths; a box around or over the sensor (a corner 90 degrees
+        or more from the box centre's azimuth, or within 0.5 m of the sensor's vertical axis) takes every
+        beam. The other beams cannot hit a box, so casting only these gives the same scan."""
+        spec = self.spec
+        world_to_sensor = np.linalg.inv(sensor_to_world)
+        local = corners.astype(np.float64) + self._origin - sensor_to_world[:3, 3]
+        local = local @ world_to_sensor[:3, :3].T  # [M, 8, 3] in the sensor frame
+        azimuth = np.arctan2(local[..., 1], local[..., 0])
+        centre = np.arctan2(local[..., 1].mean(axis=1), local[..., 0].mean(axis=1))
+        deviation = (azimuth - centre[:, None] + np.pi) % (2.0 * np.pi) - np.pi  # [M, 8] in [-pi, pi)
+        around = (np.abs(deviation).max(axis=1) >= np.pi / 2) | (
+            np.hypot(local[..., 0], local[..., 1]).min(axis=1) < 0.5
+        )
+        if around.any():
+            return np.arange(spec.azimuth_steps * spec.channels)
+        step = 2.0 * np.pi / spec.azimuth_steps
+        first = np.floor((centre + deviation.min(axis=1)) / step).astype(np.int64) - 1
+        last = np.ceil((centre + deviation.max(axis=1)) / step).astype(np.int64) + 1
+        hit = np.zeros(spec.azimuth_steps, bool)
+        for lo, hi in zip(first.tolist(), last.tolist(), strict=True):
+            hit[np.arange(lo, hi + 1) % spec.azimuth_steps] = True
+        steps = np.flatnonzero(hit)
+        return (steps[:, None] * spec.channels + np.arange(spec.channels)).ravel()
+
     def scan(self, snapshot: SceneSnapshot, rng: np.random.Generator) -> NDArray[np.float32]:
         """Point cloud ``[N, 4]`` float32 of ``snapshot``: x, y, z in the ego frame (metres), intensity in [0, 1]."""
         ego_to_world = np.asarray(snapshot.ego_to_world, dtype=np.float64)
@@ -145,12 +173,15 @@ class LidarSimulator:
         distance, prim, normal = self._cast(self._static, origins, directions)
         face_class = self._static_class[np.maximum(prim, 0)]
         dyn_vertices, dyn_faces, dyn_class = self._dynamic_mesh(snapshot, sensor_to_world[:3, 3])
-        if len(dyn_faces):
-            d_distance, d_prim, d_normal = self._cast(_embree_scene(dyn_vertices, dyn_faces), origins, directions)
-            nearer = np.flatnonzero(d_distance < distance)
-            distance[nearer] = d_distance[nearer]
-            normal[nearer] = d_normal[nearer]
-            face_class[nearer] = dyn_class[d_prim[nearer]]
+        rays = self._rays_toward(dyn_vertices.reshape(-1, 8, 3), sensor_to_world) if len(dyn_faces) else None
+        if rays is not None and len(rays):
+            scene = _embree_scene(dyn_vertices, dyn_faces)
+            d_distance, d_prim, d_normal = self._cast(scene, origins[rays], directions[rays])
+            nearer = np.flatnonzero(d_distance < distance[rays])
+            d_distance, d_prim, d_normal, nearer = d_distance[nearer], d_prim[nearer], d_normal[nearer], rays[nearer]
+            distance[nearer] = d_distance
+            normal[nearer] = d_normal
+            face_class[nearer] = dyn_class[d_prim]
 
         in_range = distance <= self.spec.max_range_m
         kept = np.flatnonzero(in_range & (rng.random(len(distance), dtype=np.float32) >= self.spec.dropout))

@@ -42,7 +42,7 @@ from lfp_lightning.data.format import (
     read_route_meta,
 )
 from lfp_lightning.data.rig import CameraSpec
-from lfp_lightning.structures import Signal
+from lfp_lightning.label_classes import Signal
 
 __all__ = ["COLORS", "lane_colour", "main", "project_to_image", "render_frame_figure"]
 
