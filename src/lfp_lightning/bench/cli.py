@@ -31,7 +31,7 @@ from lfp_lightning.variants import PRESETS, VARIANTS
 
 __all__ = ["BENCHMARKS", "main"]
 
-BENCHMARKS = ("latency", "features", "pillar_throughput", "memory", "flops")
+BENCHMARKS = ("latency", "features", "pillar_throughput", "memory", "flops", "simtown")
 
 
 def _csv(text: str) -> list[str]:
@@ -182,6 +182,13 @@ def _run_one(name: str, args: argparse.Namespace, inputs: _Inputs, device: torch
 
         scan, _ = inputs.timing_scan()
         return run_flops(args.configs, scan, device, args.variants, warmup=1, repeats=max(2, repeats // 3), bf16=bf16)
+    if name == "simtown":
+        from lfp_lightning.bench.simtown_speed import run_simtown_speed
+        from lfp_lightning.simtown.towns import TOWN_PRESETS
+
+        if quick:
+            return run_simtown_speed([args.town], routes=1, frames=4, width=128, height=64)
+        return run_simtown_speed(list(TOWN_PRESETS))
     raise ValueError(f"unknown benchmark {name!r}")
 
 

@@ -111,6 +111,13 @@ def goals(data: dict[str, Any]) -> list[dict[str, Any]]:
             worst_s = min(v["speedup_pillarize_sample_vs_ref_generation"] for v in per_size.values())
             out.append({"goal": "pillarisation + lane sampling >= 3x faster than reference (CPU, worst size)",
                         "measured": f"{worst_s:.2f}x", "met": worst_s >= 3.0})  # fmt: skip
+        sim = run.get("simtown")
+        if sim:
+            worst = sim["towns"][sim["worst_town"]]["command"]["frames_per_cpu_s"]
+            out.append({"goal": f"SimTown >= {sim['goal_frames_per_cpu_s']:.0f} frames per CPU-second, every town "
+                        f"({sim['image_size'][0]}x{sim['image_size'][1]}, whole lfp generate)",
+                        "measured": f"worst {worst:.1f} ({sim['worst_town']})",
+                        "met": worst >= sim["goal_frames_per_cpu_s"]})  # fmt: skip
         for row in run.get("memory", {}).get("rows", []):
             if row.get("mode") != "train":
                 continue
@@ -285,12 +292,29 @@ def _flops(section: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _simtown(section: dict[str, Any]) -> list[str]:
+    from lfp_lightning.simtown.stage_clock import STAGES
+
+    lines = [f"Whole command per town: `{section['command']}` (a child process; CPU = user + system of it and "
+             "its children). Stages: one route of the town in the bench process (`RouteRunner.clock`), CPU ms "
+             "per frame; `world` is per route (mesh, renderer and ray-casting scene of the town).", ""]  # fmt: skip
+    stages = [s for s in STAGES if s != "world"]
+    rows = []
+    for town, entry in section["towns"].items():
+        c, st = entry["command"], entry["stage_ms_per_frame"]
+        rows.append([f"`{town}`", f"{c['frames_per_cpu_s']:.1f}", f"{c['cpu_s']:.1f}", f"{c['wall_s']:.1f}",
+                     *[f"{st[s]:.1f}" for s in stages], f"{st['world_per_route']:.0f}"])  # fmt: skip
+    header = ["town", "frames / CPU-s", "CPU s", "wall s", *[f"{s} ms" for s in stages], "world ms / route"]
+    return [*lines, *_table(header, rows)]
+
+
 SECTIONS: dict[str, tuple[str, Callable[[dict[str, Any]], list[str]]]] = {
     "latency": ("Latency and FPS (Table III)", _latency),
     "features": ("LiDAR feature counts (Table IV)", _features),
     "pillar_throughput": ("Pillarisation + lane-level sampling throughput", _throughput),
     "memory": ("Memory", _memory),
     "flops": ("FLOPs", _flops),
+    "simtown": ("SimTown generation speed", _simtown),
 }
 
 

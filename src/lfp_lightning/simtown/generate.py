@@ -20,36 +20,35 @@ other route is ``val``.
 from __future__ import annotations
 
 import multiprocessing
-import shutil
-import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from lfp_lightning.data.format import MAX_IMAGE_PIXELS, DatasetInfo, DatasetWriter, FrameRecord
+from lfp_lightning.data.format import MAX_IMAGE_PIXELS, DatasetInfo, DatasetWriter
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
     LabelConfig,
-    LabelMaker,
     NearestPointStations,
     StationPlacement,
 )
-from lfp_lightning.simtown.perturb import PosePerturbation, perturb_snapshot
+from lfp_lightning.simtown.perturb import PosePerturbation
+from lfp_lightning.simtown.route_runner import (
+    RouteJob,
+    RouteRunner,
+    WorldCache,
+    is_opendrive,
+    resolve_town,
+    town_label,
+)
 from lfp_lightning.simtown.towns import (
     EVAL_TOWN,
     TOWN_PRESETS,
-    Town,
     convert_opendrive,
-    load_network_town,
-    load_opendrive_town,
-    load_town,
 )
-from lfp_lightning.simtown.traffic import TrafficConfig, TrafficSimulation
-from lfp_lightning.simtown.world_mesh import LightMount, build_static_mesh, traffic_light_mounts
 from lfp_lightning.worker_lifetime import exit_with_parent
 
 __all__ = [
@@ -60,28 +59,11 @@ __all__ = [
     "by_town",
     "dataset_splits",
     "generate_dataset",
+    "is_opendrive",
     "plan_routes",
     "resolve_town",
+    "town_label",
 ]
-
-
-def resolve_town(name: str, cache_dir: Path | None = None) -> Town:
-    """A preset town by name, a SUMO network given as a path ending in ``.net.xml``, or an OpenDRIVE map
-    ``.xodr`` (converted once into ``towns.network_cache_dir()``). A network without traffic-light programs
-    gets them guessed (``netconvert --tls.guess``, into ``cache_dir``); one that has them keeps its own."""
-    if is_opendrive(name):
-        return load_opendrive_town(name, work_dir=cache_dir)
-    if name.endswith(".net.xml"):
-        town = load_network_town(name)
-        if town.net.getTrafficLights():
-            return town
-        return load_network_town(name, guess_traffic_lights=True, work_dir=cache_dir)
-    return load_town(name, cache_dir)
-
-
-def is_opendrive(name: str) -> bool:
-    """Whether a town argument names an OpenDRIVE file (``.xodr``)."""
-    return name.lower().endswith(".xodr")
 
 
 def check_town_name(name: str) -> None:
@@ -103,24 +85,6 @@ def check_town_name(name: str) -> None:
 
 MAX_ROUTES = 100_000
 MAX_FRAMES = 10_000  # per route: 83 minutes of driving at 2 Hz
-
-
-def town_label(name: str) -> str:
-    """Name stored in the dataset for a town argument (a network or OpenDRIVE path becomes its file stem)."""
-    if is_opendrive(name):
-        return Path(name).stem
-    return Path(name).name.removesuffix(".net.xml") if name.endswith(".net.xml") else name
-
-
-@dataclass(frozen=True)
-class RouteJob:
-    """One route to generate."""
-
-    name: str  # route folder, e.g. "route_0003"
-    town: str  # preset name or .net.xml path
-    weather: str
-    seed: int
-    frames: int
 
 
 def plan_routes(towns: Sequence[str], weathers: Sequence[str], routes: int, frames: int, seed: int) -> list[RouteJob]:
@@ -154,131 +118,6 @@ def dataset_splits(jobs: Sequence[RouteJob], test_towns: Sequence[str] = (EVAL_T
     val = rest[9::10] or rest[-1:] if len(rest) >= 2 else []
     train = [name for name in rest if name not in set(val)]
     return {"train": train, "val": val, "test": test}
-
-
-@dataclass
-class WorldCache:
-    """Per-process cache of each town's world: network, static mesh, sensors and label maker."""
-
-    rig: SensorRig
-    labels: LabelConfig
-    cache_dir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="simtown-")))
-    _worlds: dict[str, dict[str, Any]] = field(default_factory=dict)
-
-    def world(self, town_name: str) -> dict[str, Any]:
-        if town_name not in self._worlds:
-            from lfp_lightning.simtown.camera import CameraRenderer
-            from lfp_lightning.simtown.lidar import LidarSimulator
-
-            for old in list(self._worlds):  # keep one town's renderer alive at a time
-                self._worlds.pop(old)["camera"].close()
-            town = resolve_town(town_name, self.cache_dir)
-            static = build_static_mesh(town)
-            self._worlds[town_name] = {
-                "town": town,
-                "static": static,
-                "mounts": traffic_light_mounts(town),
-                "camera": CameraRenderer(static, self.rig),
-                "lidar": LidarSimulator(static, self.rig.lidar),
-                "labels": LabelMaker(town, self.labels),
-            }
-        return self._worlds[town_name]
-
-    def close(self) -> None:
-        for world in self._worlds.values():
-            world["camera"].close()
-        self._worlds.clear()
-        shutil.rmtree(self.cache_dir, ignore_errors=True)
-
-
-@dataclass
-class RouteRunner:
-    """Runs ``RouteJob``s in this process and writes them with a ``DatasetWriter``."""
-
-    writer: DatasetWriter
-    cache: WorldCache
-    traffic: TrafficConfig = field(default_factory=TrafficConfig)
-    frame_interval_s: float = 0.5
-    max_attempts: int = 3
-    perturbation: PosePerturbation | None = None  # covariate-shift frames (``simtown.perturb``)
-
-    def run(self, job: RouteJob) -> int:
-        """Generate one route (retrying with a derived seed if the ego leaves SUMO); returns frames written."""
-        from lfp_lightning.simtown.weather import weather_by_name
-
-        weather = weather_by_name(job.weather)
-        world = self.cache.world(job.town)
-        last_error: Exception | None = None
-        for attempt in range(self.max_attempts):
-            seed = job.seed if attempt == 0 else int(np.random.SeedSequence([job.seed, attempt]).generate_state(1)[0])
-            try:
-                return self._run_once(job, seed, attempt, world, weather)
-            except RuntimeError as err:  # ego vanished (teleport) or could not be inserted
-                last_error = err
-        raise RuntimeError(f"{job.name} ({job.town}): failed after {self.max_attempts} attempts: {last_error}")
-
-    def _run_once(self, job: RouteJob, seed: int, attempt: int, world: dict[str, Any], weather: Any) -> int:
-        town: Town = world["town"]
-        mounts: list[LightMount] = world["mounts"]
-        labeler: LabelMaker = world["labels"]
-        duration = self.traffic.warmup_s + (job.frames + 4) * self.frame_interval_s + 30.0
-        work = Path(tempfile.mkdtemp(prefix=f"{job.name}-", dir=self.cache.cache_dir))
-        meta = {
-            "town": town_label(job.town),
-            "weather": job.weather,
-            "seed": job.seed,
-            "sumo_seed": seed,
-            "attempt": attempt,
-            "frame_interval_s": self.frame_interval_s,
-            "traffic": asdict(self.traffic),
-            "ego_frame": "origin on the terrain under the ego footprint centre; x forward, y left, z up; yaw only",
-            "label_stations": labeler.config.stations.to_json(),
-            "pose_perturbation": None if self.perturbation is None else self.perturbation.to_json(),
-        }
-        targets_world: list[list[float]] = []
-        offsets: list[list[float]] = []
-        try:
-            with TrafficSimulation(town, seed, work, self.traffic, duration) as sim:
-                sim.advance(self.traffic.warmup_s)
-                sim.add_ego()
-                sim.advance(self.frame_interval_s)
-                with self.writer.route(job.name, meta) as route:
-                    pending = None
-                    for index in range(job.frames + 1):
-                        ego = sim.ego_state()
-                        snapshot = sim.snapshot(ego, mounts)
-                        signal = sim.signal_ahead()[0]
-                        if pending is not None:
-                            p_ego, p_snap, p_signal, p_index = pending
-                            lateral, yaw = self._offset(seed, p_index)
-                            p_snap = perturb_snapshot(p_snap, lateral, yaw, town.lift)
-                            offsets.append([round(lateral, 4), round(yaw, 4)])
-                            labels = labeler.make(p_ego, p_snap.ego_to_world, p_snap.actors, ego.speed, p_signal)
-                            route.add_frame(self._frame(world, weather, p_snap, labels, seed, p_index))
-                            target = p_snap.ego_to_world @ np.array([*labels.target_point.tolist(), 0.0, 1.0])
-                            targets_world.append([round(float(v), 3) for v in target[:2]])
-                        if index == job.frames:
-                            break
-                        pending = (ego, snapshot, signal, index)
-                        sim.advance(self.frame_interval_s)
-                    route.meta["target_points_world"] = targets_world
-                    route.meta["pose_offsets"] = offsets  # per frame: [metres to the left, degrees CCW]
-                    return route.num_frames
-        finally:
-            shutil.rmtree(work, ignore_errors=True)
-        raise AssertionError("unreachable")
-
-    def _offset(self, seed: int, index: int) -> tuple[float, float]:
-        """This frame's pose perturbation ``(lateral m, yaw deg)``, from its own seeded stream."""
-        if self.perturbation is None:
-            return 0.0, 0.0
-        return self.perturbation.draw(np.random.default_rng([seed, index, 3]))
-
-    @staticmethod
-    def _frame(world: dict[str, Any], weather: Any, snapshot: Any, labels: Any, seed: int, index: int) -> FrameRecord:
-        images = world["camera"].render(snapshot, weather, np.random.default_rng([seed, index, 1]))
-        lidar = world["lidar"].scan(snapshot, np.random.default_rng([seed, index, 2]))
-        return FrameRecord(images=images, lidar=np.asarray(lidar, dtype=np.float32), **labels.as_dict())
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,90 @@
+"""SimTown generation speed: frames per CPU-second of whole ``lfp generate`` commands, and where the time goes.
+
+For each town, ``lfp generate --towns TOWN --routes R --frames-per-route F
+--workers 1`` runs as a child process into a temporary folder; its CPU time
+(user + system, from ``resource.getrusage(RUSAGE_CHILDREN)``: the command
+and anything it started) and wall time give ``frames / CPU-second`` as a
+user gets it, start-up, world building, SUMO warm-up and writing included.
+Then one route of the town runs in this process through ``RouteRunner``,
+whose ``StageClock`` splits its CPU time by stage (``stage_clock.STAGES``),
+reported in milliseconds per frame (``world`` per route).
+"""
+
+from __future__ import annotations
+
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["GOAL_FRAMES_PER_CPU_S", "run_simtown_speed"]
+
+GOAL_FRAMES_PER_CPU_S = 20.0
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _whole_command(town: str, routes: int, frames: int, width: int, height: int, seed: int) -> dict[str, float]:
+    with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-") as tmp:
+        command = [sys.executable, "-c", "import sys; from lfp_lightning.cli import main; sys.exit(main())",
+                   "generate", "--out", str(Path(tmp) / "data"), "--towns", town, "--test-towns", town,
+                   "--routes", str(routes), "--frames-per-route", str(frames), "--width", str(width),
+                   "--height", str(height), "--seed", str(seed), "--workers", "1", "--no-progress"]  # fmt: skip
+        cpu, wall = _children_cpu_s(), time.perf_counter()
+        done = subprocess.run(command, capture_output=True, text=True)
+        cpu, wall = _children_cpu_s() - cpu, time.perf_counter() - wall
+    if done.returncode != 0:
+        raise RuntimeError(f"lfp generate --towns {town} failed ({done.returncode}): {done.stderr.strip()[-400:]}")
+    total = routes * frames
+    return {"frames": total, "cpu_s": cpu, "wall_s": wall, "frames_per_cpu_s": total / cpu}
+
+
+def _stages(town: str, frames: int, width: int, height: int, seed: int) -> dict[str, float]:
+    """Milliseconds of CPU per frame per stage for one route in this process (``world``: per route)."""
+    from lfp_lightning.data.format import DatasetWriter
+    from lfp_lightning.data.rig import SensorRig
+    from lfp_lightning.simtown.generate import GenerateConfig, _make_runner, plan_routes
+    from lfp_lightning.simtown.weather import CARLA_WEATHERS
+
+    with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-") as tmp:
+        config = GenerateConfig(out=Path(tmp) / "data", towns=(town,), test_towns=(town,), routes=1,
+                                frames_per_route=frames, width=width, height=height, progress=False)  # fmt: skip
+        rig = SensorRig.default(width=width, height=height)
+        writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
+        runner = _make_runner(config, writer, rig)
+        try:
+            runner.run(plan_routes((town,), CARLA_WEATHERS, 1, frames, seed)[0])
+        finally:
+            runner.cache.close()
+    clock = runner.clock
+    out = {stage: 1000.0 * seconds / clock.frames for stage, seconds in clock.seconds.items() if stage != "world"}
+    out["world_per_route"] = 1000.0 * clock.seconds["world"]
+    return out
+
+
+def run_simtown_speed(
+    towns: Sequence[str], routes: int = 2, frames: int = 40, width: int = 256, height: int = 128, seed: int = 5
+) -> dict[str, Any]:
+    """Per town: the whole command's frames per CPU-second and one route's per-stage milliseconds per frame."""
+    per_town = {}
+    for town in towns:
+        per_town[town] = {
+            "command": _whole_command(town, routes, frames, width, height, seed),
+            "stage_ms_per_frame": _stages(town, frames, width, height, seed),
+        }
+    worst = min(per_town, key=lambda t: per_town[t]["command"]["frames_per_cpu_s"])
+    return {
+        "command": f"lfp generate --towns TOWN --routes {routes} --frames-per-route {frames} --width {width} "
+        f"--height {height} --seed {seed} --workers 1",
+        "image_size": [height, width],
+        "towns": per_town,
+        "worst_town": worst,
+        "goal_frames_per_cpu_s": GOAL_FRAMES_PER_CPU_S,
+    }
