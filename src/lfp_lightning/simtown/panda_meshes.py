@@ -6,6 +6,7 @@ normals and one RGBA8 colour per vertex; triangles are unshared.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -27,7 +28,9 @@ from lfp_lightning.simtown.actor_shapes import BOX_FACES
 __all__ = ["DynamicLayer", "sky_dome", "triangle_geom", "triangle_node"]
 
 
+@functools.cache
 def _vertex_format() -> GeomVertexFormat:
+    """The one vertex layout (position, normal, RGBA8), registered once a process."""
     array = GeomVertexArrayFormat()
     array.add_column(InternalName.get_vertex(), 3, GeomEnums.NT_float32, GeomEnums.C_point)
     array.add_column(InternalName.get_normal(), 3, GeomEnums.NT_float32, GeomEnums.C_normal)
@@ -39,7 +42,16 @@ def triangle_geom(corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8],
     """A Geom of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face (or ``[F,3,3]``
     per corner), flat normals (turned upwards when ``normals_up``: ground is lit from above whatever its winding)."""
     corners = np.asarray(corners, dtype=np.float32)
-    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    u, v = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    # np.cross's own products and differences, without its per-call axis handling (thousands of tiles)
+    normals = np.stack(
+        [
+            u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+            u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+            u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0],
+        ],
+        axis=1,
+    )
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     if normals_up:
         normals[normals[:, 2] < 0] *= -1.0

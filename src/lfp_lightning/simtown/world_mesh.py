@@ -88,6 +88,18 @@ class MeshBuilder:
         faces = np.concatenate([np.stack([i, i + m, i + 1], 1), np.stack([i + 1, i + m, i + m + 1], 1)])
         self.add(vertices, faces, color, surface)
 
+    def add_strips(
+        self, left: NDArray[np.float64], right: NDArray[np.float64], color: tuple[int, int, int], surface: SurfaceClass
+    ) -> None:
+        """``add_strip`` of ``K`` strips ``left, right [K, M, 3]`` as one part (the same vertices and faces)."""
+        k, m = left.shape[:2]
+        if k == 0 or m < 2:
+            return
+        vertices = np.concatenate([left, right], axis=1).reshape(-1, 3)  # strip j: its left then its right
+        i = np.arange(m - 1)
+        faces = np.concatenate([np.stack([i, i + m, i + 1], 1), np.stack([i + 1, i + m, i + m + 1], 1)])
+        self.add(vertices, (faces[None] + 2 * m * np.arange(k)[:, None, None]).reshape(-1, 3), color, surface)
+
     def add_box(
         self,
         center_xy: tuple[float, float],
@@ -147,15 +159,28 @@ def _coarse(lane: LaneShape, step: float = MESH_STEP_M) -> NDArray[np.float64]:
     return np.stack([np.interp(s, lane.arc, lane.centre[:, k]) for k in range(3)], axis=1)
 
 
-def _offset(town: Town, line: NDArray[np.float64], lateral: float, lift: float) -> NDArray[np.float64]:
-    """Polyline offset sideways by ``lateral`` (left positive) and re-lifted onto the ground (+ ``lift``)."""
-    out = line + lateral * _normals(line)
-    out[:, 2] = line[:, 2] + (town.lift(out[:, 0], out[:, 1]) - town.lift(line[:, 0], line[:, 1])) + lift
-    return out
-
-
 def _ribbon(town: Town, line: NDArray[np.float64], lateral: float, width: float, lift: float) -> tuple:
-    return _offset(town, line, lateral + width / 2, lift), _offset(town, line, lateral - width / 2, lift)
+    """Left and right ``[M, 3]`` borders of a strip ``width`` wide centred ``lateral`` metres left of ``line``."""
+    left, right = _ribbons(town, line[None], lateral, width, lift)
+    return left[0], right[0]
+
+
+def _ribbons(
+    town: Town, lines: NDArray[np.float64], lateral: float, width: float, lift: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Strip borders of ``K`` polylines of equal length at once: ``lines [K, M, 3]`` -> left, right ``[K, M, 3]``.
+
+    Each border is the line offset sideways along its horizontal left normal (central differences along each
+    line) and re-lifted onto the terrain (``+ lift``); elementwise, so batching changes no bit of a vertex.
+    """
+    tangent = np.gradient(lines[..., :2], axis=1)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=-1, keepdims=True), 1e-9)
+    normals = np.stack([-tangent[..., 1], tangent[..., 0], np.zeros(tangent.shape[:-1])], axis=-1)
+    sides = [lines + (lateral + width / 2) * normals, lines + (lateral - width / 2) * normals]
+    ground = town.lift(lines[..., 0], lines[..., 1])
+    for side in sides:
+        side[..., 2] = lines[..., 2] + (town.lift(side[..., 0], side[..., 1]) - ground) + lift
+    return sides[0], sides[1]
 
 
 def _add_terrain(builder: MeshBuilder, town: Town, margin: float = 80.0, cell: float = 8.0) -> None:
@@ -200,12 +225,12 @@ def _add_roads(builder: MeshBuilder, town: Town) -> None:
 
 def _add_zebra(builder: MeshBuilder, town: Town, lane: LaneShape) -> None:
     """Zebra stripes: 0.5 m bars every 1 m along the crossing, the crossing's full width."""
-    length = lane.arc[-1]
-    for s0 in np.arange(0.5, length - 0.5, 1.0):
-        s = np.array([s0, s0 + 0.5])
-        line = np.stack([np.interp(s, lane.arc, lane.centre[:, k]) for k in range(3)], axis=1)
-        left, right = _ribbon(town, line, 0.0, lane.width, MARKING_LIFT_M)
-        builder.add_strip(left, right, WHITE, SurfaceClass.MARKING)
+    starts = np.arange(0.5, lane.arc[-1] - 0.5, 1.0)
+    if not len(starts):
+        return
+    s = np.stack([starts, starts + 0.5], axis=1)  # [K, 2] arc of each bar's ends
+    bars = np.stack([np.interp(s, lane.arc, lane.centre[:, k]) for k in range(3)], axis=-1)  # [K, 2, 3]
+    builder.add_strips(*_ribbons(town, bars, 0.0, lane.width, MARKING_LIFT_M), WHITE, SurfaceClass.MARKING)
 
 
 def _dash_pieces(line: NDArray[np.float64], on: float = 3.0, off: float = 6.0) -> list[NDArray[np.float64]]:
@@ -239,9 +264,10 @@ def _add_markings(builder: MeshBuilder, town: Town) -> None:
                 left, right = _ribbon(town, line, half - 0.12, MARKING_WIDTH_M, MARKING_LIFT_M)
                 builder.add_strip(left, right, color, SurfaceClass.MARKING)
             else:  # dashed lane divider
-                for piece in _dash_pieces(line):
-                    left, right = _ribbon(town, piece, half, MARKING_WIDTH_M, MARKING_LIFT_M)
-                    builder.add_strip(left, right, WHITE, SurfaceClass.MARKING)
+                pieces = _dash_pieces(line)
+                if pieces:
+                    strips = _ribbons(town, np.stack(pieces), half, MARKING_WIDTH_M, MARKING_LIFT_M)
+                    builder.add_strips(*strips, WHITE, SurfaceClass.MARKING)
             if edge.getToNode().getType() in ("traffic_light", "priority_stop", "allway_stop") or (
                 edge.getToNode().getType() == "priority" and _is_minor(edge)
             ):
