@@ -42,7 +42,7 @@ from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeat
 from lfp_lightning.variants import PAPER_MODULES, VARIANTS, get_variant
 from sweeps.data import ensure_dataset
 from sweeps.loggers import finish_wandb, run_loggers
-from sweeps.profiles import PROFILES, Profile, get_profile
+from sweeps.profiles import PROFILES, Profile, get_profile, with_budget
 from sweeps.training import RunSpec, train_and_evaluate
 
 __all__ = [
@@ -308,6 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sweeps.ablations", description="Paper Table V: the variants")
     parser.add_argument("--profile", choices=sorted(PROFILES), default="smoke", help="run sizes (default smoke)")
     parser.add_argument("--seeds", type=int, default=None, help="seeds per variant (default: the profile's)")
+    parser.add_argument("--max-epochs", type=int, default=None,
+                        help="epochs a run (default: the profile's); runs go to <profile>-e<N>/")  # fmt: skip
     parser.add_argument("--data", type=Path, default=None, help="format-v1 dataset (default: generate SimTown data)")
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results/)")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS, help="variants to run")
@@ -327,12 +329,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    profile = get_profile(args.profile)
-    seeds = args.seeds if args.seeds is not None else profile.seeds
+    base = get_profile(args.profile)
+    seeds = args.seeds if args.seeds is not None else base.seeds
     if seeds < 1:  # before any data is generated
         print(f"sweeps.ablations: --seeds: expected >= 1, got {seeds}", file=sys.stderr)
         return 2
-    data_dir = ensure_dataset(args.data, profile)
+    profile = with_budget(base, args.max_epochs)
+    data_dir = ensure_dataset(args.data, base)
     report = run_ablation(
         profile, data_dir, args.out, seeds, args.variants, not args.no_wandb, args.force, args.save_checkpoints
     )

@@ -35,7 +35,7 @@ from lfp_lightning.closed_loop.runner import RunnerConfig
 from lfp_lightning.variants import VARIANTS
 from sweeps.ablations import run_dir_of, run_one
 from sweeps.data import ensure_dataset
-from sweeps.profiles import PROFILES, get_profile
+from sweeps.profiles import PROFILES, get_profile, with_budget
 
 __all__ = ["build_parser", "main"]
 
@@ -52,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--routes", type=int, default=None, help="only the first N routes of the suite")
     parser.add_argument("--workers", type=int, default=1, help="routes driven in parallel")
     parser.add_argument("--seed", type=int, default=0, help="training seed and traffic seed")
+    parser.add_argument("--max-epochs", type=int, default=None,
+                        help="epochs a run (default: the profile's); runs go to <profile>-e<N>/")  # fmt: skip
     parser.add_argument("--traffic", type=float, default=10.0, help="background vehicles per lane-km")
     parser.add_argument("--max-steps", type=int, default=None, help="stop each route after this many steps")
     parser.add_argument("--record", default=None, help="videos: DIR/<row>/<route>.mp4")
@@ -71,8 +73,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    profile = get_profile(args.profile)
+    base = get_profile(args.profile)
     try:
+        profile = with_budget(base, args.max_epochs)
         routes = RouteSource(args.suite, args.net, args.routes)
         runner = RunnerConfig(seed=args.seed, vehicles_per_lane_km=args.traffic, max_steps=args.max_steps)
         if args.workers < 1:
@@ -80,7 +83,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         print(f"sweeps.closed_loop: {err}", file=sys.stderr)
         return 2
-    data_dir = ensure_dataset(args.data, profile)
+    data_dir = ensure_dataset(args.data, base)
     rows = []
     for variant in args.variants:
         record = run_one(

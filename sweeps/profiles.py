@@ -17,12 +17,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 from lfp_lightning.loss_weights import PAPER_LOSS_WEIGHTS
 
-__all__ = ["PAPER_LOSS_WEIGHTS", "PROFILES", "Profile", "get_profile"]
+__all__ = ["PAPER_LOSS_WEIGHTS", "PROFILES", "Profile", "get_profile", "with_budget"]
 
 
 @dataclass(frozen=True)
@@ -160,6 +161,17 @@ PROFILES: dict[str, Profile] = {
         generate={"routes": 400, "frames_per_route": 40, "width": 512, "height": 256, "n_lanes": 30, "n_points": 20},
     ),
 }
+
+
+def with_budget(profile: Profile, max_epochs: int | None) -> Profile:
+    """``profile`` trained for ``max_epochs`` epochs instead (None: unchanged), named ``<name>-e<N>`` so that
+    its runs keep folders of their own; the learning-rate schedule follows the shorter run. The SimTown data
+    stays the base profile's (``sweeps.data.default_data_dir`` of ``profile``)."""
+    if max_epochs is None or max_epochs == profile.max_epochs:
+        return profile
+    if max_epochs < 1:
+        raise ValueError(f"--max-epochs: expected >= 1, got {max_epochs}")
+    return dataclasses.replace(profile, name=f"{profile.name}-e{max_epochs}", max_epochs=max_epochs)
 
 
 def get_profile(name: str) -> Profile:

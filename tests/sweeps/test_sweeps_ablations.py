@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sweeps.ablations import aggregate, render_markdown, run_ablation, table_values
+from sweeps.ablations import aggregate, render_markdown, run_ablation, run_dir_of, table_values
 from sweeps.profiles import get_profile
 
 from sweeps import ablations
@@ -105,4 +105,27 @@ def test_bad_seed_count_is_refused_before_any_data_is_made(tmp_path: Path, capsy
 
     assert main(["--seeds", "0", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "out")]) == 2
     assert "--seeds: expected >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()
+
+
+def test_a_per_run_budget_renames_the_runs_and_keeps_the_data() -> None:
+    from sweeps.data import default_data_dir
+    from sweeps.profiles import with_budget
+
+    cpu = get_profile("cpu")
+    short = with_budget(cpu, 3)
+    assert (short.name, short.max_epochs, short.trainer_kwargs()["max_epochs"]) == ("cpu-e3", 3, 3)
+    assert short.model == cpu.model and short.generate == cpu.generate and short.lr == cpu.lr
+    assert with_budget(cpu, None) is cpu and with_budget(cpu, cpu.max_epochs) is cpu
+    assert run_dir_of(Path("r"), short, "D", 1) == Path("r/ablation_runs/cpu-e3/D_seed1")
+    assert default_data_dir(cpu) == Path("data/simtown-cpu")  # the sweeps pass the base profile for the data
+    with pytest.raises(ValueError, match="--max-epochs: expected >= 1, got 0"):
+        with_budget(cpu, 0)
+
+
+def test_a_bad_budget_is_refused_before_any_data_is_made(tmp_path: Path, capsys) -> None:
+    from sweeps.ablations import main
+
+    assert main(["--max-epochs", "0", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "out")]) == 2
+    assert "--max-epochs: expected >= 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "none").exists()
