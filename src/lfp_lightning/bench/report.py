@@ -295,9 +295,13 @@ def _flops(section: dict[str, Any]) -> list[str]:
 def _simtown(section: dict[str, Any]) -> list[str]:
     from lfp_lightning.simtown.stage_clock import STAGES
 
+    machine = section.get("machine", {})
     lines = [f"Whole command per town: `{section['command']}` (a child process; CPU = user + system of it and "
              "its children). Stages: one route of the town in the bench process (`RouteRunner.clock`), CPU ms "
-             "per frame; `world` is per route (mesh, renderer and ray-casting scene of the town).", ""]  # fmt: skip
+             "per frame; `world` is per route (mesh, renderer and ray-casting scene of the town). Measured "
+             f"{machine.get('time_utc', '?')}, load {_f(machine.get('load_average_1m'), 2)} on "
+             f"{_f(machine.get('cpu_usable_cores'))} cores: CPU time grows when other jobs share the cores.",
+             ""]  # fmt: skip
     stages = [s for s in STAGES if s != "world"]
     rows = []
     for town, entry in section["towns"].items():
