@@ -4,11 +4,24 @@
 # model to checkpoints/lfp_cpu.ckpt. Resumable: after an interruption run the same command again (finished
 # routes are kept, training continues from runs/cpu/checkpoints/last.ckpt with the same shuffle order).
 #   scripts/train_cpu.sh          # about 85 min on 2 quiet CPU cores (7 min data, ~75 min training)
-#   PERTURB=0 scripts/train_cpu.sh   # the same recipe without perturbed frames (the covariate-shift comparison)
+#   PERTURB=0 scripts/train_cpu.sh   # the same recipe without perturbed frames (the covariate-shift comparison):
+#                                      everything in runs/cpu_perturb0/, the shipped checkpoint is left alone
 set -euo pipefail
 cd "$(dirname "$0")/.."
-RUN=runs/cpu  # configs/cpu.yaml writes its logs and checkpoints here
 PERTURB=${PERTURB:-0.5}  # share of training frames rendered from a perturbed ego pose
+CONFIG=configs/cpu.yaml  # writes its logs and checkpoints to runs/cpu
+if [ "$PERTURB" = "0.5" ]; then  # the shipped recipe
+  RUN=runs/cpu
+  EXPORT=checkpoints/lfp_cpu.ckpt
+  PRIOR=checkpoints/lfp_cpu_prior.npz
+else  # another share: its own folder and a copy of the config that writes there
+  RUN=runs/cpu_perturb$PERTURB
+  EXPORT=$RUN/lfp_cpu.ckpt
+  PRIOR=$RUN/lfp_cpu_prior.npz
+  mkdir -p "$RUN"
+  sed "s#runs/cpu#$RUN#g" configs/cpu.yaml > "$RUN/cpu.yaml"
+  CONFIG=$RUN/cpu.yaml
+fi
 TRAIN_TOWNS=(town_grid town_grid_wide town_grid_mixed town_spider town_spider_priority town_random
   town_random_priority town_boulevard)
 SIZES=(--width 128 --height 64 --n-lanes 8 --n-points 20 --workers 2 --no-progress)
@@ -23,14 +36,14 @@ lfp generate --out "$RUN/data/eval" --towns town_eval --test-towns town_eval --r
 
 resume=()
 if [ -f "$RUN/checkpoints/last.ckpt" ]; then resume=(--ckpt_path last); fi
-stamp "training (configs/cpu.yaml) ${resume[*]}"
-lfp fit --config configs/cpu.yaml --data.data_dir "$RUN/data/train" "${resume[@]}"
+stamp "training ($CONFIG) ${resume[*]}"
+lfp fit --config "$CONFIG" --data.data_dir "$RUN/data/train" "${resume[@]}"
 
 stamp "test on the held-out town"
-lfp test --config configs/cpu.yaml --data.data_dir "$RUN/data/eval" --trainer.logger false \
+lfp test --config "$CONFIG" --data.data_dir "$RUN/data/eval" --trainer.logger false \
   --ckpt_path "$RUN/checkpoints/last.ckpt"
 stamp "constant per-slot prior on the same frames"
 lfp baseline --train "$RUN/data/train" --test "$RUN/data/eval" --out "$RUN/baseline_metrics.json" \
-  --save checkpoints/lfp_cpu_prior.npz
-lfp export "$RUN/checkpoints/last.ckpt" checkpoints/lfp_cpu.ckpt --rig "$RUN/data/train"
+  --save "$PRIOR"
+lfp export "$RUN/checkpoints/last.ckpt" "$EXPORT" --rig "$RUN/data/train"
 stamp "done"
