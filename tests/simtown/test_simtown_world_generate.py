@@ -185,3 +185,20 @@ def test_routes_run_grouped_by_town_and_workers_do_not_import_torch() -> None:
         "print('torch' in sys.modules)"
     )
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout == "False\n"
+
+
+def test_two_workers_write_the_bytes_of_one(tmp_path) -> None:
+    """Routes run grouped by town in two spawned workers; every file equals a one-worker run's, byte for byte."""
+    from lfp_lightning.simtown.generate import GenerateConfig, generate_dataset
+
+    def run(workers: int) -> dict[str, bytes]:
+        out = tmp_path / f"w{workers}"
+        config = GenerateConfig(out=out, towns=("town_grid", "town_spider_priority"), routes=3, frames_per_route=2,
+                                workers=workers, width=32, height=16, n_lanes=2, n_points=4, progress=False,
+                                test_towns=("town_grid",))  # fmt: skip
+        generate_dataset(config)
+        return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+    one, two = run(1), run(2)
+    assert sorted(one) == sorted(two) and len(one) > 20
+    assert [name for name in one if one[name] != two[name]] == []
