@@ -29,6 +29,5 @@ def test_stage_clock_adds_cpu_time_and_refuses_unknown_stages():
     with clock("labels"):
         sum(i * i for i in range(200_000))
     assert clock.seconds["labels"] > 0 and clock.seconds["cameras"] == 0
-    with pytest.raises(KeyError, match="unknown stage 'render'"):
-        with clock("render"):
-            pass
+    with pytest.raises(KeyError, match="unknown stage 'render'"), clock("render"):
+        pass

@@ -161,3 +161,22 @@ def test_a_network_with_light_programs_keeps_its_own(tmp_path: Path) -> None:
     assert len(own.net.getTrafficLights()) == len(load_network_town(nets["traffic_light"]).net.getTrafficLights())
     guessed = resolve_town(str(nets["priority"]), tmp_path / "cache")
     assert guessed.net_file.parent == tmp_path / "cache" and guessed.net.getTrafficLights()
+
+
+def test_batched_ribbons_equal_the_line_by_line_offsets(tmp_path: Path) -> None:
+    """``_ribbons`` on ``K`` lines at once gives, bit for bit, each line offset on its own (a loop over the lines
+    with the per-line formula: normals by central differences, terrain re-lift of each border)."""
+    from lfp_lightning.simtown.world_mesh import _ribbons
+
+    town = load_town("town_grid", tmp_path)
+    rng = np.random.default_rng(4)
+    lines = np.cumsum(rng.normal(0.0, 1.0, (7, 3, 3)), axis=1) + rng.uniform(-100, 100, (7, 1, 3))
+    left, right = _ribbons(town, lines, 0.4, 3.2, 0.02)
+    for k, line in enumerate(lines):
+        tangent = np.gradient(line[:, :2], axis=0)
+        tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+        normal = np.column_stack([-tangent[:, 1], tangent[:, 0], np.zeros(len(line))])
+        for lateral, got in ((0.4 + 1.6, left[k]), (0.4 - 1.6, right[k])):
+            out = line + lateral * normal
+            out[:, 2] = line[:, 2] + (town.lift(out[:, 0], out[:, 1]) - town.lift(line[:, 0], line[:, 1])) + 0.02
+            assert out.tobytes() == got.tobytes()

@@ -80,18 +80,12 @@ class MeshBuilder:
         self, left: NDArray[np.float64], right: NDArray[np.float64], color: tuple[int, int, int], surface: SurfaceClass
     ) -> None:
         """Quad strip between two polylines ``[M, 3]`` (upward-facing when ``left`` is left of travel)."""
-        m = left.shape[0]
-        if m < 2:
-            return
-        vertices = np.concatenate([left, right])
-        i = np.arange(m - 1)
-        faces = np.concatenate([np.stack([i, i + m, i + 1], 1), np.stack([i + 1, i + m, i + m + 1], 1)])
-        self.add(vertices, faces, color, surface)
+        self.add_strips(left[None], right[None], color, surface)
 
     def add_strips(
         self, left: NDArray[np.float64], right: NDArray[np.float64], color: tuple[int, int, int], surface: SurfaceClass
     ) -> None:
-        """``add_strip`` of ``K`` strips ``left, right [K, M, 3]`` as one part (the same vertices and faces)."""
+        """Quad strips between ``left[j]`` and ``right[j]`` (``[K, M, 3]``) as one part, strip after strip."""
         k, m = left.shape[:2]
         if k == 0 or m < 2:
             return
