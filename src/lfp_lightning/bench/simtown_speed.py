@@ -50,7 +50,7 @@ def _stages(town: str, frames: int, width: int, height: int, seed: int) -> dict[
     """Milliseconds of CPU per frame per stage for one route in this process (``world``: per route)."""
     from lfp_lightning.data.format import DatasetWriter
     from lfp_lightning.data.rig import SensorRig
-    from lfp_lightning.simtown.generate import GenerateConfig, _make_runner, plan_routes
+    from lfp_lightning.simtown.generate import GenerateConfig, make_runner, plan_routes
     from lfp_lightning.simtown.weather import CARLA_WEATHERS
 
     with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-") as tmp:
@@ -58,7 +58,7 @@ def _stages(town: str, frames: int, width: int, height: int, seed: int) -> dict[
                                 frames_per_route=frames, width=width, height=height, progress=False)  # fmt: skip
         rig = SensorRig.default(width=width, height=height)
         writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
-        runner = _make_runner(config, writer, rig)
+        runner = make_runner(config, writer, rig)
         try:
             runner.run(plan_routes((town,), CARLA_WEATHERS, 1, frames, seed)[0])
         finally:

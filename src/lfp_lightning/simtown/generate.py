@@ -60,6 +60,7 @@ __all__ = [
     "dataset_splits",
     "generate_dataset",
     "is_opendrive",
+    "make_runner",
     "plan_routes",
     "resolve_town",
     "town_label",
@@ -199,7 +200,8 @@ class GenerateConfig:
 _WORKER: RouteRunner | None = None
 
 
-def _make_runner(config: GenerateConfig, writer: DatasetWriter, rig: SensorRig) -> RouteRunner:
+def make_runner(config: GenerateConfig, writer: DatasetWriter, rig: SensorRig) -> RouteRunner:
+    """The ``RouteRunner`` ``lfp generate`` uses for ``config`` (labels, stations, perturbation) and ``writer``."""
     labels = LabelConfig(config.n_lanes, config.n_points, bev=writer.info.bev_range, stations=config.stations())
     return RouteRunner(writer, WorldCache(rig, labels), perturbation=config.perturbation())
 
@@ -209,7 +211,7 @@ def _init_worker(config: GenerateConfig, rig_json: dict[str, Any]) -> None:
     exit_with_parent()  # a killed lfp generate must not leave workers writing routes
     rig = SensorRig.from_json(rig_json)
     writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
-    _WORKER = _make_runner(config, writer, rig)
+    _WORKER = make_runner(config, writer, rig)
 
 
 def _run_job(job: RouteJob) -> tuple[str, int]:
@@ -254,7 +256,7 @@ def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None
     progress = _progress(config, len(jobs) * config.frames_per_route, len(done) * config.frames_per_route)
     try:
         if config.workers == 1 or len(todo) <= 1:
-            runner = _make_runner(config, writer, rig)
+            runner = make_runner(config, writer, rig)
             try:
                 for job in todo:
                     frames = runner.run(job)
