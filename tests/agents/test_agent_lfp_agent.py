@@ -10,11 +10,18 @@ import pytest
 import torch
 
 from lfp_lightning.agents.carla_io import GeoReference, compass_from_yaw, ego_to_carla_lidar, flip_y, rgb_to_bgra
-from lfp_lightning.agents.lfp_agent import LFPAgent, ego_pose_from_carla, get_entry_point, sensor_batch_from_carla
+from lfp_lightning.agents.lfp_agent import (
+    LFPAgent,
+    ego_pose_from_carla,
+    get_entry_point,
+    move_plan,
+    sensor_batch_from_carla,
+)
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.ego import REAR_AXLE_X_M
-from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController
+from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController, PlannedPath
 from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.structures import Signal
 from lfp_lightning.variants import build
 
 GEO = GeoReference()
@@ -189,3 +196,98 @@ def test_runner_feeds_lfp_agent_carla_format_sensors(eval_town, short_suite):
     near = (np.abs(points[:, 0]) < 8.0) & (np.abs(points[:, 1]) < 4.0)
     assert near.sum() > 20
     assert np.median(np.abs(points[near, 2])) < 0.3  # ground under the car is at ego z = 0 after conversion
+
+
+def _pose_matrix(position, yaw):
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, position[0]], [s, c, position[1]], [0.0, 0.0, 1.0]])
+
+
+def test_move_plan_keeps_the_path_where_it_is_in_the_world():
+    rng = np.random.default_rng(3)
+    path = torch.from_numpy(rng.uniform(-5, 30, (9, 3))).float()
+    occupied = torch.from_numpy(rng.uniform(size=9) < 0.3)
+    plan = PlannedPath(path, occupied, 6.5, Signal.RED)
+    before, after = (np.array([12.0, -4.0]), 0.7), (np.array([13.1, -3.2]), 0.75)
+    moved = move_plan(plan, before, after)
+    # reference: homogeneous 2-D transforms, ego(after) <- world <- ego(before)
+    xy1 = np.concatenate([path[:, :2].double().numpy(), np.ones((9, 1))], axis=1)
+    expected = (np.linalg.inv(_pose_matrix(*after)) @ _pose_matrix(*before) @ xy1.T).T[:, :2]
+    np.testing.assert_allclose(moved.path[:, :2].double().numpy(), expected, atol=1e-5)
+    assert torch.equal(moved.path[:, 2], path[:, 2]) and moved.path.dtype == path.dtype
+    assert torch.equal(moved.occupied, occupied) and moved.speed == 6.5 and moved.signal == Signal.RED
+    same = move_plan(plan, before, before)
+    np.testing.assert_allclose(same.path.numpy(), path.numpy(), atol=1e-5)
+
+
+class _CountingNet(torch.nn.Module):
+    def __init__(self, net):
+        super().__init__()
+        self.net, self.calls = net, 0
+
+    def forward(self, sensors):
+        self.calls += 1
+        return self.net(sensors)
+
+
+def test_lfp_agent_runs_the_network_every_perception_period_steps():
+    torch.manual_seed(0)
+    net = _CountingNet(build("D", "tiny"))
+    agent = LFPAgent(net=net, perception_period=3)
+    agent.setup(None)
+    agent.set_global_plan(gnss_plan([(50.0, 20.0 + 0.7 * k) for k in range(172)]), None)
+    rng = np.random.default_rng(4)
+    controller = PIDController(rear_axle_x=REAR_AXLE_X_M)  # the same steps by hand, for the skipped ones
+    wanted = []
+    for step in range(7):
+        wanted.append(agent.wants_perception())
+        position, yaw = [50.0 + 0.02 * step, 20.0 + step * 0.4], math.pi / 2 + 0.01 * step
+        data = carla_input(agent.rig, position, yaw, 2.0, rng)
+        if not wanted[-1]:  # no cameras, no LiDAR on a step without perception
+            data = {k: v for k, v in data.items() if k in ("gps", "imu", "speed")}
+        if step % 3 == 0:
+            made_at = ego_pose_from_carla(data, agent.geo)
+        control = agent.run_step(data, 0.05 * step)
+        if step % 3 == 0:
+            perceived = agent.last_plan
+            expected = controller.step(perceived, 2.0)
+        else:
+            plan = move_plan(perceived, made_at, ego_pose_from_carla(data, agent.geo))
+            torch.testing.assert_close(agent.last_plan.path, plan.path)
+            expected = controller.step(plan, 2.0)
+        assert (control.steer, control.throttle, control.brake) == (expected.steer, expected.throttle, expected.brake)
+    assert wanted == [True, False, False, True, False, False, True] and net.calls == 3
+    agent.destroy()
+    assert agent.wants_perception()
+    with pytest.raises(ValueError, match="perception_period"):
+        LFPAgent(net=net, perception_period=0)
+
+
+class _PeriodProbe(_ProbeAgent):
+    """LFPAgent's sensors; says it perceives on every other step; records which readings each step got; brakes."""
+
+    def __init__(self):
+        super().__init__()
+        self.keys = []
+
+    def wants_perception(self):
+        return len(self.keys) % 2 == 0
+
+    def run_step(self, input_data, timestamp):
+        self.keys.append(set(input_data))
+        from lfp_lightning.agents.lfp_agent import make_control
+
+        return make_control(0.0, 0.0, 1.0)
+
+
+def test_runner_renders_cameras_and_lidar_only_when_the_agent_perceives(eval_town, short_suite):
+    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+
+    agent = _PeriodProbe()
+    runner = ClosedLoopRunner(eval_town, config=RunnerConfig(seed=0, warmup_s=1.0, max_steps=4))
+    runner.run_route(short_suite[0], agent)
+    runner.close()
+    scene = {"rgb_front", "rgb_left", "rgb_right", "rgb_rear", "lidar"}
+    assert [scene <= keys for keys in agent.keys] == [True, False, True, False]
+    assert all({"gps", "imu", "speed"} <= keys for keys in agent.keys)
+    assert all(not scene & keys for keys in agent.keys[1::2])

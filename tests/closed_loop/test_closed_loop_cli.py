@@ -60,6 +60,8 @@ def test_evaluate_rejects_bad_arguments(tmp_path, capsys):
     assert "--workers" in capsys.readouterr().err
     assert main(["--suite", "short", "--agent", "expert", "--out", str(tmp_path / "x.json")]) == 2
     assert "results folder" in capsys.readouterr().err
+    assert main(["--suite", "short", "--untrained", "D", "--perception-period", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "perception_period must be >= 1" in capsys.readouterr().err
 
 
 def test_an_untrained_lfp_row_drives_with_cameras_and_lidar(tmp_path):
@@ -68,6 +70,22 @@ def test_an_untrained_lfp_row_drives_with_cameras_and_lidar(tmp_path):
     doc = json.loads((out / "untrained-D.json").read_text())
     assert doc["_checkpoint"]["records"][0]["meta"]["steps"] == 4
     assert {"rgb_front", "rgb_rear", "lidar", "gps"} <= set(doc["sensors"])
+
+
+def test_perception_period_is_part_of_the_row_and_resume_tells_rows_apart(tmp_path, capsys):
+    out = tmp_path / "results"
+    common = ["--untrained", "D", *SHORT, "--routes", "1", "--max-steps", "6", "--out", str(out)]
+    assert main(common) == 0
+    row = json.loads((out / "setup.json").read_text())["rows"]["untrained-D"]
+    assert "perception_period" not in row  # period 1 is recorded as before the option existed
+    capsys.readouterr()
+    assert main([*common, "--perception-period", "3", "--resume"]) == 0
+    assert "resuming" not in capsys.readouterr().out  # another row: driven again, not kept
+    row = json.loads((out / "setup.json").read_text())["rows"]["untrained-D"]
+    assert row["perception_period"] == 3
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["rows"][0]["description"].endswith("network every 3 steps")
+    assert json.loads((out / "untrained-D.json").read_text())["_checkpoint"]["records"][0]["meta"]["steps"] == 6
 
 
 def test_record_writes_one_video_per_row_and_route(tmp_path):

@@ -10,7 +10,16 @@ compass]`` and ``speed`` ``{"speed": m/s}``.
 Per step: GNSS + compass → ego pose (``carla_io``), the route planner →
 target point in the ego frame, sensors → ``SensorBatch`` (B = 1), ``LFPNet``
 → ``LFPOutput``, ``DoubleEdgeInterpreter`` → ``PlannedPath``,
-``PIDController`` → steer / throttle / brake. ``run_step`` returns a
+``PIDController`` → steer / throttle / brake.
+
+Perception can run at a lower rate than control (``perception_period = N``):
+the network runs on every N-th step (the first of a route included); on the
+steps between, the last plan is moved into the current ego frame by the pose
+change the GNSS and compass measured (``move_plan``: its predicted speed,
+signal and occupied flags unchanged) and the controller follows it. The
+cameras and LiDAR are then read on one step in N: ``wants_perception()``
+tells a simulator that can skip rendering (SimTown's runner) whether the next
+``run_step`` uses them. ``run_step`` returns a
 ``carla.VehicleControl`` when ``carla`` is importable, else the planning
 package's ``VehicleControl`` dataclass (same fields).
 
@@ -50,6 +59,7 @@ __all__ = [
     "ego_pose_from_carla",
     "get_entry_point",
     "make_control",
+    "move_plan",
     "sensor_batch_from_carla",
     "sensor_reading",
     "speed_from_carla",
@@ -123,6 +133,22 @@ def sensor_batch_from_carla(
     ).validate()
 
 
+def move_plan(plan: PlannedPath, pose: tuple[np.ndarray, float], to_pose: tuple[np.ndarray, float]) -> PlannedPath:
+    """``plan`` made in the ego frame of ``pose`` expressed in the ego frame of ``to_pose``.
+
+    Poses are ``(position [2] m, yaw rad)`` in one right-handed world frame; the path's x, y are rotated and
+    shifted (its z, the occupied flags, the speed and the signal are kept)."""
+    (position, yaw), (to_position, to_yaw) = pose, to_pose
+    path = plan.path.double().cpu().numpy().copy()
+    c, s = math.cos(yaw), math.sin(yaw)
+    world = np.asarray(position, dtype=np.float64)[:2] + path[:, :2] @ np.array([[c, s], [-s, c]])
+    d = world - np.asarray(to_position, dtype=np.float64)[:2]
+    c, s = math.cos(to_yaw), math.sin(to_yaw)
+    path[:, :2] = d @ np.array([[c, -s], [s, c]])
+    moved = torch.from_numpy(path).to(plan.path.dtype)
+    return PlannedPath(moved, plan.occupied.clone(), plan.speed, plan.signal)
+
+
 def load_net(checkpoint: str | Path, map_location: str = "cpu") -> nn.Module:
     """The ``LFPNet`` of an ``LFPModule`` Lightning checkpoint."""
     from lfp_lightning.module import LFPModule
@@ -154,6 +180,7 @@ class LFPAgent:
             (route waypoints every 40 m, at least 10 m ahead; ``simtown.labels.LabelConfig``).
         geo: the map's GNSS reference.
         device: torch device for the network.
+        perception_period: run the network every this many control steps (1: every step; see module docstring).
     """
 
     def __init__(
@@ -167,7 +194,11 @@ class LFPAgent:
         device: str = "cpu",
         rear_axle_x: float = REAR_AXLE_X_M,
         plan_spacing_m: float = 40.0,
+        perception_period: int = 1,
     ) -> None:
+        if perception_period < 1:
+            raise ValueError(f"LFPAgent: perception_period must be >= 1 control step, got {perception_period}")
+        self.perception_period = perception_period
         self.net = net
         self.plan_spacing_m = plan_spacing_m
         self.rig = rig or SensorRig.default()
@@ -180,6 +211,8 @@ class LFPAgent:
         self.last_output: LFPOutput | None = None
         self.last_target_ego: np.ndarray | None = None
         self._plan_set = False
+        self._steps = 0  # control steps of this route so far
+        self._perceived: tuple[PlannedPath, tuple[np.ndarray, float]] | None = None  # last network plan, its pose
         if self.net is not None:
             self.net.to(self.device).eval()
 
@@ -192,6 +225,7 @@ class LFPAgent:
             self.net = load_net(config, map_location=str(self.device))
             self.net.to(self.device).eval()
         self.controller.reset()
+        self._steps, self._perceived = 0, None
 
     def sensors(self) -> list[dict[str, Any]]:
         return carla_sensor_specs(self.rig)
@@ -212,8 +246,13 @@ class LFPAgent:
         self.planner.set_route(route[downsample_route(route, self.plan_spacing_m, turn_deg=None)])
         self._plan_set = True
 
+    def wants_perception(self) -> bool:
+        """Whether the next ``run_step`` runs the network (reads the cameras and LiDAR)."""
+        return self._perceived is None or self._steps % self.perception_period == 0
+
     def run_step(self, input_data: Mapping[str, Any], timestamp: float) -> Any:
-        """One control step (20 Hz) from CARLA-format ``input_data``."""
+        """One control step (20 Hz) from CARLA-format ``input_data`` (cameras and LiDAR needed only on the steps
+        ``wants_perception()`` announced)."""
         if self.net is None:
             raise RuntimeError("LFPAgent.run_step: call setup(checkpoint) first (no network)")
         if not self._plan_set:
@@ -222,12 +261,17 @@ class LFPAgent:
         speed = speed_from_carla(input_data)
         target_world = self.planner.run_step(position)
         target_ego = world_to_ego(target_world, position, yaw)
-        sensors = sensor_batch_from_carla(input_data, self.rig, target_ego, speed).to(self.device)
-        with torch.no_grad():
-            output = self.net(sensors)
-        plan = self.interpreter(output, sensors.target_point)[0]
+        if self._perceived is None or self.wants_perception():
+            sensors = sensor_batch_from_carla(input_data, self.rig, target_ego, speed).to(self.device)
+            with torch.no_grad():
+                output = self.net(sensors)
+            plan = self.interpreter(output, sensors.target_point)[0]
+            self.last_output, self._perceived = output, (plan, (position, yaw))
+        else:
+            plan = move_plan(self._perceived[0], self._perceived[1], (position, yaw))
+        self._steps += 1
         control = self.controller.step(plan, speed)
-        self.last_plan, self.last_output, self.last_target_ego = plan, output, target_ego
+        self.last_plan, self.last_target_ego = plan, target_ego
         return make_control(control.steer, control.throttle, control.brake)
 
     def destroy(self) -> None:
@@ -235,4 +279,5 @@ class LFPAgent:
         self.planner = RoutePlanner(self.planner.min_distance, self.planner.max_distance)
         self._plan_set = False
         self.last_plan = self.last_output = None
+        self._steps, self._perceived = 0, None
         self.controller.reset()

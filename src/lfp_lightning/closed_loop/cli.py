@@ -75,14 +75,23 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-steps", type=int, help="stop each route after this many 20 Hz steps")
     parser.add_argument("--traffic", type=float, default=10.0, help="background vehicles per lane-km")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--perception-period", type=int, default=1, metavar="N",
+        help="LFP rows run their network (and read cameras and LiDAR) every N 20 Hz steps and follow the last "
+        "plan in between (default 1: every step)",
+    )  # fmt: skip
     return parser
 
 
 def _rows(args: argparse.Namespace) -> list[Any]:
     from lfp_lightning.closed_loop.evaluation import AgentSpec
 
-    rows = [AgentSpec.from_checkpoint(text, device=args.device) for text in args.checkpoints]
-    rows += [AgentSpec(f"untrained-{v}", "lfp", variant=v, device=args.device, seed=args.seed) for v in args.untrained]
+    period = args.perception_period
+    rows = [AgentSpec.from_checkpoint(text, args.device, period) for text in args.checkpoints]
+    rows += [
+        AgentSpec(f"untrained-{v}", "lfp", variant=v, device=args.device, seed=args.seed, perception_period=period)
+        for v in args.untrained
+    ]
     if "lfp" in args.agents and not rows:
         raise ValueError("--agent lfp needs --ckpt CKPT (or --untrained VARIANT)")
     rows += [AgentSpec(kind, kind) for kind in dict.fromkeys(args.agents) if kind != "lfp"]

@@ -129,8 +129,14 @@ class AgentSpec:
     variant: str | None = None  # untrained tiny model of this variant (``kind == "lfp"`` only)
     device: str = "cpu"
     seed: int = 0
+    perception_period: int = 1  # an LFP row's network runs every this many 20 Hz steps (``LFPAgent``)
 
     def __post_init__(self) -> None:
+        if self.perception_period < 1 or (self.kind != "lfp" and self.perception_period != 1):
+            raise ValueError(
+                f"agent {self.name!r}: perception_period must be >= 1 for an LFP row and 1 for a reference row, "
+                f"got {self.perception_period}"
+            )
         if self.kind not in _KINDS:
             raise ValueError(f"agent {self.name!r}: kind must be one of {list(_KINDS)}, got {self.kind!r}")
         if not _NAME.match(self.name):
@@ -141,19 +147,20 @@ class AgentSpec:
             raise ValueError(f"agent {self.name!r}: checkpoint {self.checkpoint} does not exist")
 
     @classmethod
-    def from_checkpoint(cls, text: str, device: str = "cpu") -> AgentSpec:
+    def from_checkpoint(cls, text: str, device: str = "cpu", perception_period: int = 1) -> AgentSpec:
         """``[NAME=]PATH`` → an LFP row (name defaults to ``lfp-<file stem>``). A path that exists as given is
         taken whole: Lightning's checkpoint names hold ``=`` (``epoch=5-step=138.ckpt``)."""
         name, sep, path = text.partition("=")
         if not sep or Path(text).is_file():
             name, path = f"lfp-{Path(text).stem}", text
-        return cls(_safe_name(name), "lfp", checkpoint=path, device=device)
+        return cls(_safe_name(name), "lfp", checkpoint=path, device=device, perception_period=perception_period)
 
     @property
     def description(self) -> str:
         if self.kind != "lfp":
             return REFERENCE_AGENTS[self.kind]
-        return f"LFP {self.checkpoint}" if self.checkpoint else f"LFP untrained tiny {self.variant} (speed only)"
+        text = f"LFP {self.checkpoint}" if self.checkpoint else f"LFP untrained tiny {self.variant} (speed only)"
+        return text if self.perception_period == 1 else f"{text}, network every {self.perception_period} steps"
 
     def make_agent(self, rig: SensorRig) -> Any:
         """A fresh agent for one route (as the leaderboard does); networks are loaded once per process."""
@@ -167,7 +174,7 @@ class AgentSpec:
             return AlwaysBrakeAgent()
         from lfp_lightning.agents.lfp_agent import LFPAgent
 
-        return LFPAgent(net=_network(self), rig=rig, device=self.device)
+        return LFPAgent(net=_network(self), rig=rig, device=self.device, perception_period=self.perception_period)
 
     def make_motion(self, vehicle: VehicleModel) -> EgoMotion | None:
         """SUMO's driver for the ``sumo`` row; ``None`` (the runner's vehicle model) for the others."""
@@ -179,22 +186,24 @@ def _safe_name(text: str) -> str:
     return cleaned if _NAME.match(cleaned) else f"lfp-{cleaned}"
 
 
-_NETWORKS: dict[AgentSpec, Any] = {}
+_NETWORKS: dict[tuple[str | None, str | None, str, int], Any] = {}
 
 
 def _network(spec: AgentSpec) -> Any:
-    if spec not in _NETWORKS:
+    """The row's network, loaded once per process (rows that differ only in their perception period share it)."""
+    key = (spec.checkpoint, spec.variant, spec.device, spec.seed)
+    if key not in _NETWORKS:
         import torch
 
         from lfp_lightning.agents.lfp_agent import load_net
         from lfp_lightning.variants import build
 
         if spec.checkpoint is not None:
-            _NETWORKS[spec] = load_net(spec.checkpoint, map_location=spec.device)
+            _NETWORKS[key] = load_net(spec.checkpoint, map_location=spec.device)
         else:
             torch.manual_seed(spec.seed)
-            _NETWORKS[spec] = build(str(spec.variant), "tiny")
-    return _NETWORKS[spec]
+            _NETWORKS[key] = build(str(spec.variant), "tiny")
+    return _NETWORKS[key]
 
 
 def load_rig(source: str | None) -> SensorRig:

@@ -57,8 +57,17 @@ def _setup_record(setup: EvaluationSetup, rows: Sequence[AgentSpec]) -> dict[str
     fields = dataclasses.asdict(setup)
     fields.pop("record_dir")
     fields["routes"].pop("limit")
-    record = {"setup": fields, "rows": {r.name: dataclasses.asdict(r) for r in rows}}
+    record = {"setup": fields, "rows": {r.name: _row_record(r) for r in rows}}
     return dict(json.loads(json.dumps(record)))
+
+
+def _row_record(row: AgentSpec) -> dict[str, Any]:
+    """A row's fields; ``perception_period`` only when it is not 1, so that records written before the field
+    existed still match rows that run the network every step."""
+    fields = dataclasses.asdict(row)
+    if fields["perception_period"] == 1:
+        del fields["perception_period"]
+    return fields
 
 
 def _resume(

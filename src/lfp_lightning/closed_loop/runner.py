@@ -4,7 +4,9 @@ Simulation rate: 20 Hz (``vehicle.CONTROL_DT_S`` = SUMO's step length). Each
 step:
 
 1. the sensors the agent declared are produced in CARLA format from the
-   current scene (``CarlaSensorSuite``; cameras and LiDAR only if asked for);
+   current scene (``CarlaSensorSuite``; cameras and LiDAR only if asked for,
+   and only on the steps an agent with ``wants_perception()`` says it reads
+   them: ``LFPAgent(perception_period=N)`` runs its network every N steps);
 2. ``agent.run_step(input_data, t)`` returns steer / throttle / brake;
 3. the ego moves one step (``ego_motion``): by default (``KinematicMotion``)
    its ``VehicleModel`` (kinematic bicycle with actuator limits) advances under
@@ -77,7 +79,9 @@ from lfp_lightning.simtown.traffic import EGO_ID, EgoState, TrafficConfig, Traff
 from lfp_lightning.simtown.weather import weather_by_name
 from lfp_lightning.simtown.world_mesh import LightMount, traffic_light_mounts
 
-__all__ = ["ClosedLoopRunner", "RunnerConfig", "WorldView", "boxes_overlap"]
+__all__ = ["SCENE_SENSOR_TYPES", "ClosedLoopRunner", "RunnerConfig", "WorldView", "boxes_overlap"]
+
+SCENE_SENSOR_TYPES = frozenset({"sensor.camera.rgb", "sensor.lidar.ray_cast"})  # rendered from the scene
 
 
 @dataclass(frozen=True)
@@ -261,7 +265,7 @@ class ClosedLoopRunner:
         motion = motion or KinematicMotion(self.vehicle)
         specs = list(agent.sensors())
         suite = self._sensor_suite(set(t for t in (s.get("type") for s in specs) if t))
-        needs_scene = bool(suite.check(specs) & {"sensor.camera.rgb", "sensor.lidar.ray_cast"})
+        needs_scene = bool(suite.check(specs) & SCENE_SENSOR_TYPES)
         scorer = RouteScorer(route.route_id, route.points, trajectory=trajectory)
         sim = self._traffic(route, index, scorer.timeout_s)
         start = route.points[1, :2] - route.points[0, :2]
@@ -387,7 +391,9 @@ class ClosedLoopRunner:
         """The agent's command for the current state: its sensors (CARLA format) and ego kinematics first."""
         state = loop.state
         loop.view.actors, loop.view.actor_ids, loop.view.ego_arc_m = loop.actors, loop.actor_ids, loop.arc
-        snapshot = self._snapshot(loop.sim, state, loop.route) if loop.needs_scene else None
+        perceive = bool(getattr(loop.agent, "wants_perception", lambda: True)())
+        specs = loop.specs if perceive else [s for s in loop.specs if s.get("type") not in SCENE_SENSOR_TYPES]
+        snapshot = self._snapshot(loop.sim, state, loop.route) if loop.needs_scene and perceive else None
         z = float(np.interp(loop.arc, loop.route_arc, loop.route.points[:, 2]))
         rh = flip_y(sumo_to_carla([loop.centre[0], loop.centre[1]], self.offset))
         kin = EgoKinematics(
@@ -399,7 +405,7 @@ class ClosedLoopRunner:
             (state.speed - loop.prev_speed) / CONTROL_DT_S,
             _wrap(state.yaw - loop.prev_yaw) / CONTROL_DT_S,
         )
-        input_data = loop.suite.read(loop.specs, loop.steps, snapshot, kin)
+        input_data = loop.suite.read(specs, loop.steps, snapshot, kin)
         control = loop.agent.run_step(input_data, loop.sim.time_s - loop.t0)
         return VehicleControl(float(control.steer), float(control.throttle), float(control.brake))
 
