@@ -1,7 +1,7 @@
 """Paper Table I/V closed loop on SimTown: variants A–D trained, then driven with the reference agents.
 
 ``python -m sweeps.closed_loop [--profile smoke|full] [--data DIR] [--suite short|long] [--routes N]
-[--workers W] [--references sumo expert] [--record DIR] [--out results]``
+[--workers W] [--perception-period N] [--references sumo expert] [--record DIR] [--out results]``
 
 1. The dataset: ``--data`` or SimTown data generated for the profile
    (``sweeps.data.ensure_dataset``).
@@ -13,8 +13,10 @@
 3. ``lfp evaluate``'s machinery drives every variant and the reference agents
    (``sumo``: SUMO's driver; ``expert``: the privileged route follower) over the
    same routes and traffic seeds, with the dataset's sensor rig, and writes
-   ``<out>/closed_loop/<profile>_<suite>/``: ``<row>.json`` (leaderboard
-   format), ``table.md`` and ``summary.json``.
+   ``<out>/closed_loop/<profile>_<suite>/`` (``..._p<N>/`` with
+   ``--perception-period N`` > 1: the variants' networks every N steps, the
+   controller following the last plan in between): ``<row>.json``
+   (leaderboard format), ``table.md`` and ``summary.json``.
 
 The ``smoke`` profile is a plumbing check on 2 CPU cores: its networks see a
 few dozen frames and do not learn to drive, so their rows measure nothing
@@ -51,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--net", help="SUMO network of an xml: suite")
     parser.add_argument("--routes", type=int, default=None, help="only the first N routes of the suite")
     parser.add_argument("--workers", type=int, default=1, help="routes driven in parallel")
+    parser.add_argument("--perception-period", type=int, default=1, metavar="N",
+                        help="the variants run their network every N 20 Hz steps (default 1)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="training seed and traffic seed")
     parser.add_argument("--max-epochs", type=int, default=None,
                         help="epochs a run (default: the profile's); runs go to <profile>-e<N>/")  # fmt: skip
@@ -80,6 +84,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
         runner = RunnerConfig(seed=args.seed, vehicles_per_lane_km=args.traffic, max_steps=args.max_steps)
         if args.workers < 1:
             raise ValueError(f"--workers: expected at least 1, got {args.workers}")
+        if args.perception_period < 1:
+            raise ValueError(f"--perception-period: expected at least 1, got {args.perception_period}")
     except ValueError as err:
         print(f"sweeps.closed_loop: {err}", file=sys.stderr)
         return 2
@@ -91,7 +97,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
         )
         print(f"closed_loop: {variant} seed {args.seed} trained ({record['seconds']} s)", flush=True)
         checkpoint = run_dir_of(args.out, profile, variant, args.seed) / "model.ckpt"
-        rows.append(AgentSpec(variant, "lfp", checkpoint=str(checkpoint)))
+        rows.append(AgentSpec(variant, "lfp", checkpoint=str(checkpoint), perception_period=args.perception_period))
     rows += [AgentSpec(kind, kind) for kind in args.references]
     setup = EvaluationSetup(
         routes,
@@ -99,10 +105,12 @@ def _main(argv: Sequence[str] | None = None) -> int:
         rig=str(data_dir),
         record_dir=args.record,
     )
-    out = args.out / "closed_loop" / f"{profile.name}_{Path(args.suite).stem}"
+    period = "" if args.perception_period == 1 else f"_p{args.perception_period}"
+    out = args.out / "closed_loop" / f"{profile.name}_{Path(args.suite).stem}{period}"
     title = (
         f"Closed loop (profile {profile.name}, data {data_dir}), suite {args.suite}"
         f"{'' if args.routes is None else f' (first {args.routes} routes)'}, seed {args.seed}"
+        f"{'' if args.perception_period == 1 else f', variants perceive every {args.perception_period} steps'}"
     )
     report = run_and_report(setup, rows, out, args.workers, title, load_rig(str(data_dir)), resume=args.resume)
     print(report["text"])

@@ -37,3 +37,15 @@ def test_variants_are_trained_saved_and_driven_beside_the_sumo_expert(
     assert main(args) == 0  # the saved runs are reused, not retrained
     again = json.loads((table_dir / "summary.json").read_text())
     assert [r["DS"] for r in again["rows"]] == [r["DS"] for r in summary["rows"]]
+
+    assert main([*args, "--perception-period", "2"]) == 0  # the same saved run, its network every 2nd step
+    slow_rows = json.loads((out / "closed_loop" / "test_short_p2" / "setup.json").read_text())["rows"]
+    assert slow_rows["D"]["perception_period"] == 2 and "perception_period" not in slow_rows["sumo"]
+    assert json.loads((out / "closed_loop" / "test_short_p2" / "D.json").read_text())["_checkpoint"]["records"]
+
+
+def test_a_perception_period_below_one_is_refused_before_any_training(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["--profile", "test", "--data", str(tmp_path), "--perception-period", "0"]) == 2
+    assert "--perception-period: expected at least 1, got 0" in capsys.readouterr().err
