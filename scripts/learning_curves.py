@@ -1,11 +1,13 @@
 """Learning curves of training runs against wall-clock minutes, from their CSVLogger ``metrics.csv`` files.
 
     python scripts/learning_curves.py --run NAME=RUN_DIR [--run ...] --out docs/figures/training_cpu.png \
-        [--csv results/cpu/learning_curves.csv]
+        [--csv results/cpu/learning_curves.csv] [--previous results/cpu/learning_curve.csv]
 
 ``RUN_DIR`` is a ``default_root_dir`` of ``configs/cpu.yaml`` (its ``logs/version_*/metrics.csv`` are read in
 order, so a resumed run continues its curve). Plotted per validation epoch: lane-point L1 (m), plan F1 and the
 planned path's lateral error 10 m ahead (m), against the ``wall_minutes`` the ``WallClockCallback`` logged.
+``--previous`` adds the runs of a CSV this script wrote before (their run folders need not exist any more),
+plotted and written first.
 """
 
 from __future__ import annotations
@@ -35,11 +37,20 @@ def read_run(folder: Path) -> list[dict[str, float]]:
     return rows
 
 
+def read_previous(path: Path) -> dict[str, list[dict[str, float]]]:
+    """The runs of a CSV written by ``--csv``: name -> rows, in file order."""
+    runs: dict[str, list[dict[str, float]]] = {}
+    for row in csv.DictReader(path.open()):
+        runs.setdefault(row["run"], []).append({key: float(row[key]) for key in COLUMNS})
+    return runs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", action="append", required=True, metavar="NAME=DIR")
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
     parser.add_argument("--csv", type=Path, help="also write the plotted values here")
+    parser.add_argument("--previous", type=Path, help="a CSV of earlier runs written by --csv, plotted first")
     args = parser.parse_args()
     import matplotlib
 
@@ -48,7 +59,7 @@ def main() -> None:
 
     from lfp_lightning.atomic import atomic_write, atomic_write_text
 
-    runs = {}
+    runs = read_previous(args.previous) if args.previous else {}
     for spec in args.run:
         name, _, folder = spec.partition("=")
         runs[name] = read_run(Path(folder))
