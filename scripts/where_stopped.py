@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lfp_lightning.closed_loop.score_types import RouteStatus
 from lfp_lightning.simtown.towns import load_town
 from lfp_lightning.simtown.world_mesh import traffic_light_mounts
 
-STANDING = ("Failed - Agent got blocked", "Failed - Agent timed out")
+STANDING = (RouteStatus.BLOCKED.value, RouteStatus.TIMED_OUT.value)
 
 
 def main() -> None:
@@ -30,7 +31,10 @@ def main() -> None:
     args = parser.parse_args()
     stop_lines = np.array([mount.position[:2] for mount in traffic_light_mounts(load_town(args.town))])
     for path in args.results:
-        records = json.loads(path.read_text())["_checkpoint"]["records"]
+        try:
+            records = json.loads(path.read_text())["_checkpoint"]["records"]
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            parser.error(f"{path}: not an lfp evaluate results file with _checkpoint.records ({err!r})")
         distances = sorted(
             float(np.hypot(*(stop_lines - np.asarray(r["meta"]["final_position"])).T).min())
             for r in records

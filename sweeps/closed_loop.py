@@ -105,12 +105,12 @@ def _main(argv: Sequence[str] | None = None) -> int:
         rig=str(data_dir),
         record_dir=args.record,
     )
-    period = "" if args.perception_period == 1 else f"_p{args.perception_period}"
-    out = args.out / "closed_loop" / f"{profile.name}_{Path(args.suite).stem}{period}"
+    every = args.perception_period
+    out = args.out / "closed_loop" / f"{profile.name}_{Path(args.suite).stem}{'' if every == 1 else f'_p{every}'}"
     title = (
         f"Closed loop (profile {profile.name}, data {data_dir}), suite {args.suite}"
         f"{'' if args.routes is None else f' (first {args.routes} routes)'}, seed {args.seed}"
-        f"{'' if args.perception_period == 1 else f', variants perceive every {args.perception_period} steps'}"
+        f"{'' if every == 1 else f', variants perceive every {every} steps'}"
     )
     report = run_and_report(setup, rows, out, args.workers, title, load_rig(str(data_dir)), resume=args.resume)
     print(report["text"])
