@@ -13,7 +13,7 @@
 3. ``lfp evaluate``'s machinery drives every variant and the reference agents
    (``sumo``: SUMO's driver; ``expert``: the privileged route follower) over the
    same routes and traffic seeds, with the dataset's sensor rig, and writes
-   ``<out>/closed_loop/<profile>_<suite>/`` (``..._p<N>/`` with
+   ``<out>/closed_loop/<profile>_<suite>[_seed<k>]/`` (the seed when it is not 0; ``..._p<N>/`` with
    ``--perception-period N`` > 1: the variants' networks every N steps, the
    controller following the last plan in between): ``<row>.json``
    (leaderboard format), ``table.md`` and ``summary.json``.
@@ -39,7 +39,7 @@ from sweeps.ablations import run_dir_of, run_one
 from sweeps.data import ensure_dataset
 from sweeps.profiles import PROFILES, get_profile, with_budget
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "main", "table_dir"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,6 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--force", action="store_true", help="retrain runs that already have a checkpoint")
     parser.add_argument("--resume", action="store_true", help="keep the routes already driven by the same rows")
     return parser
+
+
+def table_dir(out: Path, profile: str, suite: str, seed: int, perception_period: int) -> Path:
+    """``<out>/closed_loop/<profile>_<suite>[_seed<k>][_p<N>]/``: the seed when not 0, the period when not 1."""
+    name = f"{profile}_{Path(suite).stem}" + (f"_seed{seed}" if seed else "")
+    return out / "closed_loop" / (name + (f"_p{perception_period}" if perception_period != 1 else ""))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -106,7 +112,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
         record_dir=args.record,
     )
     every = args.perception_period
-    out = args.out / "closed_loop" / f"{profile.name}_{Path(args.suite).stem}{'' if every == 1 else f'_p{every}'}"
+    out = table_dir(args.out, profile.name, args.suite, args.seed, every)
     title = (
         f"Closed loop (profile {profile.name}, data {data_dir}), suite {args.suite}"
         f"{'' if args.routes is None else f' (first {args.routes} routes)'}, seed {args.seed}"

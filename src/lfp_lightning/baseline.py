@@ -28,15 +28,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from lfp_lightning.atomic import atomic_write
 from lfp_lightning.data.datamodule import resolve_splits
 from lfp_lightning.data.dataset import LFPDataset
 from lfp_lightning.data.format import DatasetFormatError, read_dataset_info, read_labels, read_route_meta
-from lfp_lightning.structures import DoubleEdgeLogits, LFPBatch, LFPOutput, Signal, collate_frames
+from lfp_lightning.structures import DoubleEdgeLogits, LFPBatch, LFPOutput, SensorBatch, Signal, collate_frames
 
-__all__ = ["ConstantPrior", "main"]
+__all__ = ["ConstantPrior", "ConstantPriorNet", "main"]
 
 _LOGIT = 10.0
 
@@ -121,8 +121,10 @@ class ConstantPrior:
 
     def output(self, batch: LFPBatch) -> LFPOutput:
         """The constant prediction for every frame of ``batch``."""
-        b = batch.batch_size
-        device = batch.sensors.target_point.device
+        return self.output_for(batch.batch_size, batch.sensors.target_point.device)
+
+    def output_for(self, b: int, device: torch.device) -> LFPOutput:
+        """The constant prediction for ``b`` frames on ``device``."""
 
         def rep(array: np.ndarray, logits: bool = False) -> Tensor:
             value = torch.as_tensor(array, device=device)
@@ -147,6 +149,18 @@ class ConstantPrior:
             speed=torch.full((b,), self.speed, device=device),
             signal=signal,
         )
+
+
+class ConstantPriorNet(nn.Module):
+    """The prior as a network: ``forward(sensors)`` ignores the sensors and returns ``prior.output_for(B)``,
+    so ``LFPAgent`` drives it closed loop with the same interpreter and controller as a trained LFP."""
+
+    def __init__(self, prior: ConstantPrior) -> None:
+        super().__init__()
+        self.prior = prior
+
+    def forward(self, sensors: SensorBatch) -> LFPOutput:
+        return self.prior.output_for(sensors.batch_size, sensors.target_point.device)
 
 
 def score(prior: ConstantPrior, root: str | Path, routes: Sequence[str], batch_size: int = 16) -> dict[str, float]:

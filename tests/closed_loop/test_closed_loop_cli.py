@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from lfp_lightning.cli import main as lfp_main
 from lfp_lightning.closed_loop.cli import main
 
@@ -134,3 +136,33 @@ def test_checkpoint_paths_with_equal_signs_are_taken_whole(tmp_path):
     assert row.checkpoint == str(lightning_name) and row.name == "lfp-epoch-5-step-138"
     named = AgentSpec.from_checkpoint(f"D={lightning_name}")
     assert named.name == "D" and named.checkpoint == str(lightning_name)
+
+
+def test_a_constant_prior_row_is_driven_like_a_network(tmp_path, capsys):
+    from lfp_lightning.baseline import ConstantPrior
+    from lfp_lightning.closed_loop.evaluation import AgentSpec
+    from synthetic import tiny_rig, write_dataset
+
+    write_dataset(tmp_path / "d", rig=tiny_rig(), n_lanes=4, n_points=8, frames=3, towns=("a",))
+    prior_file = tmp_path / "prior.npz"
+    ConstantPrior.fit(tmp_path / "d", ["route_0000"]).save(prior_file)
+    out = tmp_path / "results"
+    args = ["--prior", f"const={prior_file}", *SHORT, "--routes", "1", "--max-steps", "8", "--out", str(out)]
+    assert main([*args, "--perception-period", "2"]) == 0
+    row = json.loads((out / "setup.json").read_text())["rows"]["const"]
+    assert (row["kind"], row["checkpoint"], row["perception_period"]) == ("prior", str(prior_file), 2)
+    doc = json.loads((out / "const.json").read_text())
+    assert doc["_checkpoint"]["records"][0]["meta"]["steps"] == 8
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["rows"][0]["description"] == f"constant per-slot prior {prior_file}, network every 2 steps"
+    assert AgentSpec.from_checkpoint(str(prior_file), kind="prior").name == "prior-prior"
+
+    with pytest.raises(ValueError, match=r"a prior row needs the prior's \.npz file"):
+        AgentSpec("p", "prior")
+    with pytest.raises(ValueError, match="does not exist"):
+        AgentSpec("p", "prior", checkpoint=str(tmp_path / "missing.npz"))
+    with pytest.raises(ValueError, match="1 for a reference row"):
+        AgentSpec("sumo", "sumo", perception_period=2)
+    capsys.readouterr()
+    assert main(["--prior", str(tmp_path / "d" / "dataset.json"), *SHORT, "--routes", "1", "--out", str(out)]) == 2
+    assert "not a constant-prior file" in capsys.readouterr().err  # a bad file is named before any route is driven

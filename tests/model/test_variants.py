@@ -284,7 +284,7 @@ def test_a_variant_added_from_user_code_is_built_and_offered_by_the_tools(varian
     assert SweepConfig("s", "x", Path("."), Path("."), get_profile("test"), variant="E").variant == "E"
     stats = {c.key: (0.5, math.nan, 1) for c in ablations.TABLE_METRICS}
     table = ablations.render_markdown({"D": stats, "E": stats}, "# t")
-    assert "| E | ✓ | ✗ | ✓ | 50.0 |" in table and "| **D** | ✓ | ✓ | ✓ | 50.0 |" in table
+    assert "| E | ✓ | ✗ | ✓ | 0.50 |" in table and "| **D** | ✓ | ✓ | ✓ | 0.50 |" in table
 
 
 def test_unknown_variant_names_are_refused_by_the_tools() -> None:

@@ -49,3 +49,12 @@ def test_a_perception_period_below_one_is_refused_before_any_training(
 ) -> None:
     assert main(["--profile", "test", "--data", str(tmp_path), "--perception-period", "0"]) == 2
     assert "--perception-period: expected at least 1, got 0" in capsys.readouterr().err
+
+
+def test_seeds_and_periods_get_their_own_table_folder() -> None:
+    from sweeps.closed_loop import table_dir
+
+    out = Path("r")
+    assert table_dir(out, "cpu-e4", "short", 0, 1) == Path("r/closed_loop/cpu-e4_short")
+    assert table_dir(out, "cpu-e4", "short", 2, 4) == Path("r/closed_loop/cpu-e4_short_seed2_p4")
+    assert table_dir(out, "test", "xml:/x/routes_town05.xml", 1, 1) == Path("r/closed_loop/test_routes_town05_seed1")

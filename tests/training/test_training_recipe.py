@@ -151,6 +151,26 @@ def test_constant_prior_is_the_per_slot_mean_and_majority(tmp_path: Path) -> Non
     assert prior.signal == int(np.bincount([r.signal for r in records], minlength=4).argmax())
 
 
+def test_the_prior_as_a_network_ignores_its_sensors(tmp_path: Path) -> None:
+    from lfp_lightning.baseline import ConstantPriorNet
+    from lfp_lightning.data import LFPDataset
+    from lfp_lightning.structures import collate_frames
+
+    write_dataset(tmp_path / "d", rig=tiny_rig(), n_lanes=4, n_points=8, frames=3, towns=("a",))
+    prior = ConstantPrior.fit(tmp_path / "d", ["route_0000"])
+    batch = collate_frames([LFPDataset(tmp_path / "d", ["route_0000"])[i] for i in range(3)])
+    net = ConstantPriorNet(prior)
+    output = net(batch.sensors)
+    expected = prior.output(batch)
+    assert output.lanes.points.shape == (3, 4, 2, 4, 3)  # N_p = 8: 4 points an edge
+    for field in dataclasses.fields(expected.lanes):
+        assert torch.equal(getattr(output.lanes, field.name), getattr(expected.lanes, field.name)), field.name
+    assert torch.equal(output.signal, expected.signal) and torch.equal(output.speed, expected.speed)
+    assert torch.allclose(output.lanes.points[1], torch.as_tensor(prior.points))  # the per-slot means, every frame
+    noise = dataclasses.replace(batch.sensors, images=torch.randint_like(batch.sensors.images, 255))
+    assert torch.equal(net(noise).lanes.points, output.lanes.points)
+
+
 def test_lfp_baseline_scores_and_refuses_bad_splits(cpu_sized_data: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "baseline.json"
     assert baseline_main(["--train", str(cpu_sized_data), "--test", str(cpu_sized_data), "--out", str(out)]) == 0

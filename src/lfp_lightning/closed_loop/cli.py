@@ -10,7 +10,8 @@ Examples::
     lfp evaluate --untrained D --suite short --routes 1 --max-steps 40 --out results/smoke   # speed only
 
 Rows: each ``--ckpt [NAME=]PATH`` (an ``LFPModule`` checkpoint), each
-``--untrained VARIANT`` (an untrained tiny model: speed checks only) and each
+``--prior [NAME=]PATH.npz`` (``lfp baseline --save``'s constant prior, driven
+like a network), each ``--untrained VARIANT`` (an untrained tiny model: speed checks only) and each
 reference ``--agent``: ``expert`` (privileged route follower driving the
 vehicle model), ``sumo`` (SUMO's own driver moves the ego) or ``brake``.
 ``--suite long|short`` generates the suite on the held-out town
@@ -47,6 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--agent", dest="agents", action="append", default=[], choices=("lfp", "expert", "sumo", "brake"),
         help="reference row (repeatable); 'lfp' only says the --ckpt rows are wanted",
+    )  # fmt: skip
+    parser.add_argument(
+        "--prior", dest="priors", action="append", default=[], metavar="[NAME=]PATH.npz",
+        help="constant per-slot prior (lfp baseline --save) driven like a network: one row each (repeatable)",
     )  # fmt: skip
     parser.add_argument(
         "--untrained",
@@ -88,6 +93,7 @@ def _rows(args: argparse.Namespace) -> list[Any]:
 
     period = args.perception_period
     rows = [AgentSpec.from_checkpoint(text, args.device, period) for text in args.checkpoints]
+    rows += [AgentSpec.from_checkpoint(text, args.device, period, kind="prior") for text in args.priors]
     rows += [
         AgentSpec(f"untrained-{v}", "lfp", variant=v, device=args.device, seed=args.seed, perception_period=period)
         for v in args.untrained
@@ -96,7 +102,10 @@ def _rows(args: argparse.Namespace) -> list[Any]:
         raise ValueError("--agent lfp needs --ckpt CKPT (or --untrained VARIANT)")
     rows += [AgentSpec(kind, kind) for kind in dict.fromkeys(args.agents) if kind != "lfp"]
     if not rows:
-        raise ValueError("no agent to evaluate: give --ckpt CKPT, --untrained VARIANT or --agent expert|sumo|brake")
+        raise ValueError(
+            "no agent to evaluate: give --ckpt CKPT, --prior PRIOR.npz, --untrained VARIANT or "
+            "--agent expert|sumo|brake"
+        )
     return rows
 
 
@@ -105,7 +114,7 @@ def _checkpoint_rig_source(rows: list[Any]) -> str | None:
     from lfp_lightning.export import checkpoint_rig
 
     for row in rows:
-        path = getattr(row, "checkpoint", None)
+        path = row.checkpoint if row.kind == "lfp" else None
         if path and Path(path).is_file() and checkpoint_rig(path) is not None:
             return str(path)
     return None

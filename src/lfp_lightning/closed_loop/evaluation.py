@@ -1,7 +1,9 @@
 """Closed-loop evaluation of several agents on one route suite, one table row per agent (``lfp evaluate``).
 
 A row is an ``AgentSpec``: an LFP checkpoint, an untrained tiny variant (speed
-checks only), or a reference agent — ``expert`` (privileged route follower,
+checks only), ``prior`` (the constant per-slot prior of ``lfp baseline``, an
+``.npz`` file, driven by ``LFPAgent`` like a network: what a prediction that
+ignores its inputs drives), or a reference agent — ``expert`` (privileged route follower,
 ``expert.RouteExpertAgent``, driving through the vehicle model like LFP),
 ``sumo`` (SUMO's own driver moves the ego: ``ego_motion.SumoDriverMotion``,
 the driver that produced SimTown's training labels) or ``brake`` (never moves).
@@ -51,7 +53,8 @@ REFERENCE_AGENTS = {
     "sumo": "SUMO driver (Krauss car following, SUMO's own motion)",
     "brake": "always brakes (sanity check)",
 }
-_KINDS = ("lfp", *REFERENCE_AGENTS)
+_KINDS = ("lfp", "prior", *REFERENCE_AGENTS)
+_DRIVEN_BY_LFP_AGENT = ("lfp", "prior")  # rows whose outputs LFPAgent interprets (they have a perception period)
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
 
 
@@ -121,21 +124,21 @@ class RouteSource:
 
 @dataclass(frozen=True)
 class AgentSpec:
-    """One table row (see module docstring). ``kind`` is ``lfp`` or a ``REFERENCE_AGENTS`` key."""
+    """One table row (see module docstring). ``kind`` is ``lfp``, ``prior`` or a ``REFERENCE_AGENTS`` key."""
 
     name: str
     kind: str
-    checkpoint: str | None = None
+    checkpoint: str | None = None  # an LFP checkpoint, or the ``.npz`` file of a ``prior`` row
     variant: str | None = None  # untrained tiny model of this variant (``kind == "lfp"`` only)
     device: str = "cpu"
     seed: int = 0
     perception_period: int = 1  # an LFP row's network runs every this many 20 Hz steps (``LFPAgent``)
 
     def __post_init__(self) -> None:
-        if self.perception_period < 1 or (self.kind != "lfp" and self.perception_period != 1):
+        if self.perception_period < 1 or (self.kind not in _DRIVEN_BY_LFP_AGENT and self.perception_period != 1):
             raise ValueError(
-                f"agent {self.name!r}: perception_period must be >= 1 for an LFP row and 1 for a reference row, "
-                f"got {self.perception_period}"
+                f"agent {self.name!r}: perception_period must be >= 1 for an LFP or prior row and 1 for a reference "
+                f"row, got {self.perception_period}"
             )
         if self.kind not in _KINDS:
             raise ValueError(f"agent {self.name!r}: kind must be one of {list(_KINDS)}, got {self.kind!r}")
@@ -143,23 +146,31 @@ class AgentSpec:
             raise ValueError(f"agent name {self.name!r}: use letters, digits and . _ + - (it names files)")
         if self.kind == "lfp" and (self.checkpoint is None) == (self.variant is None):
             raise ValueError(f"agent {self.name!r}: an LFP row needs exactly one of a checkpoint or a variant")
+        if self.kind == "prior" and (self.checkpoint is None or self.variant is not None):
+            raise ValueError(f"agent {self.name!r}: a prior row needs the prior's .npz file as checkpoint")
         if self.checkpoint is not None and not Path(self.checkpoint).is_file():
             raise ValueError(f"agent {self.name!r}: checkpoint {self.checkpoint} does not exist")
 
     @classmethod
-    def from_checkpoint(cls, text: str, device: str = "cpu", perception_period: int = 1) -> AgentSpec:
-        """``[NAME=]PATH`` → an LFP row (name defaults to ``lfp-<file stem>``). A path that exists as given is
-        taken whole: Lightning's checkpoint names hold ``=`` (``epoch=5-step=138.ckpt``)."""
+    def from_checkpoint(
+        cls, text: str, device: str = "cpu", perception_period: int = 1, kind: str = "lfp"
+    ) -> AgentSpec:
+        """``[NAME=]PATH`` → an LFP row, or with ``kind="prior"`` a prior row (name defaults to
+        ``<kind>-<file stem>``). A path that exists as given is taken whole: Lightning's checkpoint names hold
+        ``=`` (``epoch=5-step=138.ckpt``)."""
         name, sep, path = text.partition("=")
         if not sep or Path(text).is_file():
-            name, path = f"lfp-{Path(text).stem}", text
-        return cls(_safe_name(name), "lfp", checkpoint=path, device=device, perception_period=perception_period)
+            name, path = f"{kind}-{Path(text).stem}", text
+        return cls(_safe_name(name), kind, checkpoint=path, device=device, perception_period=perception_period)
 
     @property
     def description(self) -> str:
-        if self.kind != "lfp":
+        if self.kind == "prior":
+            text = f"constant per-slot prior {self.checkpoint}"
+        elif self.kind != "lfp":
             return REFERENCE_AGENTS[self.kind]
-        text = f"LFP {self.checkpoint}" if self.checkpoint else f"LFP untrained tiny {self.variant} (speed only)"
+        else:
+            text = f"LFP {self.checkpoint}" if self.checkpoint else f"LFP untrained tiny {self.variant} (speed only)"
         return text if self.perception_period == 1 else f"{text}, network every {self.perception_period} steps"
 
     def make_agent(self, rig: SensorRig) -> Any:
@@ -196,9 +207,12 @@ def _network(spec: AgentSpec) -> Any:
         import torch
 
         from lfp_lightning.agents.lfp_agent import load_net
+        from lfp_lightning.baseline import ConstantPrior, ConstantPriorNet
         from lfp_lightning.variants import build
 
-        if spec.checkpoint is not None:
+        if spec.kind == "prior":
+            _NETWORKS[key] = ConstantPriorNet(ConstantPrior.load(str(spec.checkpoint)))
+        elif spec.checkpoint is not None:
             _NETWORKS[key] = load_net(spec.checkpoint, map_location=spec.device)
         else:
             torch.manual_seed(spec.seed)

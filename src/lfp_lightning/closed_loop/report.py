@@ -27,7 +27,7 @@ from lfp_lightning.closed_loop.score_types import RouteScore
 from lfp_lightning.closed_loop.table import markdown_table, table_rows
 from lfp_lightning.data.rig import SensorRig
 
-__all__ = ["ProgressBars", "run_and_report"]
+__all__ = ["ProgressBars", "finished_summary", "run_and_report"]
 
 
 class ProgressBars:
@@ -89,6 +89,26 @@ def _resume(
                 if score.route_id in ids:
                     scores.setdefault(row.name, {})[ids.index(score.route_id)] = score
     return {"setup": current["setup"], "rows": {**earlier["rows"], **current["rows"]}}, scores
+
+
+def finished_summary(setup: EvaluationSetup, names: Sequence[str], out: Path) -> dict[str, Any] | None:
+    """``out``'s ``summary.json`` when it scores every route of ``setup`` for each row in ``names``, driven with
+    the same setup (``setup.json``); else None. Reads files only, so it works when a row's checkpoint is gone;
+    it does not compare the rows' fields (a folder per row specification keeps them apart)."""
+    try:
+        record = json.loads((out / "setup.json").read_text())
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or not isinstance(summary, dict):
+        return None
+    if record.get("setup") != _setup_record(setup, [])["setup"]:
+        return None
+    ids = route_ids(setup)
+    scored = {row.get("agent"): row.get("routes") for row in summary.get("rows", []) if isinstance(row, dict)}
+    if summary.get("routes") != ids or any(scored.get(name) != len(ids) for name in names):
+        return None
+    return dict(summary)
 
 
 def _earlier_wall_s(out: Path) -> float:
