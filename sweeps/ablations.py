@@ -51,7 +51,12 @@ from typing import Any
 from lfp_lightning.atomic import atomic_write, atomic_write_text
 from lfp_lightning.baseline import ConstantPrior
 from lfp_lightning.baseline import score as score_prior
-from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
+from lfp_lightning.callbacks import (
+    FusionWeightCallback,
+    LanePlotCallback,
+    LatencyCallback,
+    LidarFeatureCountCallback,
+)
 from lfp_lightning.closed_loop.evaluation import REFERENCE_AGENTS, AgentSpec, EvaluationSetup, RouteSource, load_rig
 from lfp_lightning.closed_loop.report import finished_summary, run_and_report
 from lfp_lightning.closed_loop.runner import RunnerConfig
@@ -391,6 +396,7 @@ def _train_one(
     callbacks = [
         LatencyCallback(),
         LidarFeatureCountCallback(),
+        FusionWeightCallback(),  # test_fusion_alpha[_slot<k>], test_fusion_beta in result.json
         LanePlotCallback(every_n_batches=10**9, out_dir=run_dir / "lane_plots"),  # the first batch of each epoch
     ]
     try:

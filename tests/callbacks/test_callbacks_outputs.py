@@ -16,6 +16,7 @@ from PIL import Image
 from torch import nn
 
 from lfp_lightning.callbacks import (
+    FusionWeightCallback,
     LanePlotCallback,
     LatencyCallback,
     LidarFeatureCountCallback,
@@ -148,6 +149,27 @@ def test_lidar_counts_silent_for_camera_only(data_dir: Path, tmp_path: Path) -> 
     trainer = _fit(data_dir, tmp_path, [counts], variant="C")
     assert counts.last == {}
     assert not any("lidar" in k for k in trainer.callback_metrics)
+
+
+@pytest.mark.parametrize("variant", ["D", "B", "C"])
+def test_fusion_weights_are_the_means_of_what_the_network_used(data_dir: Path, tmp_path: Path, variant: str) -> None:
+    fusion = FusionWeightCallback()
+    trainer = _fit(data_dir, tmp_path, [fusion], variant=variant)
+    module = trainer.lightning_module.eval()
+    datamodule = LFPDataModule(data_dir, batch_size=2)
+    datamodule.setup("validate")
+    with torch.no_grad():  # the same frames again, through the trained network: alpha [F, N_d]
+        alpha = torch.cat([module(b.sensors).aux["fusion_alpha"] for b in datamodule.val_dataloader()])
+    expected = {"D": None, "B": 1.0, "C": 0.0}[variant]
+    if expected is not None:
+        assert torch.all(alpha == expected)
+    else:  # D: alpha = 1 - W_lane, beta = W_lane, one weight per lane
+        assert 0.0 < fusion.last["val_fusion_alpha"] < 1.0
+        assert fusion.last["val_fusion_beta"] == pytest.approx(1.0 - fusion.last["val_fusion_alpha"], abs=1e-6)
+    assert fusion.last["val_fusion_alpha"] == pytest.approx(float(alpha.double().mean()), abs=1e-6)
+    for k in range(SMALL["num_lanes"]):
+        assert fusion.last[f"val_fusion_alpha_slot{k}"] == pytest.approx(float(alpha[:, k].double().mean()), abs=1e-6)
+    assert float(trainer.callback_metrics["val_fusion_alpha"]) == pytest.approx(fusion.last["val_fusion_alpha"])
 
 
 def test_latency_logged_and_consistent(run_d: _Run) -> None:

@@ -4,6 +4,7 @@
   lanes, BEV of GT vs prediction) to disk and to image-taking loggers.
 * ``LatencyCallback`` — forward latency (ms) and frames per second.
 * ``LidarFeatureCountCallback`` — LiDAR pillars before/after lane-level sampling.
+* ``FusionWeightCallback`` — the CQF fusion weights α, β used, per lane slot.
 * ``WallClockCallback`` — training wall-clock minutes, logged and kept across resumes.
 * ``pruning_callback`` / ``StrictPruningCallback`` — Optuna pruning glue
   (needs the ``sweeps`` extra; imported lazily).
@@ -13,12 +14,14 @@ from __future__ import annotations
 
 from typing import Any
 
+from lfp_lightning.callbacks.fusion_weights import FusionWeightCallback
 from lfp_lightning.callbacks.lane_plot import LanePlotCallback, lane_figure
 from lfp_lightning.callbacks.latency import LatencyCallback
 from lfp_lightning.callbacks.lidar_counts import LidarFeatureCountCallback
 from lfp_lightning.callbacks.wall_clock import WallClockCallback
 
 __all__ = [
+    "FusionWeightCallback",
     "LanePlotCallback",
     "LatencyCallback",
     "LidarFeatureCountCallback",

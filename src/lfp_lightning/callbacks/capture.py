@@ -130,6 +130,36 @@ class EvalEpochCallback(Callback):
             self._finish(trainer, pl_module, "test")
 
 
+class EvalOutputsCallback(EvalEpochCallback):
+    """An ``EvalEpochCallback`` that reads each validation (and test) step's ``outputs``: ``_record(outputs)``."""
+
+    def _record(self, outputs: Any) -> None:
+        raise NotImplementedError
+
+    def on_validation_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        self._record(outputs)
+
+    def on_test_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        if self.log_test:
+            self._record(outputs)
+
+
 class EvalForwardCallback(EvalEpochCallback):
     """An ``EvalEpochCallback`` that times the network's forwards: ``_record(sensors, output, seconds)`` per call.
 

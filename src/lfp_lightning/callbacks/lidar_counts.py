@@ -23,9 +23,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from lightning.pytorch import LightningModule, Trainer
-
-from lfp_lightning.callbacks.capture import EvalEpochCallback, step_output
+from lfp_lightning.callbacks.capture import EvalOutputsCallback, step_output
 
 __all__ = ["LOGGED_NAMES", "LidarFeatureCountCallback"]
 
@@ -38,7 +36,7 @@ LOGGED_NAMES: dict[str, str] = {
 }
 
 
-class LidarFeatureCountCallback(EvalEpochCallback):
+class LidarFeatureCountCallback(EvalOutputsCallback):
     """Mean per-frame pillar counts before/after lane-level sampling, logged per epoch.
 
     Args:
@@ -69,26 +67,3 @@ class LidarFeatureCountCallback(EvalEpochCallback):
         before = self._sums["pillars"]
         values[f"{split}_lidar_pillars_kept_ratio"] = self._sums["kept_pillars"] / before if before else 0.0
         return values
-
-    def on_validation_batch_end(
-        self,
-        trainer: Trainer,
-        pl_module: LightningModule,
-        outputs: Any,
-        batch: Any,
-        batch_idx: int,
-        dataloader_idx: int = 0,
-    ) -> None:
-        self._record(outputs)
-
-    def on_test_batch_end(
-        self,
-        trainer: Trainer,
-        pl_module: LightningModule,
-        outputs: Any,
-        batch: Any,
-        batch_idx: int,
-        dataloader_idx: int = 0,
-    ) -> None:
-        if self.log_test:
-            self._record(outputs)
