@@ -430,27 +430,24 @@ def fitted_prior(data_dir: Path, folder: Path) -> tuple[Path, dict[str, float | 
 
 
 def reference_values(
-    profile: Profile, data_dir: Path, out: Path, seeds: int, drive: DriveSpec | None
-) -> dict[str, list[dict[str, float]]]:
-    """The reference rows' table values, one dict per seed: the constant prior's open-loop metrics and, with
-    ``drive``, the closed-loop DS/RC/IS of the prior and of ``drive.references`` at each traffic seed."""
+    profile: Profile, data_dir: Path, out: Path, seed: int, drive: DriveSpec | None
+) -> dict[str, dict[str, float]]:
+    """The reference rows' table values at ``seed``: the constant prior's open-loop metrics (the same at every
+    seed) and, with ``drive``, the closed-loop DS/RC/IS of the prior and of ``drive.references`` at that
+    traffic seed (driven once, into ``<out>/ablation_runs/<profile>/references/seed<k>_<drive.folder>/``)."""
     folder = out / "ablation_runs" / profile.name / "references"
     prior_file, prior_test = fitted_prior(data_dir, folder)
     prior_open = table_values(prior_test)
     if drive is None:
-        return {REFERENCE_NAMES["prior"]: [prior_open]}
+        return {REFERENCE_NAMES["prior"]: prior_open}
     specs = [AgentSpec(kind, kind) for kind in drive.references]
     specs.append(AgentSpec("prior", "prior", checkpoint=str(prior_file), perception_period=drive.perception_period))
-    values: dict[str, list[dict[str, float]]] = {REFERENCE_NAMES[s.name]: [] for s in specs}
-    for seed in range(seeds):
-        title = f"Closed loop: reference rows, seed {seed}, suite {drive.suite}"
-        table_dir = folder / f"seed{seed}_{drive.folder}"
-        rows = drive.finished([s.name for s in specs], seed, data_dir, table_dir)
-        rows = rows or drive.drive(specs, seed, data_dir, table_dir, title)
-        for spec in specs:
-            closed = closed_loop_values(rows[spec.name])
-            # the prior's open-loop values do not depend on the seed: the same numbers beside each seed's drive
-            values[REFERENCE_NAMES[spec.name]].append({**prior_open, **closed} if spec.kind == "prior" else closed)
+    title = f"Closed loop: reference rows, seed {seed}, suite {drive.suite}"
+    table_dir = folder / f"seed{seed}_{drive.folder}"
+    rows = drive.finished([s.name for s in specs], seed, data_dir, table_dir)
+    rows = rows or drive.drive(specs, seed, data_dir, table_dir, title)
+    values = {REFERENCE_NAMES[s.name]: closed_loop_values(rows[s.name]) for s in specs}
+    values[REFERENCE_NAMES["prior"]].update(prior_open)
     return values
 
 
@@ -466,24 +463,28 @@ def run_ablation(
     drive: DriveSpec | None = None,
     stem: str = "ablations",
 ) -> dict[str, Any]:
-    """All runs of ``variants`` (default: every registered one), seed by seed (every variant's seed 0 first,
-    so an interrupted ablation has whole seeds), optionally driven; then the reference rows, the CSVs, the
-    Markdown table and the bar plot (``<out>/<stem>{_runs.csv,.csv,.md,.png}``); returns the summary and paths."""
+    """All runs of ``variants`` (default: every registered one), seed by seed (every variant's seed 0 and that
+    seed's reference rows first, so an interrupted ablation has whole seeds), optionally driven; then the CSVs,
+    the Markdown table and the bar plot (``<out>/<stem>{_runs.csv,.csv,.md,.png}``); returns the summary and
+    paths."""
     variants = list(VARIANTS) if variants is None else list(variants)
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown or seeds < 1:
         raise ValueError(f"variants must be among {list(VARIANTS)} and seeds >= 1; got {list(variants)}, {seeds}")
     start = time.perf_counter()
     runs = []
+    reference_rows: dict[str, list[dict[str, float]]] = {}
     for seed in range(seeds):
         for variant in variants:
             record = run_one(variant, seed, profile, data_dir, out, use_wandb, force, save_checkpoints, drive)
             values = table_values(record["test"], record.get("closed_loop"))
             print(f"ablations: {variant} seed {seed}: {values} ({record['seconds']} s)", flush=True)
             runs.append(record)
+        for name, values in reference_values(profile, data_dir, out, seed, drive).items():
+            reference_rows.setdefault(name, []).append(values)
     runs.sort(key=lambda r: (variants.index(r["variant"]), r["seed"]))
     summary = aggregate(runs)
-    references = summarise(reference_values(profile, data_dir, out, seeds, drive))
+    references = summarise(reference_rows)
     columns = table_columns(drive is not None)
     run_rows = [
         {
