@@ -45,7 +45,7 @@ def bench(session: nox.Session) -> None:
 
 @nox.session
 def ablations(session: nox.Session) -> None:
-    """Paper Table V: variants A-D x seeds -> results/ablations.{csv,md,png} (``-- --profile full --data DIR``)."""
+    """Paper Table V: variants A-D x seeds -> results/ablations_<profile>.{csv,md,png} (docs/ablations.md)."""
     _install(session, "dev,sweeps,simtown")  # SimTown data
     session.run("python", "-m", "sweeps.ablations", *session.posargs)
 

@@ -8,15 +8,15 @@
 # numpy and scipy. Timing inputs are a synthetic 30k-point ring scan (--scan ring), so SUMO and
 # embreex are not needed on the GPU machine; the LiDAR feature counts (CPU, SimTown) are not rerun.
 # If results/bench.json exists (the CPU run), it is copied into OUT first, so the file that comes
-# back holds both runs side by side.
+# back holds both runs side by side. Without a CUDA device it says so and exits 3.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT="${OUT:-results}"
 PY="${PYTHON:-python3}"
 export PYTHONPATH="$PWD/src${PYTHONPATH:+:$PYTHONPATH}"
+source scripts/gpu_check.sh
 mkdir -p "$OUT"
 if [[ -f results/bench.json && "$OUT" != "results" ]]; then cp results/bench.json "$OUT/bench.json"; fi
-"$PY" -c "import torch; assert torch.cuda.is_available(), 'no CUDA device'; print(torch.__version__, torch.cuda.get_device_name(0))"
 nvidia-smi --query-gpu=name,memory.total,memory.used,clocks.sm --format=csv || true
 status=0
 timeout 240 "$PY" -m lfp_lightning.bench --device cuda --scan ring --configs tiny,paper \

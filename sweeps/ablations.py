@@ -299,6 +299,7 @@ class DriveSpec:
     traffic: float = 10.0  # background vehicles per lane-km
     routes: int | None = None  # only the first N routes of the suite
     max_steps: int | None = None  # stop each route after this many steps
+    device: str = "cpu"  # where the driven networks run
 
     def __post_init__(self) -> None:
         if self.suite not in ("short", "long"):
@@ -373,7 +374,8 @@ def run_one(
             driven = None
     if drive is not None:
         if driven is None:
-            row = AgentSpec(variant, "lfp", checkpoint=str(checkpoint), perception_period=drive.perception_period)
+            period = drive.perception_period
+            row = AgentSpec(variant, "lfp", checkpoint=str(checkpoint), device=drive.device, perception_period=period)
             title = (
                 f"Closed loop: variant {variant}, seed {seed}, profile {profile.name}, suite {drive.suite}, "
                 f"network every {drive.perception_period} step(s)"
@@ -573,6 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--routes", type=int, default=None, help="with --drive: only the first N routes")
     parser.add_argument("--max-steps", type=int, default=None, help="with --drive: stop a route after N steps")
     parser.add_argument("--traffic", type=float, default=10.0, help="with --drive: background vehicles per lane-km")
+    parser.add_argument("--device", default="cpu", help="with --drive: torch device of the driven networks")
     return parser
 
 
@@ -596,7 +599,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     if args.drive is not None:  # checked before any data is generated
         drive = DriveSpec(
             args.drive, args.perception_period, args.workers, tuple(args.references), args.traffic, args.routes,
-            args.max_steps,
+            args.max_steps, args.device,
         )  # fmt: skip
     data_dir = ensure_dataset(args.data, base)
     report = run_ablation(

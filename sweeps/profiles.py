@@ -13,6 +13,9 @@
   its own seed, by ``scripts/train_cpu.sh``).
 * ``full`` — a GPU: the paper preset (ResNet-50, 256×512, E=256, N_d=30,
   N_p=20, K=6), mixed precision, user data or a larger SimTown set.
+* ``full_smoke`` — the ``full`` profile's model, precision and loss on a
+  handful of batches (``scripts/gpu_ablation_smoke.sh``): that the GPU path
+  runs end to end in minutes, not what the variants learn.
 """
 
 from __future__ import annotations
@@ -161,6 +164,27 @@ PROFILES: dict[str, Profile] = {
         generate={"routes": 400, "frames_per_route": 40, "width": 512, "height": 256, "n_lanes": 30, "n_points": 20},
     ),
 }
+PROFILES["full_smoke"] = dataclasses.replace(
+    PROFILES["full"],
+    name="full_smoke",
+    max_epochs=1,
+    batch_size=4,
+    warmup_steps=5,
+    limit_train_batches=20,
+    limit_val_batches=4,
+    limit_test_batches=8,
+    num_workers=4,
+    seeds=1,
+    generate={  # all towns (town_eval is the test split), paper image size and lane sizes, few frames
+        "routes": 18,
+        "frames_per_route": 6,
+        "width": 512,
+        "height": 256,
+        "n_lanes": 30,
+        "n_points": 20,
+        "seed": 3,
+    },
+)
 
 
 def with_budget(profile: Profile, max_epochs: int | None) -> Profile:
