@@ -13,6 +13,15 @@ import pytest
 from synthetic import THREE_TOWN_SPLITS, tiny_rig, write_dataset
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _simtown_cache(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """One SimTown cache (networks, meshes) for the session, not the user's: ``$LFP_CACHE_DIR`` points into the
+    session's temp folder (child processes inherit it); tests that need their own set it again."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("LFP_CACHE_DIR", str(tmp_path_factory.mktemp("lfp_cache")))
+        yield
+
+
 @pytest.fixture(scope="session")
 def eval_town() -> Any:
     """SimTown's held-out evaluation town (``simtown.towns.EVAL_TOWN``), its SUMO network built or reused."""

@@ -18,10 +18,13 @@ def test_simtown_section_measures_the_command_and_its_stages(tmp_path):
     command, stages = entry["command"], entry["stage_ms_per_frame"]
     assert command["frames"] == 4 and command["cpu_s"] > 0.5  # a child process: imports alone cost that
     assert command["frames_per_cpu_s"] == pytest.approx(command["frames"] / command["cpu_s"])
+    cold = entry["cold_command"]  # the first run built the network and the mesh (SciPy imported), the second read them
+    assert cold["frames"] == 4 and cold["cpu_s"] > command["cpu_s"] + 0.2 and section["worst_town_cold"] == "town_grid"
     assert set(stages) == {*(s for s in STAGES if s != "world"), "world_per_route"}
     assert stages["cameras"] > 0 and stages["lidar"] > 0 and stages["sumo"] > 0 and stages["world_per_route"] > 100
     report = (tmp_path / "bench.md").read_text()
     assert "SimTown generation speed" in report and "frames per CPU-second, every town" in report
+    assert "first command on a machine" in report
 
 
 def test_stage_clock_adds_cpu_time_and_refuses_unknown_stages():

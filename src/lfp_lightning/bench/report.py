@@ -114,9 +114,19 @@ def goals(data: dict[str, Any]) -> list[dict[str, Any]]:
         sim = run.get("simtown")
         if sim:
             worst = sim["towns"][sim["worst_town"]]["command"]["frames_per_cpu_s"]
+            cold = sim.get("worst_town_cold")
+            first = (
+                (
+                    f"; a town's first command on a machine (empty cache): worst "
+                    f"{sim['towns'][cold]['cold_command']['frames_per_cpu_s']:.1f} ({cold})"
+                )
+                if cold
+                else ""
+            )
             out.append({"goal": f"SimTown >= {sim['goal_frames_per_cpu_s']:.0f} frames per CPU-second, every town "
-                        f"({sim['image_size'][0]}x{sim['image_size'][1]}, whole lfp generate)",
-                        "measured": f"worst {worst:.1f} ({sim['worst_town']})",
+                        f"({sim['image_size'][0]}x{sim['image_size'][1]}, whole lfp generate, network and mesh "
+                        "cached)",
+                        "measured": f"worst {worst:.1f} ({sim['worst_town']}){first}",
                         "met": worst >= sim["goal_frames_per_cpu_s"]})  # fmt: skip
         for row in run.get("memory", {}).get("rows", []):
             if row.get("mode") != "train":
@@ -297,8 +307,11 @@ def _simtown(section: dict[str, Any]) -> list[str]:
 
     machine = section.get("machine", {})
     lines = [f"Whole command per town: `{section['command']}` (a child process; CPU = user + system of it and "
-             "its children). Stages: one route of the town in the bench process (`RouteRunner.clock`), CPU ms "
-             "per frame; `world` is per route (mesh, renderer and ray-casting scene of the town). Measured "
+             "its children), run twice with a fresh `$LFP_CACHE_DIR`: *first* builds the town's network and mesh "
+             "into the cache, as a town's first command on a machine does; the main columns are the second run, "
+             "which finds them, as every later command does. Stages: one route of the town in the bench process "
+             "(`RouteRunner.clock`), CPU ms per frame; `world` is per route (network, cached mesh, renderer and "
+             "ray-casting scene of the town). Measured "
              f"{machine.get('time_utc', '?')}, load {_f(machine.get('load_average_1m'), 2)} on "
              f"{_f(machine.get('cpu_usable_cores'))} cores: CPU time grows when other jobs share the cores.",
              ""]  # fmt: skip
@@ -306,9 +319,12 @@ def _simtown(section: dict[str, Any]) -> list[str]:
     rows = []
     for town, entry in section["towns"].items():
         c, st = entry["command"], entry["stage_ms_per_frame"]
-        rows.append([f"`{town}`", f"{c['frames_per_cpu_s']:.1f}", f"{c['cpu_s']:.1f}", f"{c['wall_s']:.1f}",
+        cold = entry.get("cold_command")
+        first = f"{cold['frames_per_cpu_s']:.1f}" if cold else "—"
+        rows.append([f"`{town}`", f"{c['frames_per_cpu_s']:.1f}", f"{c['cpu_s']:.1f}", f"{c['wall_s']:.1f}", first,
                      *[f"{st[s]:.1f}" for s in stages], f"{st['world_per_route']:.0f}"])  # fmt: skip
-    header = ["town", "frames / CPU-s", "CPU s", "wall s", *[f"{s} ms" for s in stages], "world ms / route"]
+    header = ["town", "frames / CPU-s", "CPU s", "wall s", "first: frames / CPU-s", *[f"{s} ms" for s in stages],
+              "world ms / route"]  # fmt: skip
     return [*lines, *_table(header, rows)]
 
 

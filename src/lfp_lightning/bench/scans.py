@@ -169,13 +169,13 @@ def simtown_static_scans(
     """
     from lfp_lightning.data.rig import LidarSpec
     from lfp_lightning.simtown.lidar import LidarSimulator
+    from lfp_lightning.simtown.mesh_store import static_mesh
     from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot, pose_matrix
     from lfp_lightning.simtown.towns import load_town
-    from lfp_lightning.simtown.world_mesh import build_static_mesh
     from lfp_lightning.structures import Agent
 
     town = load_town(town_name)
-    simulator = LidarSimulator(build_static_mesh(town, seed=seed), LidarSpec(azimuth_steps=azimuth_steps))
+    simulator = LidarSimulator(static_mesh(town, seed=seed), LidarSpec(azimuth_steps=azimuth_steps))
     rng = np.random.default_rng(seed)
     lanes = [lane for lane in town.vehicle_lanes() if not lane.internal and lane.arc[-1] > 20.0]
     if not lanes:

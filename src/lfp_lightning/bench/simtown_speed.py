@@ -1,17 +1,22 @@
 """SimTown generation speed: frames per CPU-second of whole ``lfp generate`` commands, and where the time goes.
 
 For each town, ``lfp generate --towns TOWN --routes R --frames-per-route F
---workers 1`` runs as a child process into a temporary folder; its CPU time
-(user + system, from ``resource.getrusage(RUSAGE_CHILDREN)``: the command
-and anything it started) and wall time give ``frames / CPU-second`` as a
-user gets it, start-up, world building, SUMO warm-up and writing included.
-Then one route of the town runs in this process through ``RouteRunner``,
-whose ``StageClock`` splits its CPU time by stage (``stage_clock.STAGES``),
-reported in milliseconds per frame (``world`` per route).
+--workers 1`` runs as a child process into a temporary folder, twice, with
+``$LFP_CACHE_DIR`` a fresh folder of this benchmark: ``cold`` finds the cache
+empty and builds the town's SUMO network (``netgenerate``) and static mesh
+(``mesh_store``), as the first command on a machine does; ``warm`` finds them
+built, as every later command does. Its CPU time (user + system, from
+``resource.getrusage(RUSAGE_CHILDREN)``: the command and anything it started)
+and wall time give ``frames / CPU-second`` as a user gets it, start-up, world
+building, SUMO warm-up and writing included. Then one route of the town runs
+in this process through ``RouteRunner`` (warm cache), whose ``StageClock``
+splits its CPU time by stage (``stage_clock.STAGES``), reported in
+milliseconds per frame (``world`` per route).
 """
 
 from __future__ import annotations
 
+import os
 import resource
 import subprocess
 import sys
@@ -31,14 +36,17 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _whole_command(town: str, routes: int, frames: int, width: int, height: int, seed: int) -> dict[str, float]:
+def _whole_command(
+    town: str, routes: int, frames: int, width: int, height: int, seed: int, cache: Path
+) -> dict[str, float]:
+    env = {**os.environ, "LFP_CACHE_DIR": str(cache)}
     with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-") as tmp:
         command = [sys.executable, "-c", "import sys; from lfp_lightning.cli import main; sys.exit(main())",
                    "generate", "--out", str(Path(tmp) / "data"), "--towns", town, "--test-towns", town,
                    "--routes", str(routes), "--frames-per-route", str(frames), "--width", str(width),
                    "--height", str(height), "--seed", str(seed), "--workers", "1", "--no-progress"]  # fmt: skip
         cpu, wall = _children_cpu_s(), time.perf_counter()
-        done = subprocess.run(command, capture_output=True, text=True)
+        done = subprocess.run(command, capture_output=True, text=True, env=env)
         cpu, wall = _children_cpu_s() - cpu, time.perf_counter() - wall
     if done.returncode != 0:
         raise RuntimeError(f"lfp generate --towns {town} failed ({done.returncode}): {done.stderr.strip()[-400:]}")
@@ -72,19 +80,34 @@ def _stages(town: str, frames: int, width: int, height: int, seed: int) -> dict[
 def run_simtown_speed(
     towns: Sequence[str], routes: int = 2, frames: int = 40, width: int = 256, height: int = 128, seed: int = 5
 ) -> dict[str, Any]:
-    """Per town: the whole command's frames per CPU-second and one route's per-stage milliseconds per frame."""
+    """Per town: the whole command's frames per CPU-second with an empty (``cold``) and a filled (``warm``)
+    SimTown cache, and one route's per-stage milliseconds per frame (warm)."""
     per_town = {}
-    for town in towns:
-        per_town[town] = {
-            "command": _whole_command(town, routes, frames, width, height, seed),
-            "stage_ms_per_frame": _stages(town, frames, width, height, seed),
-        }
+    with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-cache-") as cache:
+        previous = os.environ.get("LFP_CACHE_DIR")
+        os.environ["LFP_CACHE_DIR"] = cache  # the in-process stage run reads the same cache
+        try:
+            for town in towns:
+                cold = _whole_command(town, routes, frames, width, height, seed, Path(cache))
+                warm = _whole_command(town, routes, frames, width, height, seed, Path(cache))
+                per_town[town] = {
+                    "command": warm,
+                    "cold_command": cold,
+                    "stage_ms_per_frame": _stages(town, frames, width, height, seed),
+                }
+        finally:
+            if previous is None:
+                os.environ.pop("LFP_CACHE_DIR", None)
+            else:
+                os.environ["LFP_CACHE_DIR"] = previous
     worst = min(per_town, key=lambda t: per_town[t]["command"]["frames_per_cpu_s"])
+    worst_cold = min(per_town, key=lambda t: per_town[t]["cold_command"]["frames_per_cpu_s"])
     return {
         "command": f"lfp generate --towns TOWN --routes {routes} --frames-per-route {frames} --width {width} "
         f"--height {height} --seed {seed} --workers 1",
         "image_size": [height, width],
         "towns": per_town,
         "worst_town": worst,
+        "worst_town_cold": worst_cold,
         "goal_frames_per_cpu_s": GOAL_FRAMES_PER_CPU_S,
     }

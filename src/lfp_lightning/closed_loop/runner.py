@@ -180,9 +180,9 @@ class ClosedLoopRunner:
         if ("sensor.camera.rgb" in types and self._cameras is None) or (
             "sensor.lidar.ray_cast" in types and self._lidar is None
         ):
-            from lfp_lightning.simtown.world_mesh import build_static_mesh
+            from lfp_lightning.simtown.mesh_store import static_mesh
 
-            static = build_static_mesh(self.town, seed=self.config.seed)
+            static = static_mesh(self.town, seed=self.config.seed)
         if "sensor.camera.rgb" in types and self._cameras is None:
             from lfp_lightning.simtown.camera import CameraRenderer
 

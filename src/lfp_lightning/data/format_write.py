@@ -1,14 +1,19 @@
-"""Dataset format v1: writing, atomically (temp file, then ``os.replace``; a route in ``NAME.partial/`` first).
+"""Dataset format v1: writing, atomically: a route is written into ``NAME.partial/`` and published by renaming it.
 
-An interrupted run leaves finished routes intact; the half-written route is
-redone when the writer re-opens the folder.
+A route folder is the unit of atomicity. Its frame files are written
+straight into ``NAME.partial/`` (a temp file, rename and fsync per file
+would cost a third of the writing for nothing: no reader opens a
+``.partial`` folder), then ``meta.json`` atomically, then the folder is
+renamed to ``NAME/``. An interrupted run leaves finished routes intact; the
+half-written route is redone when the writer re-opens the folder.
+``dataset.json`` is written atomically.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
@@ -17,7 +22,6 @@ from typing import IO, Any
 import numpy as np
 from PIL import Image
 
-from lfp_lightning.atomic import atomic_write
 from lfp_lightning.data.format_read import read_dataset_info, read_route_meta
 from lfp_lightning.data.format_schema import (
     IMAGE_FORMATS,
@@ -33,6 +37,17 @@ from lfp_lightning.data.format_schema import (
 from lfp_lightning.data.rig import SensorRig
 
 __all__ = ["DatasetWriter", "RouteWriter"]
+
+
+def _write(path: Path, write: Callable[[IO[bytes]], object]) -> None:
+    """Write one file of a ``.partial`` route folder (its folder made on first use)."""
+    try:
+        handle = open(path, "wb")  # noqa: SIM115 - the folder may not exist yet
+    except FileNotFoundError:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path, "wb")  # noqa: SIM115
+    with handle:
+        write(handle)
 
 
 class RouteWriter:
@@ -75,10 +90,10 @@ class RouteWriter:
         for key, path in files.items():
             files[key] = self.partial_dir / path.relative_to(self.final_dir)
         for name, image in frame.images.items():
-            atomic_write(files[f"rgb_{name}"], partial(self._save_image, Image.fromarray(np.asarray(image, np.uint8))))
-        atomic_write(files["lidar"], lambda f: np.save(f, np.asarray(frame.lidar, dtype=np.float32)))
+            _write(files[f"rgb_{name}"], partial(self._save_image, Image.fromarray(np.asarray(image, np.uint8))))
+        _write(files["lidar"], lambda f: np.save(f, np.asarray(frame.lidar, dtype=np.float32)))
         labels = frame.label_arrays()
-        atomic_write(files["labels"], lambda f: np.savez_compressed(f, **labels))  # type: ignore[arg-type]
+        _write(files["labels"], lambda f: np.savez_compressed(f, **labels))  # type: ignore[arg-type]
         self.num_frames += 1
 
     def _save_image(self, image: Image.Image, handle: IO[bytes]) -> None:

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import zlib
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +38,7 @@ from panda3d.core import (
     DirectionalLight,
     Fog,
     FrameBufferProperties,
+    GeomNode,
     GraphicsEngine,
     GraphicsOutput,
     GraphicsPipe,
@@ -56,8 +56,8 @@ from lfp_lightning.label_classes import Agent, Signal
 from lfp_lightning.simtown.actor_shapes import LIGHT_LAMPS, SOLID_PARTS, VEHICLE_LAMPS, light_head_boxes, part_boxes
 from lfp_lightning.simtown.camera_lens import CV_FROM_PANDA, decal_depth_offset, panda_lens_for, panda_mat
 from lfp_lightning.simtown.image_noise import ImageNoise
-from lfp_lightning.simtown.panda_meshes import DynamicLayer, sky_dome, triangle_node
-from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass
+from lfp_lightning.simtown.panda_meshes import DynamicLayer, records_geom, sky_dome, triangle_records
+from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass, planar_within
 from lfp_lightning.simtown.weather import Weather
 
 __all__ = ["CameraRenderer", "decal_depth_offset", "panda_lens_for"]
@@ -154,10 +154,13 @@ class CameraRenderer:
         order = np.argsort(key, kind="stable")
         uniq, starts = np.unique(key[order], return_index=True)
         bounds = [*starts.tolist(), len(order)]
+        records = triangle_records(corners[order], np.asarray(static.face_colors)[order], normals_up=True)
         for index in range(len(uniq)):
-            faces = order[bounds[index] : bounds[index + 1]]
-            surface = int(face_class[faces[0]])
-            node = static_np.attach_new_node(triangle_node(f"tile{index}", corners[faces], static.face_colors[faces]))
+            first, end = bounds[index], bounds[index + 1]  # faces order[first:end], vertex rows 3 * first...
+            surface = int(face_class[order[first]])
+            geom_node = GeomNode(f"tile{index}")
+            geom_node.add_geom(records_geom(records[3 * first : 3 * end]))
+            node = static_np.attach_new_node(geom_node)
             node.set_bin("fixed", index)  # a fixed draw order: ties in the depth test resolve the same every run
             if surface in _DECAL_LAYER:
                 node.set_depth_offset(_DECAL_LAYER[surface] * self._decal_offset)
@@ -236,13 +239,13 @@ class CameraRenderer:
         if unknown:
             raise ValueError(f"SceneSnapshot.actors: kind must be Agent.VEHICLE or PEDESTRIAN, got {unknown}")
         ego = np.asarray(snapshot.ego_to_world, dtype=np.float64)[:2, 3]
-
-        def in_range(position: NDArray[np.floating[Any]]) -> bool:
-            return bool(np.hypot(position[0] - ego[0], position[1] - ego[1]) <= self._far + 10.0)
-
-        vehicles = [a for a in snapshot.actors if a.kind == Agent.VEHICLE and in_range(a.center)]
-        walkers = [a for a in snapshot.actors if a.kind == Agent.PEDESTRIAN and in_range(a.center)]
-        heads = [h for h in snapshot.lights if in_range(h.position)]
+        reach = self._far + 10.0
+        actor_near = planar_within([a.center for a in snapshot.actors], ego, reach)
+        head_near = planar_within([h.position for h in snapshot.lights], ego, reach)
+        actors = [a for a, near in zip(snapshot.actors, actor_near, strict=True) if near]
+        vehicles = [a for a in actors if a.kind == Agent.VEHICLE]
+        walkers = [a for a in actors if a.kind == Agent.PEDESTRIAN]
+        heads = [h for h, near in zip(snapshot.lights, head_near, strict=True) if near]
         solids, solid_colors = [], []
         body, _ = part_boxes(vehicles, SOLID_PARTS[Agent.VEHICLE])
         paint = np.array([a.color for a in vehicles], np.float64).reshape(-1, 3)

@@ -28,7 +28,7 @@ from lfp_lightning.data.rig import LidarSpec
 from lfp_lightning.extras import missing_extra
 from lfp_lightning.label_classes import Agent
 from lfp_lightning.simtown.actor_shapes import BOX_FACES, SOLID_PARTS, light_head_boxes, part_boxes
-from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass
+from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass, planar_within
 
 try:
     from embreex import rtcore_scene
@@ -99,17 +99,15 @@ class LidarSimulator:
     ) -> tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.uint8]]:
         """Boxes of the actors and light heads that a beam can reach (within range plus 10 m)."""
         reach = self.spec.max_range_m + 10.0
-
-        def near(position: NDArray[np.float64]) -> bool:
-            return bool(np.hypot(position[0] - sensor_position[0], position[1] - sensor_position[1]) <= reach)
-
+        actor_near = planar_within([a.center for a in snapshot.actors], sensor_position, reach)
+        head_near = planar_within([h.position for h in snapshot.lights], sensor_position, reach)
         corners, classes = [], []
         for kind, surface in ((Agent.VEHICLE, SurfaceClass.VEHICLE), (Agent.PEDESTRIAN, SurfaceClass.PEDESTRIAN)):
-            actors = [a for a in snapshot.actors if a.kind == kind and near(a.center)]
+            actors = [a for a, near in zip(snapshot.actors, actor_near, strict=True) if near and a.kind == kind]
             boxes, _ = part_boxes(actors, SOLID_PARTS[kind])
             corners.append(boxes)
             classes.append(np.full(len(boxes), surface, np.uint8))
-        housings = light_head_boxes([h for h in snapshot.lights if near(h.position)])
+        housings = light_head_boxes([h for h, near in zip(snapshot.lights, head_near, strict=True) if near])
         corners.append(housings)
         classes.append(np.full(len(housings), SurfaceClass.LIGHT, np.uint8))
         all_corners = np.concatenate(corners)

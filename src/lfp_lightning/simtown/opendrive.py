@@ -12,9 +12,9 @@ import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from lfp_lightning.simtown.sumo_tools import run_network_tool, sumo_binary
+from lfp_lightning.simtown.sumo_tools import run_network_tool, sumo_binary, sumo_version
 
-__all__ = ["OPENDRIVE_OPTIONS", "convert_opendrive", "network_cache_dir"]
+__all__ = ["OPENDRIVE_OPTIONS", "cache_root", "convert_opendrive", "network_cache_dir"]
 
 OPENDRIVE_OPTIONS: tuple[str, ...] = (
     "--no-turnarounds.except-deadend",  # U-turns only at dead ends, as in the public SUMO conversions of CARLA's towns
@@ -23,22 +23,18 @@ OPENDRIVE_OPTIONS: tuple[str, ...] = (
 )  # traffic lights: netconvert keeps the OpenDRIVE signals' programs (``load_opendrive_town`` guesses if none)
 
 
-def network_cache_dir() -> Path:
-    """Where converted networks are kept: ``$LFP_CACHE_DIR``, else ``$XDG_CACHE_HOME/lfp_lightning``, else
-    ``~/.cache/lfp_lightning``; each under ``networks/``."""
+def cache_root() -> Path:
+    """SimTown's cache folder on this machine: ``$LFP_CACHE_DIR``, else ``$XDG_CACHE_HOME/lfp_lightning``, else
+    ``~/.cache/lfp_lightning``."""
     root = os.environ.get("LFP_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "lfp_lightning"
     )
-    return Path(root) / "networks"
+    return Path(root)
 
 
-def _sumo_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("eclipse-sumo")
-    except Exception:  # a SUMO from SUMO_HOME: key the cache on the binary instead
-        return str(sumo_binary("netconvert").stat().st_mtime_ns)
+def network_cache_dir() -> Path:
+    """Where built and converted SUMO networks are kept: ``cache_root() / "networks"``."""
+    return cache_root() / "networks"
 
 
 def _check_opendrive(path: Path) -> None:
@@ -71,7 +67,7 @@ def convert_opendrive(xodr: str | os.PathLike[str], cache_dir: str | os.PathLike
         content = path.read_bytes()
     except OSError as err:
         raise ValueError(f"{path}: cannot read it ({err.strerror})") from None
-    key = hashlib.sha256(content + "\0".join(["", *OPENDRIVE_OPTIONS, _sumo_version()]).encode()).hexdigest()[:16]
+    key = hashlib.sha256(content + "\0".join(["", *OPENDRIVE_OPTIONS, sumo_version()]).encode()).hexdigest()[:16]
     out = Path(cache_dir if cache_dir is not None else network_cache_dir()) / f"{path.stem}-{key}.net.xml"
     if out.is_file():
         return out

@@ -25,7 +25,15 @@ from panda3d.core import (
 
 from lfp_lightning.simtown.actor_shapes import BOX_FACES
 
-__all__ = ["DynamicLayer", "sky_dome", "triangle_geom", "triangle_node"]
+__all__ = [
+    "VERTEX_RECORD",
+    "DynamicLayer",
+    "records_geom",
+    "sky_dome",
+    "triangle_geom",
+    "triangle_node",
+    "triangle_records",
+]
 
 
 @functools.cache
@@ -38,12 +46,20 @@ def _vertex_format() -> GeomVertexFormat:
     return GeomVertexFormat.register_format(GeomVertexFormat(array))
 
 
-def triangle_geom(corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8], normals_up: bool) -> Geom:
-    """A Geom of unshared triangles: ``corners [F,3,3]`` metres, ``colors [F,3]`` per face (or ``[F,3,3]``
-    per corner), flat normals (turned upwards when ``normals_up``: ground is lit from above whatever its winding)."""
+VERTEX_RECORD = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 4)])
+"""One vertex in ``_vertex_format``'s byte layout: position, normal (float32), RGBA8."""
+
+
+def triangle_records(
+    corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8], normals_up: bool
+) -> NDArray[np.void]:
+    """Vertex records ``[3F]`` (``VERTEX_RECORD``) of unshared triangles: ``corners [F,3,3]`` metres, ``colors
+    [F,3]`` per face (or ``[F,3,3]`` per corner), flat normals (turned upwards when ``normals_up``: ground is lit
+    from above whatever its winding). Row ``3f + k`` is corner ``k`` of face ``f``, so any run of whole faces
+    slices out as the records of those faces alone."""
     corners = np.asarray(corners, dtype=np.float32)
     u, v = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
-    # np.cross's own products and differences, without its per-call axis handling (thousands of tiles)
+    # np.cross's own products and differences, without its per-call axis handling
     normals = np.stack(
         [
             u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
@@ -55,12 +71,17 @@ def triangle_geom(corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8],
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     if normals_up:
         normals[normals[:, 2] < 0] *= -1.0
-    count = corners.shape[0] * 3
-    record = np.zeros(count, dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 4)])
+    record = np.zeros(corners.shape[0] * 3, dtype=VERTEX_RECORD)
     record["p"] = corners.reshape(-1, 3)
     record["n"] = np.repeat(normals, 3, axis=0)
     record["c"][:, :3] = colors.reshape(-1, 3) if colors.ndim == 3 else np.repeat(colors, 3, axis=0)
     record["c"][:, 3] = 255
+    return record
+
+
+def records_geom(record: NDArray[np.void]) -> Geom:
+    """A Geom of the unshared triangles whose vertices are ``record [3F]`` (``triangle_records``)."""
+    count = len(record)
     vdata = GeomVertexData("triangles", _vertex_format(), Geom.UH_static)
     vdata.unclean_set_num_rows(count)
     view = memoryview(vdata.modify_array(0)).cast("B")  # type: ignore[arg-type]
@@ -70,6 +91,11 @@ def triangle_geom(corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8],
     geom = Geom(vdata)
     geom.add_primitive(triangles)
     return geom
+
+
+def triangle_geom(corners: NDArray[np.floating[Any]], colors: NDArray[np.uint8], normals_up: bool) -> Geom:
+    """A Geom of unshared triangles (``triangle_records`` of the arguments)."""
+    return records_geom(triangle_records(corners, colors, normals_up))
 
 
 def triangle_node(

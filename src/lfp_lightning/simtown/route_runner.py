@@ -20,19 +20,21 @@ import numpy as np
 from lfp_lightning.data.format import DatasetWriter, FrameRecord
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.simtown.labels import LabelConfig, LabelMaker
+from lfp_lightning.simtown.mesh_store import static_mesh
 from lfp_lightning.simtown.perturb import PosePerturbation, perturb_snapshot
 from lfp_lightning.simtown.stage_clock import StageClock
 from lfp_lightning.simtown.towns import Town, load_network_town, load_opendrive_town, load_town
 from lfp_lightning.simtown.traffic import TrafficConfig, TrafficSimulation
-from lfp_lightning.simtown.world_mesh import LightMount, build_static_mesh, traffic_light_mounts
+from lfp_lightning.simtown.world_mesh import LightMount, traffic_light_mounts
 
 __all__ = ["RouteJob", "RouteRunner", "WorldCache", "is_opendrive", "resolve_town", "town_label"]
 
 
 def resolve_town(name: str, cache_dir: Path | None = None) -> Town:
-    """A preset town by name, a SUMO network given as a path ending in ``.net.xml``, or an OpenDRIVE map
-    ``.xodr`` (converted once into ``towns.network_cache_dir()``). A network without traffic-light programs
-    gets them guessed (``netconvert --tls.guess``, into ``cache_dir``); one that has them keeps its own."""
+    """A preset town by name (its network built once into ``towns.network_cache_dir()``), a SUMO network given
+    as a path ending in ``.net.xml``, or an OpenDRIVE map ``.xodr`` (converted once into the same cache). A
+    network without traffic-light programs gets them guessed (``netconvert --tls.guess``, into ``cache_dir``);
+    one that has them keeps its own."""
     if is_opendrive(name):
         return load_opendrive_town(name, work_dir=cache_dir)
     if name.endswith(".net.xml"):
@@ -40,7 +42,7 @@ def resolve_town(name: str, cache_dir: Path | None = None) -> Town:
         if town.net.getTrafficLights():
             return town
         return load_network_town(name, guess_traffic_lights=True, work_dir=cache_dir)
-    return load_town(name, cache_dir)
+    return load_town(name)
 
 
 def is_opendrive(name: str) -> bool:
@@ -68,7 +70,7 @@ class RouteJob:
 
 @dataclass
 class WorldCache:
-    """Per-process cache of each town's world: network, static mesh, sensors and label maker."""
+    """Per-process cache of each town's world: network, static mesh (``mesh_store``), sensors and label maker."""
 
     rig: SensorRig
     labels: LabelConfig
@@ -83,7 +85,7 @@ class WorldCache:
             for old in list(self._worlds):  # keep one town's renderer alive at a time
                 self._worlds.pop(old)["camera"].close()
             town = resolve_town(town_name, self.cache_dir)
-            static = build_static_mesh(town)
+            static = static_mesh(town)
             self._worlds[town_name] = {
                 "town": town,
                 "static": static,

@@ -26,6 +26,7 @@ __all__ = [
     "SceneSnapshot",
     "StaticMesh",
     "SurfaceClass",
+    "planar_within",
     "pose_matrix",
     "world_to_ego_points",
 ]
@@ -128,3 +129,14 @@ def world_to_ego_points(ego_to_world: NDArray[np.float64], points: NDArray[np.fl
     """Map world points ``[..., 3]`` into the ego frame (metres)."""
     rot, trans = ego_to_world[:3, :3], ego_to_world[:3, 3]
     return (np.asarray(points, dtype=np.float64) - trans) @ rot
+
+
+def planar_within(
+    positions: list[NDArray[np.float64]], centre: NDArray[np.float64], radius: float
+) -> NDArray[np.bool_]:
+    """Mask ``[N]``: which of the world ``positions`` (each ``[>=2]``, metres) lie within ``radius`` metres of
+    ``centre`` (``[>=2]``) in the ground plane (boundary included)."""
+    if not positions:
+        return np.zeros(0, dtype=bool)
+    xy = np.array([position[:2] for position in positions], dtype=np.float64)
+    return np.asarray(np.hypot(xy[:, 0] - centre[0], xy[:, 1] - centre[1]) <= radius)

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["run_network_tool", "sumo_binary"]
+__all__ = ["run_network_tool", "sumo_binary", "sumo_version"]
 
 
 def sumo_binary(name: str) -> Path:
@@ -31,6 +31,16 @@ def sumo_binary(name: str) -> Path:
     raise FileNotFoundError(
         f"SUMO executable {name!r} not found (install the 'eclipse-sumo' package); tried {candidates}"
     )
+
+
+def sumo_version() -> str:
+    """The ``eclipse-sumo`` package's version (a SUMO from ``SUMO_HOME``: its netconvert's mtime), for cache keys."""
+    try:
+        from importlib.metadata import version
+
+        return version("eclipse-sumo")
+    except Exception:  # a SUMO from SUMO_HOME: key the cache on the binary instead
+        return str(sumo_binary("netconvert").stat().st_mtime_ns)
 
 
 def run_network_tool(command: list[str], out: Path, what: str) -> None:

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from lfp_lightning.extras import missing_extra
 from lfp_lightning.simtown.opendrive import OPENDRIVE_OPTIONS, convert_opendrive, network_cache_dir
-from lfp_lightning.simtown.sumo_tools import run_network_tool, sumo_binary
+from lfp_lightning.simtown.sumo_tools import run_network_tool, sumo_binary, sumo_version
 from lfp_lightning.simtown.terrain import Terrain
 
 try:
@@ -203,11 +203,12 @@ def _default_cache_dir() -> Path:
     return _CACHE_DIR
 
 
-def build_network(preset: TownPreset, out_dir: str | os.PathLike[str]) -> Path:
-    """Run ``netgenerate`` for ``preset`` into ``out_dir`` (atomically; reused when already built)."""
+def build_network(preset: TownPreset, out_dir: str | os.PathLike[str] | None = None) -> Path:
+    """Run ``netgenerate`` for ``preset`` into ``out_dir`` (default ``network_cache_dir()``), atomically; reused
+    when already built: the file name hashes the arguments and the SUMO version."""
     args = preset.netgenerate_args()
-    digest = hashlib.sha1(" ".join(args).encode()).hexdigest()[:10]
-    out = Path(out_dir) / f"{preset.name}-{digest}.net.xml"
+    digest = hashlib.sha1("\0".join([*args, sumo_version()]).encode()).hexdigest()[:10]
+    out = Path(out_dir if out_dir is not None else network_cache_dir()) / f"{preset.name}-{digest}.net.xml"
     if out.is_file():
         return out
     run_network_tool(
@@ -326,11 +327,12 @@ def _read_net(path: Path) -> Any:
 
 
 def load_town(name: str, cache_dir: str | os.PathLike[str] | None = None) -> Town:
-    """Build (or reuse from ``cache_dir``) the preset town ``name`` (see ``TOWN_PRESETS``)."""
+    """The preset town ``name`` (see ``TOWN_PRESETS``), its network built by ``build_network`` into ``cache_dir``
+    (default: the machine's ``network_cache_dir()``) or reused from there."""
     if name not in TOWN_PRESETS:
         raise ValueError(f"unknown town {name!r}; known towns: {', '.join(TOWN_PRESETS)}")
     preset = TOWN_PRESETS[name]
-    net_file = build_network(preset, cache_dir if cache_dir is not None else _default_cache_dir())
+    net_file = build_network(preset, cache_dir)
     return Town(name, net_file, _read_net(net_file), Terrain.rolling(preset.seed, relief_m=preset.relief_m))
 
 

@@ -21,13 +21,16 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from lfp_lightning.simtown.scene import StaticMesh, SurfaceClass
 from lfp_lightning.simtown.towns import LaneShape, Town
+
+if TYPE_CHECKING:  # SciPy's import costs half a second: only a mesh build needs it (mesh_store caches meshes)
+    from scipy.spatial import cKDTree
 
 __all__ = ["LightMount", "MeshBuilder", "build_static_mesh", "traffic_light_mounts"]
 
@@ -279,6 +282,8 @@ def _is_minor(edge: object) -> bool:
 
 
 def _lane_tree(town: Town) -> tuple[cKDTree, NDArray[np.float64]]:
+    from scipy.spatial import cKDTree
+
     points = [lane.centre[:, :2] for lane in town.lanes.values()]
     widths = [np.full(len(lane.centre), lane.width / 2) for lane in town.lanes.values()]
     return cKDTree(np.concatenate(points)), np.concatenate(widths)
@@ -334,6 +339,8 @@ def _add_trees(
     builder: MeshBuilder, town: Town, rng: np.random.Generator, buildings: list[tuple[float, float, float]]
 ) -> None:
     """Trees beside sidewalks every ~14 m (outer side), kept clear of lanes and buildings."""
+    from scipy.spatial import cKDTree
+
     tree, half_widths = _lane_tree(town)
     blocked = cKDTree(np.array([(b[0], b[1]) for b in buildings])) if buildings else None
     radii = np.array([b[2] for b in buildings]) if buildings else np.zeros(0)
