@@ -63,19 +63,17 @@ def _tangents(
     ``h`` of either end, so end points get the true end direction.
     """
     total = cum[-1]
-
-    def at(offset: float) -> NDArray[np.float64]:
-        return _interpolate(line[:, :2], cum, s + offset)
-
-    ahead, behind = at(h), at(-h)
-    tangent = ahead - behind
     start, end = s - h < 0, s + h > total
-    if start.any() or end.any():
-        here = at(0)
-        if start.any():
-            tangent[start] = (-3 * here[start] + 4 * ahead[start] - at(2 * h)[start]) / 2
-        if end.any():
-            tangent[end] = (3 * here[end] - 4 * behind[end] + at(-2 * h)[end]) / 2
+    one_sided = bool(start.any() or end.any())
+    offsets = np.array([h, -h, 0.0, 2 * h, -2 * h] if one_sided else [h, -h])
+    # every offset in one interpolation per axis: points [len(offsets), K, 2]
+    at = _interpolate(line[:, :2], cum, (s[None, :] + offsets[:, None]).ravel()).reshape(len(offsets), -1, 2)
+    ahead, behind = at[0], at[1]
+    tangent = ahead - behind
+    if one_sided:
+        here, ahead2, behind2 = at[2], at[3], at[4]
+        tangent[start] = (-3 * here[start] + 4 * ahead[start] - ahead2[start]) / 2
+        tangent[end] = (3 * here[end] - 4 * behind[end] + behind2[end]) / 2
     return tangent
 
 

@@ -40,13 +40,9 @@ __all__ = ["DatasetWriter", "RouteWriter"]
 
 
 def _write(path: Path, write: Callable[[IO[bytes]], object]) -> None:
-    """Write one file of a ``.partial`` route folder (its folder made on first use)."""
-    try:
-        handle = open(path, "wb")  # noqa: SIM115 - the folder may not exist yet
-    except FileNotFoundError:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        handle = open(path, "wb")  # noqa: SIM115
-    with handle:
+    """Write one file of a ``.partial`` route folder (made if missing) in place: the folder is what is published."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as handle:
         write(handle)
 
 

@@ -45,4 +45,5 @@ class ImageNoise:
             dy, dx = (int(k) for k in rng.integers(0, (self._bank.shape[0] - height, self._bank.shape[1] - width)))
             sign = 1.0 if rng.random() < 0.5 else -1.0
             out += self._bank[dy : dy + height, dx : dx + width] * (sign * weather.sensor_noise)
-        return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+        np.rint(out, out=out)
+        return np.clip(out, 0, 255, out=out).astype(np.uint8)
