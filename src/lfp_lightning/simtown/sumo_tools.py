@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import subprocess
@@ -33,6 +34,7 @@ def sumo_binary(name: str) -> Path:
     )
 
 
+@functools.cache
 def sumo_version() -> str:
     """The ``eclipse-sumo`` package's version (a SUMO from ``SUMO_HOME``: its netconvert's mtime), for cache keys."""
     try:
