@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from lfp_lightning.model.lane_sampling import sample_lane_pillars
@@ -21,18 +22,29 @@ def _repeated_memory(g: torch.Generator, b: int, m: int, e: int, distinct: tuple
     return torch.stack(rows)
 
 
-def test_distinct_rows_counts_every_repeat() -> None:
-    g = torch.Generator().manual_seed(0)
-    memory = _repeated_memory(g, 2, 30, 8, (5, 12))
-    rows, bias = distinct_rows(memory)
-    assert rows.shape == (2, 12, 8) and bias.shape == (2, 1, 1, 12)
-    for s, u in enumerate((5, 12)):
-        mult = bias[s, 0, 0].exp()
+def _assert_counts(memory: torch.Tensor, distinct: tuple[int, ...]) -> None:
+    """``distinct_rows(memory)`` gives each sample's distinct rows once, weighted by how often each occurs."""
+    found = distinct_rows(memory)
+    assert found is not None
+    rows, bias = found
+    b, m, e = memory.shape
+    assert rows.shape == (b, max(distinct), e) and bias.shape == (b, 1, 1, max(distinct))
+    assert rows.dtype == memory.dtype and bias.dtype == memory.dtype
+    for s, u in enumerate(distinct):
+        mult = bias[s, 0, 0].float().exp()
         assert torch.isfinite(bias[s, 0, 0, :u]).all() and (mult[u:] == 0).all()  # padding: -inf, weight 0
         for r in range(u):
             expected = int((memory[s] == rows[s, r]).all(-1).sum())
-            assert round(float(mult[r])) == expected
-        assert int(mult.sum().round()) == 30
+            if memory.element_size() >= 4:
+                assert round(float(mult[r])) == expected
+            else:  # a 16-bit log(count) keeps 8 (bf16) or 11 (fp16) bits: within 1.6 % of the count
+                assert float(mult[r]) == pytest.approx(expected, rel=0.016)
+        assert float(mult.sum()) == pytest.approx(m, rel=0.016)
+
+
+def test_distinct_rows_counts_every_repeat() -> None:
+    g = torch.Generator().manual_seed(0)
+    _assert_counts(_repeated_memory(g, 2, 30, 8, (5, 12)), (5, 12))
     assert distinct_rows(torch.randn(2, 30, 8, generator=g)) is None  # nothing repeats
 
 
@@ -88,3 +100,23 @@ def test_eval_encode_runs_each_distinct_pillar_once_with_the_same_result() -> No
         assert torch.allclose(
             branch.refine(query, features.memory), branch.block(query, features.memory), atol=1e-5, rtol=1e-5
         )
+
+
+def test_distinct_rows_and_decoder_inference_in_half_precision() -> None:
+    """bf16-mixed (the ``full`` profile) hands the decoder 16-bit memory: the same rows, counts and result."""
+    g = torch.Generator().manual_seed(4)
+    memory = _repeated_memory(g, 2, 300, 8, (5, 12))  # a row repeated more than 256 times: exact counts in bf16
+    for dtype in (torch.bfloat16, torch.float16, torch.float64):
+        _assert_counts(memory.to(dtype), (5, 12))
+    with pytest.raises(TypeError, match="not a 2-, 4- or 8-byte float"):
+        distinct_rows(torch.zeros(1, 2, 2, dtype=torch.uint8))
+    torch.manual_seed(4)
+    branch = LidarBranch(embed_dim=32, num_layers=2, num_heads=4).eval()
+    query = torch.randn(2, 40, 32, generator=g)
+    memory = _repeated_memory(g, 2, 40, 32, (7, 23)).bfloat16()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        expected = branch.block(query, memory)
+        got = decoder_inference(branch.block, query, memory)
+    assert got.dtype == expected.dtype
+    assert torch.allclose(got.float(), expected.float(), atol=0.05, rtol=0.05)
+    assert (got.float() - expected.float()).abs().mean() < 0.01

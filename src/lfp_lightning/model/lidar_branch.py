@@ -49,15 +49,22 @@ class LaneLidarFeatures:
     diagnostics: LidarDiagnostics
 
 
+_SAME_SIZE_INT = {2: torch.int16, 4: torch.int32, 8: torch.int64}  # element size in bytes -> integer dtype
+
+
 def distinct_rows(memory: Tensor) -> tuple[Tensor, Tensor] | None:
-    """Bitwise-distinct rows of ``memory [B, M, E]``: ``[B, U, E]`` and a score bias ``[B, 1, 1, U]``.
+    """Bitwise-distinct rows of ``memory [B, M, E]`` (16-, 32- or 64-bit floats): ``[B, U, E]`` and a score bias
+    ``[B, 1, 1, U]`` of ``memory``'s dtype.
 
     The bias is ``log(multiplicity)`` (``-inf`` on the padding of samples with fewer than ``U`` distinct
     rows). Rows are grouped by an exact integer hash of their bits and checked equal to their group's
     first row; None when no row repeats or a hash collides (then attend to every row).
     """
     b, m, e = memory.shape
-    bits = memory.contiguous().view(torch.int32).to(torch.int64)
+    if memory.element_size() not in _SAME_SIZE_INT:
+        raise TypeError(f"distinct_rows: memory dtype {memory.dtype} is not a 2-, 4- or 8-byte float")
+    # the bits of each element as an integer of the same width (bf16/fp16 under autocast, fp32, fp64)
+    bits = memory.contiguous().view(_SAME_SIZE_INT[memory.element_size()]).to(torch.int64)
     weights = torch.arange(1, 2 * e, 2, device=memory.device, dtype=torch.int64) * 0x9E3779B1
     key = (bits * weights).sum(-1)  # [B, M], wraps around: only equality matters
     order = key.sort(dim=1, stable=True)
@@ -75,10 +82,11 @@ def distinct_rows(memory: Tensor) -> tuple[Tensor, Tensor] | None:
     owner = torch.gather(first, 1, group)  # [B, M] representative of each sorted row
     if not bool((memory[batch, order.indices] == memory[batch, owner]).all()):
         return None  # a hash collision: rows with one key differ
-    multiplicity = torch.zeros((b, u), dtype=memory.dtype, device=memory.device)
-    multiplicity = multiplicity.scatter_add(1, group, torch.ones_like(sorted_key, dtype=memory.dtype))
+    count_dtype = torch.promote_types(memory.dtype, torch.float32)  # counts up to M exact, also under bf16
+    multiplicity = torch.zeros((b, u), dtype=count_dtype, device=memory.device)
+    multiplicity = multiplicity.scatter_add(1, group, torch.ones_like(sorted_key, dtype=count_dtype))
     rows = memory[batch, first.clamp(max=m - 1)]  # [B, U, E]
-    return rows, multiplicity.log()[:, None, None, :]
+    return rows, multiplicity.log().to(memory.dtype)[:, None, None, :]
 
 
 def _attend(attn: nn.MultiheadAttention, x: Tensor, memory: Tensor | None, bias: Tensor | None) -> Tensor:
