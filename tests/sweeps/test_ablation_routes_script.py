@@ -3,7 +3,6 @@ ablation, checked against numbers computed here by hand."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -11,15 +10,7 @@ import pytest
 
 from lfp_lightning.closed_loop.results import results_document, write_results
 from lfp_lightning.closed_loop.score_types import RouteScore, RouteStatus
-from paths import ROOT
-
-
-def _script():  # type: ignore[no-untyped-def]
-    spec = importlib.util.spec_from_file_location("ablation_routes", ROOT / "scripts" / "ablation_routes.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from paths import load_script
 
 
 def _write(path: Path, completions: list[float], status: RouteStatus = RouteStatus.COMPLETED) -> None:
@@ -43,7 +34,7 @@ def test_paired_differences_status_counts_and_fusion_weights(tmp_path: Path, cap
     (root / "references" / "seed0_closed_loop_short_p4" / "summary.json").write_text("{}")  # not a row
 
     out = tmp_path / "routes.md"
-    assert _script().main([str(root), "--out", str(out)]) == 0
+    assert load_script("ablation_routes").main([str(root), "--out", str(out)]) == 0
     text = out.read_text()
     assert capsys.readouterr().out == text + "\n"  # printed and written
     diffs = [d - c for key in ((0,), (1,)) for d, c in zip(ds[("D", *key)], ds[("C", *key)], strict=True)]
@@ -60,7 +51,7 @@ def test_paired_differences_status_counts_and_fusion_weights(tmp_path: Path, cap
 
 
 def test_a_folder_without_drives_is_refused(tmp_path: Path, capsys) -> None:
-    assert _script().main([str(tmp_path)]) == 2
+    assert load_script("ablation_routes").main([str(tmp_path)]) == 2
     assert "no driven run" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        _script().main([str(tmp_path / "missing")])
+        load_script("ablation_routes").main([str(tmp_path / "missing")])

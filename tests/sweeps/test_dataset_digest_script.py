@@ -3,22 +3,12 @@
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
-from paths import ROOT
-
-
-def _script():  # type: ignore[no-untyped-def]
-    spec = importlib.util.spec_from_file_location("dataset_digest", ROOT / "scripts" / "dataset_digest.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
+from paths import load_script
 
 FILES = {
     "dataset.json": b"{}",
@@ -40,7 +30,7 @@ def _dataset(root: Path) -> Path:
 
 
 def test_digest_per_kind_against_hashlib(tmp_path: Path) -> None:
-    digest = _script().dataset_digest(_dataset(tmp_path / "data"))
+    digest = load_script("dataset_digest").dataset_digest(_dataset(tmp_path / "data"))
     assert digest["files"] == {"labels": 1, "lidar": 2, "meta": 3, "rgb": 2}
     lidar = "".join(
         f"{name}\0{hashlib.sha256(FILES[name]).hexdigest()}\n"
@@ -50,7 +40,7 @@ def test_digest_per_kind_against_hashlib(tmp_path: Path) -> None:
 
 
 def test_a_change_moves_only_its_kind(tmp_path: Path) -> None:
-    script = _script()
+    script = load_script("dataset_digest")
     root = _dataset(tmp_path / "data")
     before = script.dataset_digest(root)["sha256"]
     (root / "route_0000/rgb_left/000000.jpg").write_bytes(b"left0!")
@@ -62,7 +52,7 @@ def test_a_change_moves_only_its_kind(tmp_path: Path) -> None:
 
 
 def test_cli_writes_json_and_refuses_a_folder_without_dataset_json(tmp_path: Path, capsys) -> None:
-    script = _script()
+    script = load_script("dataset_digest")
     out = tmp_path / "digest.json"
     assert script.main([str(_dataset(tmp_path / "data")), "--out", str(out)]) == 0
     assert json.loads(out.read_text())["sha256"] == script.dataset_digest(tmp_path / "data")["sha256"]

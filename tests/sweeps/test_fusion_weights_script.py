@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 from pathlib import Path
 
@@ -16,7 +15,7 @@ from lfp_lightning.module import LFPModule
 from lfp_lightning.structures import collate_frames
 from lfp_lightning.variants import build
 from model_helpers import MICRO
-from paths import ROOT
+from paths import load_script
 from synthetic import THREE_TOWN_SPLITS, tiny_rig, write_dataset
 
 
@@ -30,10 +29,7 @@ def test_fusion_weights_of_a_checkpoint_are_merged_into_its_result(tmp_path: Pat
     result = tmp_path / "result.json"
     result.write_text(json.dumps({"variant": "D", "test": {"test_lane_l1": 1.0}}))
 
-    spec = importlib.util.spec_from_file_location("fusion_weights", ROOT / "scripts" / "fusion_weights.py")
-    assert spec is not None and spec.loader is not None
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("fusion_weights")
     assert script.main([str(tmp_path / "m.ckpt"), str(tmp_path / "d"), "--merge-into", str(result)]) == 0
     merged = json.loads(result.read_text())["test"]
     assert merged["test_lane_l1"] == 1.0  # what the record held is kept
