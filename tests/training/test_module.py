@@ -268,3 +268,25 @@ def test_a_dataset_with_another_bev_range_is_refused(tmp_path: Path) -> None:
     datamodule = LFPDataModule(tmp_path / "d", batch_size=1)
     with pytest.raises(ValueError, match=r"covers the BEV box min \(-20.0, -30.0, -4.0\) max \(40.0, 30.0, 4.0\)"):
         _trainer(tmp_path).fit(module, datamodule=datamodule)
+
+
+def test_bf16_mixed_fit_and_validate_on_cpu(tmp_path: Path) -> None:
+    """The ``full`` profile's precision: a D fit and its validation (the LiDAR decoder's inference path) in bf16."""
+    torch.manual_seed(0)
+    module = LFPModule(build("D", MICRO), lr=1e-3, warmup_steps=1)
+    trainer = Trainer(
+        default_root_dir=tmp_path,
+        accelerator="cpu",
+        precision="bf16-mixed",
+        max_steps=2,
+        limit_val_batches=1,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
+    data = UserDataModule()
+    trainer.fit(module, datamodule=data)
+    logged = trainer.callback_metrics
+    assert torch.isfinite(logged["train_loss"]) and torch.isfinite(logged["val_loss"])
+    tested = trainer.validate(module, datamodule=data, verbose=False)[0]
+    assert math.isfinite(tested["val_loss"]) and math.isfinite(tested["val_loss_edge"])
