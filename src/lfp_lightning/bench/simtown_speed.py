@@ -36,17 +36,15 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _whole_command(
-    town: str, routes: int, frames: int, width: int, height: int, seed: int, cache: Path
-) -> dict[str, float]:
-    env = {**os.environ, "LFP_CACHE_DIR": str(cache)}
+def _whole_command(town: str, routes: int, frames: int, width: int, height: int, seed: int) -> dict[str, float]:
+    """One ``lfp generate`` child process (it inherits ``$LFP_CACHE_DIR`` from ``run_simtown_speed``)."""
     with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-") as tmp:
         command = [sys.executable, "-c", "import sys; from lfp_lightning.cli import main; sys.exit(main())",
                    "generate", "--out", str(Path(tmp) / "data"), "--towns", town, "--test-towns", town,
                    "--routes", str(routes), "--frames-per-route", str(frames), "--width", str(width),
                    "--height", str(height), "--seed", str(seed), "--workers", "1", "--no-progress"]  # fmt: skip
         cpu, wall = _children_cpu_s(), time.perf_counter()
-        done = subprocess.run(command, capture_output=True, text=True, env=env)
+        done = subprocess.run(command, capture_output=True, text=True)
         cpu, wall = _children_cpu_s() - cpu, time.perf_counter() - wall
     if done.returncode != 0:
         raise RuntimeError(f"lfp generate --towns {town} failed ({done.returncode}): {done.stderr.strip()[-400:]}")
@@ -85,11 +83,11 @@ def run_simtown_speed(
     per_town = {}
     with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-cache-") as cache:
         previous = os.environ.get("LFP_CACHE_DIR")
-        os.environ["LFP_CACHE_DIR"] = cache  # the in-process stage run reads the same cache
+        os.environ["LFP_CACHE_DIR"] = cache  # the child commands and the in-process stage run share it
         try:
             for town in towns:
-                cold = _whole_command(town, routes, frames, width, height, seed, Path(cache))
-                warm = _whole_command(town, routes, frames, width, height, seed, Path(cache))
+                cold = _whole_command(town, routes, frames, width, height, seed)
+                warm = _whole_command(town, routes, frames, width, height, seed)
                 per_town[town] = {
                     "command": warm,
                     "cold_command": cold,
