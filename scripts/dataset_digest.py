@@ -53,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         digest = dataset_digest(args.dataset)
-    except ValueError as err:
+    except (ValueError, OSError) as err:  # not a dataset, or a file that cannot be read (the error names it)
         print(f"dataset_digest: {err}", file=sys.stderr)
         return 2
     text = json.dumps({"dataset": str(args.dataset), **digest}, indent=2) + "\n"
