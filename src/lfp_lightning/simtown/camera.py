@@ -78,6 +78,7 @@ _WET_CLASSES = (SurfaceClass.ROAD, SurfaceClass.MARKING, SurfaceClass.SIDEWALK)
 # (Panda3D DepthOffsetAttrib; tinydisplay counts 1/65536 of the depth range) keeps each layer above the one
 # below; what it costs is about one pixel of overdraw where a decal meets a solid (a tyre on the road).
 _DECAL_LAYER: dict[int, int] = {SurfaceClass.ROAD: 1, SurfaceClass.SIDEWALK: 1, SurfaceClass.MARKING: 2}
+_TILES_PER_BLOCK = 4  # static tiles grouped for culling: a block of 4 x 4 tiles (160 m at 40 m tiles)
 _ACTOR_DRAW_ORDER = 1 << 24  # the dynamic layers draw after every static tile
 _LAMP_ON = {Signal.RED: (255, 30, 20), Signal.YELLOW: (255, 200, 0), Signal.GREEN: (40, 255, 90)}
 _LAMP_OFF = {Signal.RED: (70, 15, 15), Signal.YELLOW: (70, 55, 10), Signal.GREEN: (15, 60, 25)}
@@ -145,10 +146,17 @@ class CameraRenderer:
 
     # ------------------------------------------------------------------ setup
     def _build_static(self, static: StaticMesh, tile_m: float) -> None:
-        """One GeomNode per (tile, surface class): culled per tile, decal classes lifted by a depth offset."""
+        """One GeomNode per (tile, surface class): culled per tile, decal classes lifted by a depth offset.
+
+        The tiles hang under one group node per block of ``_TILES_PER_BLOCK``² tiles, so that a camera's cull
+        tests a block once and its tiles only when the block is partly in view (a tile's bounds lie inside its
+        block's). The groups carry no render state and the draw order is each tile's fixed bin index, so the
+        picture is the same as with every tile tested.
+        """
         static_np = self._root.attach_new_node("static")
         corners = static.vertices[static.faces].astype(np.float32)  # [F,3,3]
         tile = np.floor(corners.mean(axis=1)[:, :2] / tile_m).astype(np.int64)
+        blocks: dict[tuple[int, int], NodePath] = {}
         face_class = np.asarray(static.face_class, dtype=np.int64)
         key = (tile[:, 0] * 1_000_003 + tile[:, 1]) * 256 + face_class
         order = np.argsort(key, kind="stable")
@@ -160,7 +168,11 @@ class CameraRenderer:
             surface = int(face_class[order[first]])
             geom_node = GeomNode(f"tile{index}")
             geom_node.add_geom(records_geom(records[3 * first : 3 * end]))
-            node = static_np.attach_new_node(geom_node)
+            block_key = (int(tile[order[first], 0]) // _TILES_PER_BLOCK, int(tile[order[first], 1]) // _TILES_PER_BLOCK)
+            block = blocks.get(block_key)
+            if block is None:
+                block = blocks[block_key] = static_np.attach_new_node(f"block{block_key[0]}_{block_key[1]}")
+            node = block.attach_new_node(geom_node)
             node.set_bin("fixed", index)  # a fixed draw order: ties in the depth test resolve the same every run
             if surface in _DECAL_LAYER:
                 node.set_depth_offset(_DECAL_LAYER[surface] * self._decal_offset)

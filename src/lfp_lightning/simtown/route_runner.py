@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from lfp_lightning.data.format import DatasetWriter, FrameRecord
 from lfp_lightning.data.rig import SensorRig
@@ -123,12 +124,15 @@ class RouteRunner:
         with self.clock("world"):
             world = self.cache.world(job.town)
         last_error: Exception | None = None
-        for attempt in range(self.max_attempts):
-            seed = job.seed if attempt == 0 else int(np.random.SeedSequence([job.seed, attempt]).generate_state(1)[0])
-            try:
-                return self._run_once(job, seed, attempt, world, weather)
-            except RuntimeError as err:  # ego vanished (teleport) or could not be inserted
-                last_error = err
+        # numpy's BLAS on one thread: its products here are small (32k beams x 3), and a second BLAS thread
+        # spends more CPU waiting for work than it saves (the same numbers: the rows are split, not the sums)
+        with threadpool_limits(1, user_api="blas"):
+            for attempt in range(self.max_attempts):
+                seed = job.seed if attempt == 0 else int(np.random.SeedSequence([job.seed, attempt]).generate_state(1)[0])
+                try:
+                    return self._run_once(job, seed, attempt, world, weather)
+                except RuntimeError as err:  # ego vanished (teleport) or could not be inserted
+                    last_error = err
         raise RuntimeError(f"{job.name} ({job.town}): failed after {self.max_attempts} attempts: {last_error}")
 
     def _run_once(self, job: RouteJob, seed: int, attempt: int, world: dict[str, Any], weather: Any) -> int:

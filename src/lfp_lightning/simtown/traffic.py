@@ -48,9 +48,6 @@ VEHICLE_TYPES = (  # id, length, width, height, probability
     ("truck", 8.0, 2.45, 3.3, 0.08),
 )
 PALETTE = ((200, 30, 30), (30, 60, 170), (230, 230, 230), (25, 25, 25), (140, 140, 145), (200, 160, 30), (40, 120, 60))
-_POS3D = sumo_api.constants.VAR_POSITION3D
-_ANGLE = sumo_api.constants.VAR_ANGLE
-_POSE_VARS = (_POS3D, _ANGLE)
 PED_PALETTE = ((180, 60, 60), (60, 80, 160), (70, 70, 70), (200, 180, 120), (90, 140, 90))
 
 
@@ -229,12 +226,13 @@ class TrafficSimulation:
         self.close()
 
     def _step(self) -> None:
-        """One SUMO step; new vehicles and persons get a position/angle subscription (read in bulk later)."""
+        """One SUMO step.
+
+        Poses are read by getters when a snapshot asks for them, not subscribed: SUMO would compute a
+        subscription after every step (0.2 ms a step for ~280 actors in ``town_eval``, about a quarter of
+        the step), while a route reads poses once in five steps.
+        """
         sumo_api.simulationStep()
-        for vid in sumo_api.simulation.getDepartedIDList():
-            sumo_api.vehicle.subscribe(vid, _POSE_VARS)
-        for pid in sumo_api.simulation.getDepartedPersonIDList():
-            sumo_api.person.subscribe(pid, _POSE_VARS)
 
     @property
     def time_s(self) -> float:
@@ -369,15 +367,14 @@ class TrafficSimulation:
         rows = []  # kind, x, y, z_sumo, yaw, size, color
         radius2 = self.config.actor_radius_m**2
         for kind, domain in ((Agent.VEHICLE, sumo_api.vehicle), (Agent.PEDESTRIAN, sumo_api.person)):
-            results = domain.getAllSubscriptionResults()
-            for actor_id in sorted(results):
+            # getIDList: the vehicles on the road (not those waiting to be inserted or being teleported)
+            for actor_id in sorted(domain.getIDList()):
                 if actor_id == EGO_ID:
                     continue
-                values = results[actor_id]
-                x, y, z = values[_POS3D]
+                x, y, z = domain.getPosition3D(actor_id)
                 if around is not None and (x - around[0]) ** 2 + (y - around[1]) ** 2 > radius2:
                     continue
-                yaw = math.radians(90.0 - values[_ANGLE])
+                yaw = math.radians(90.0 - domain.getAngle(actor_id))
                 size = self._size(domain, actor_id)
                 if kind == Agent.VEHICLE:
                     color = PALETTE[zlib.crc32(actor_id.encode()) % len(PALETTE)]
