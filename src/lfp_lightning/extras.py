@@ -15,7 +15,9 @@ __all__ = ["EXTRA_OF", "SIMTOWN_REQUIRES", "MissingExtraError", "extra_of", "ins
 
 # top-level module -> the extra that installs it
 EXTRA_OF: dict[str, str] = {
-    **dict.fromkeys(("sumo", "sumolib", "libsumo", "traci", "panda3d", "direct", "embreex", "av", "threadpoolctl"), "simtown"),
+    **dict.fromkeys(
+        ("sumo", "sumolib", "libsumo", "traci", "panda3d", "direct", "embreex", "av", "threadpoolctl"), "simtown"
+    ),
     **dict.fromkeys(("optuna", "optuna_integration", "wandb", "psycopg2"), "sweeps"),
 }
 # what the SimTown commands need, checked before they start; a tuple is "any one of"

@@ -104,6 +104,11 @@ class WorldCache:
         shutil.rmtree(self.cache_dir, ignore_errors=True)
 
 
+def _retry_seed(seed: int, attempt: int) -> int:
+    """The SUMO seed of a route's ``attempt``-th retry (derived from the route's seed)."""
+    return int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
+
+
 @dataclass
 class RouteRunner:
     """Runs ``RouteJob``s in this process and writes them with a ``DatasetWriter``."""
@@ -128,7 +133,7 @@ class RouteRunner:
         # spends more CPU waiting for work than it saves (the same numbers: the rows are split, not the sums)
         with threadpool_limits(1, user_api="blas"):
             for attempt in range(self.max_attempts):
-                seed = job.seed if attempt == 0 else int(np.random.SeedSequence([job.seed, attempt]).generate_state(1)[0])
+                seed = job.seed if attempt == 0 else _retry_seed(job.seed, attempt)
                 try:
                     return self._run_once(job, seed, attempt, world, weather)
                 except RuntimeError as err:  # ego vanished (teleport) or could not be inserted
