@@ -21,7 +21,8 @@ def test_simtown_section_measures_the_command_and_its_stages(tmp_path):
     cold = entry["cold_command"]  # the first run built the network and the mesh (SciPy imported), the second read them
     assert cold["frames"] == 4 and cold["cpu_s"] > command["cpu_s"] + 0.2 and section["worst_town_cold"] == "town_grid"
     assert set(stages) == {*(s for s in STAGES if s != "world"), "world_per_route"}
-    assert stages["cameras"] > 0 and stages["lidar"] > 0 and stages["sumo"] > 0 and stages["world_per_route"] > 100
+    assert stages["cameras"] > 0 and stages["lidar"] > 0 and stages["sumo"] > 0
+    assert stages["world_per_route"] > 10  # milliseconds: building a town's renderer and ray-casting scene
     report = (tmp_path / "bench.md").read_text()
     assert "SimTown generation speed" in report and "frames per CPU-second, every town" in report
     assert "first command on a machine" in report

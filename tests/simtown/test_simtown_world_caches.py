@@ -11,7 +11,7 @@ import pytest
 from lfp_lightning.simtown import mesh_store
 from lfp_lightning.simtown.opendrive import cache_root, network_cache_dir
 from lfp_lightning.simtown.panda_meshes import triangle_records
-from lfp_lightning.simtown.towns import TOWN_PRESETS, build_network, load_town
+from lfp_lightning.simtown.towns import TOWN_PRESETS, build_network, lift_lanes, load_town
 from lfp_lightning.simtown.world_mesh import build_static_mesh
 
 FIELDS = ("vertices", "faces", "face_colors", "face_class")
@@ -96,3 +96,42 @@ def test_vertex_records_of_a_face_run_are_that_runs_own_records() -> None:
         alone = triangle_records(corners[first:end], colors[first:end], normals_up=True)
         assert whole[3 * first : 3 * end].tobytes() == alone.tobytes()
     assert (whole["n"][:, 2] >= 0).all() and np.allclose(np.linalg.norm(whole["n"], axis=1), 1.0, atol=1e-6)
+
+
+def _lane_tuple(lane: Any) -> tuple:
+    return (
+        lane.lane_id, lane.edge_id, lane.index, lane.kind, lane.internal, lane.width, lane.speed, lane.sumo_length,
+        lane.centre.dtype, lane.centre.tobytes(), lane.arc.dtype, lane.arc.tobytes(),
+    )  # fmt: skip
+
+
+def test_cached_lanes_are_the_lifted_lanes_in_order_and_read_back_without_lifting(
+    grid_town: Any, cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    lifted = lift_lanes(grid_town.net, grid_town.terrain)
+    assert lifted and any(lane.internal for lane in lifted.values())
+    first = mesh_store.lifted_lanes(grid_town.name, grid_town.net_file, grid_town.net, grid_town.terrain)
+    path = mesh_store.lanes_cache_path(grid_town.name, grid_town.net_file, grid_town.terrain)
+    assert path.parent == cache / "lanes" and path.is_file()
+
+    def no_lift(*args: object) -> None:
+        raise AssertionError("the cached lanes were lifted again")
+
+    monkeypatch.setattr(mesh_store, "lift_lanes", no_lift)
+    town = load_town("town_grid", grid_town.net_file.parent)  # the same network: read back, not lifted
+    for lanes in (first, town.lanes):
+        assert list(lanes) == list(lifted)  # the network's order: demand and label code iterate it
+        assert [_lane_tuple(lane) for lane in lanes.values()] == [_lane_tuple(lane) for lane in lifted.values()]
+    flat = mesh_store.lanes_cache_path(grid_town.name, grid_town.net_file, type(grid_town.terrain).flat())
+    assert flat != path
+
+
+def test_corrupt_lanes_file_is_lifted_again(grid_town: Any, cache: Path) -> None:
+    path = mesh_store.lanes_cache_path(grid_town.name, grid_town.net_file, grid_town.terrain)
+    path.parent.mkdir(parents=True)
+    np.savez(path, lane_id=np.array(["a"]))  # readable, but not a lanes file
+    lanes = mesh_store.lifted_lanes(grid_town.name, grid_town.net_file, grid_town.net, grid_town.terrain)
+    assert [_lane_tuple(lane) for lane in lanes.values()] == [
+        _lane_tuple(lane) for lane in lift_lanes(grid_town.net, grid_town.terrain).values()
+    ]
+    assert mesh_store._read_lanes(path) is not None  # replaced by a good file

@@ -8,7 +8,8 @@ empty and builds the town's SUMO network (``netgenerate``) and static mesh
 built, as every later command does. Its CPU time (user + system, from
 ``resource.getrusage(RUSAGE_CHILDREN)``: the command and anything it started)
 and wall time give ``frames / CPU-second`` as a user gets it, start-up, world
-building, SUMO warm-up and writing included. Then one route of the town runs
+building, SUMO warm-up and writing included (with Python's bytecode cache on,
+as by default, whatever ``PYTHONDONTWRITEBYTECODE`` the caller has). Then one route of the town runs
 in this process through ``RouteRunner`` (warm cache), whose ``StageClock``
 splits its CPU time by stage (``stage_clock.STAGES``), reported in
 milliseconds per frame (``world`` per route).
@@ -43,8 +44,11 @@ def _whole_command(town: str, routes: int, frames: int, width: int, height: int,
                    "generate", "--out", str(Path(tmp) / "data"), "--towns", town, "--test-towns", town,
                    "--routes", str(routes), "--frames-per-route", str(frames), "--width", str(width),
                    "--height", str(height), "--seed", str(seed), "--workers", "1", "--no-progress"]  # fmt: skip
+        # Python's default bytecode cache: a PYTHONDONTWRITEBYTECODE of the calling shell would make every
+        # command compile the package from source (about 0.1 s), which a user's command does not do
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
         cpu, wall = _children_cpu_s(), time.perf_counter()
-        done = subprocess.run(command, capture_output=True, text=True)
+        done = subprocess.run(command, capture_output=True, text=True, env=env)
         cpu, wall = _children_cpu_s() - cpu, time.perf_counter() - wall
     if done.returncode != 0:
         raise RuntimeError(f"lfp generate --towns {town} failed ({done.returncode}): {done.stderr.strip()[-400:]}")

@@ -271,41 +271,11 @@ class Town:
 
     def __post_init__(self) -> None:
         if not self.lanes:
-            self.lanes = self._lift_lanes()
+            self.lanes = lift_lanes(self.net, self.terrain)
 
     def lift(self, x: Any, y: Any, z_sumo: Any = 0.0) -> NDArray[np.float64]:
         """World z of SUMO points: terrain height plus the network's own z (metres)."""
-        return self.terrain.height(x, y) + np.asarray(z_sumo, dtype=np.float64)
-
-    def _lift_lanes(self) -> dict[str, LaneShape]:
-        lanes: dict[str, LaneShape] = {}
-        for edge in self.net.getEdges(withInternal=True):
-            function = edge.getFunction()
-            for lane in edge.getLanes():
-                shape = np.asarray(lane.getShape3D(), dtype=np.float64)
-                if shape.shape[0] < 2:
-                    continue
-                dense = _densify(shape, LANE_STEP_M)
-                steps = np.linalg.norm(np.diff(dense[:, :2], axis=0), axis=1)
-                keep = np.concatenate([[True], steps > 1e-6])
-                dense = dense[keep]
-                if dense.shape[0] < 2:
-                    continue
-                dense[:, 2] = self.lift(dense[:, 0], dense[:, 1], dense[:, 2])
-                arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense[:, :2], axis=0), axis=1))])
-                lanes[lane.getID()] = LaneShape(
-                    lane_id=lane.getID(),
-                    edge_id=edge.getID(),
-                    index=lane.getIndex(),
-                    kind=_lane_kind(function, lane),
-                    internal=function == "internal",
-                    width=float(lane.getWidth()),
-                    speed=float(lane.getSpeed()),
-                    centre=dense,
-                    arc=arc,
-                    sumo_length=float(lane.getLength()),
-                )
-        return lanes
+        return lift_onto(self.terrain, x, y, z_sumo)
 
     def vehicle_lanes(self) -> list[LaneShape]:
         return [lane for lane in self.lanes.values() if lane.kind == "vehicle"]
@@ -314,6 +284,44 @@ class Town:
         """``(x_min, y_min, x_max, y_max)`` of all lane geometry (metres)."""
         pts = np.concatenate([lane.centre[:, :2] for lane in self.lanes.values()])
         return float(pts[:, 0].min()), float(pts[:, 1].min()), float(pts[:, 0].max()), float(pts[:, 1].max())
+
+
+def lift_onto(terrain: Terrain, x: Any, y: Any, z_sumo: Any = 0.0) -> NDArray[np.float64]:
+    """World z of SUMO points on ``terrain``: its height plus the network's own z (metres)."""
+    return terrain.height(x, y) + np.asarray(z_sumo, dtype=np.float64)
+
+
+def lift_lanes(net: Any, terrain: Terrain) -> dict[str, LaneShape]:
+    """Every lane of the SUMO network ``net`` with two or more points, densified and lifted onto ``terrain``,
+    in the network's edge order (``mesh_store.lifted_lanes`` caches the result once a machine)."""
+    lanes: dict[str, LaneShape] = {}
+    for edge in net.getEdges(withInternal=True):
+        function = edge.getFunction()
+        for lane in edge.getLanes():
+            shape = np.asarray(lane.getShape3D(), dtype=np.float64)
+            if shape.shape[0] < 2:
+                continue
+            dense = _densify(shape, LANE_STEP_M)
+            steps = np.linalg.norm(np.diff(dense[:, :2], axis=0), axis=1)
+            keep = np.concatenate([[True], steps > 1e-6])
+            dense = dense[keep]
+            if dense.shape[0] < 2:
+                continue
+            dense[:, 2] = lift_onto(terrain, dense[:, 0], dense[:, 1], dense[:, 2])
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense[:, :2], axis=0), axis=1))])
+            lanes[lane.getID()] = LaneShape(
+                lane_id=lane.getID(),
+                edge_id=edge.getID(),
+                index=lane.getIndex(),
+                kind=_lane_kind(function, lane),
+                internal=function == "internal",
+                width=float(lane.getWidth()),
+                speed=float(lane.getSpeed()),
+                centre=dense,
+                arc=arc,
+                sumo_length=float(lane.getLength()),
+            )
+    return lanes
 
 
 def _read_net(path: Path) -> Any:
@@ -332,8 +340,15 @@ def load_town(name: str, cache_dir: str | os.PathLike[str] | None = None) -> Tow
     if name not in TOWN_PRESETS:
         raise ValueError(f"unknown town {name!r}; known towns: {', '.join(TOWN_PRESETS)}")
     preset = TOWN_PRESETS[name]
-    net_file = build_network(preset, cache_dir)
-    return Town(name, net_file, _read_net(net_file), Terrain.rolling(preset.seed, relief_m=preset.relief_m))
+    return _town(name, build_network(preset, cache_dir), Terrain.rolling(preset.seed, relief_m=preset.relief_m))
+
+
+def _town(name: str, net_file: Path, terrain: Terrain) -> Town:
+    """The town of the network in ``net_file`` on ``terrain``, its lifted lanes from the machine's cache."""
+    from lfp_lightning.simtown.mesh_store import lifted_lanes  # mesh_store needs this module's Town
+
+    net = _read_net(net_file)
+    return Town(name, net_file, net, terrain, lifted_lanes(name, net_file, net, terrain))
 
 
 def load_network_town(
@@ -360,7 +375,7 @@ def load_network_town(
             run_network_tool([*cmd, "--no-warnings", "-o"], out, f"netconvert --tls.guess for {path}")
         path = out
     town_name = name or Path(net_file).name.removesuffix(".net.xml")
-    return Town(town_name, path, _read_net(path), terrain if terrain is not None else Terrain.flat())
+    return _town(town_name, path, terrain if terrain is not None else Terrain.flat())
 
 
 def load_opendrive_town(
