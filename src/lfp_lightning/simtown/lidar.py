@@ -6,7 +6,8 @@ from the sensor's +x counter-clockwise) from the sensor origin
 (``LidarSpec.mount``, sensor-to-ego) against two Embree scenes: the static town,
 built once, and a small scene of this frame's actors and traffic-light heads
 (the same solids the cameras draw, ``actor_shapes``), rebuilt per scan. The
-nearer hit wins. Returns within ``max_range_m`` get Gaussian range noise
+nearer hit wins; rays end one metre past ``max_range_m``, so that Embree does
+not search beyond what the sensor can return. Returns within ``max_range_m`` get Gaussian range noise
 (``range_noise_m``), a random ``dropout`` share is lost, and intensity is the
 surface class's reflectivity times an incidence term,
 ``r_class * (0.2 + 0.8 |cos θ|)``, clipped to [0, 1].
@@ -31,7 +32,7 @@ from lfp_lightning.simtown.actor_shapes import BOX_FACES, SOLID_PARTS, light_hea
 from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass, planar_within
 
 try:
-    from embreex import rtcore_scene
+    from embreex import rtcore, rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 except ImportError as err:  # a core install: lfp_lightning without the simtown extra
     raise missing_extra("simtown", err) from err
@@ -63,8 +64,10 @@ def beam_directions(spec: LidarSpec) -> NDArray[np.float64]:
     return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1).reshape(-1, 3)
 
 
-def _embree_scene(vertices: NDArray[np.float32], faces: NDArray[np.int32]) -> rtcore_scene.EmbreeScene:
-    scene = rtcore_scene.EmbreeScene()
+def _embree_scene(
+    vertices: NDArray[np.float32], faces: NDArray[np.int32], device: rtcore.EmbreeDevice
+) -> rtcore_scene.EmbreeScene:
+    scene = rtcore_scene.EmbreeScene(device)
     TriangleMesh(
         scene=scene, vertices=np.ascontiguousarray(vertices, np.float32), indices=np.ascontiguousarray(faces, np.int32)
     )
@@ -85,11 +88,17 @@ class LidarSimulator:
         # Embree works in float32: cast relative to the town's centre to keep millimetre precision.
         self._origin = (vertices.min(axis=0) + vertices.max(axis=0)) / 2.0 if len(vertices) else np.zeros(3)
         self._static_class = np.asarray(static.face_class, dtype=np.uint8)
+        self._device = rtcore.EmbreeDevice()  # one device for the static and every per-scan scene
         self._static = (
-            _embree_scene((vertices - self._origin).astype(np.float32), np.asarray(static.faces, np.int32))
+            _embree_scene(
+                (vertices - self._origin).astype(np.float32), np.asarray(static.faces, np.int32), self._device
+            )
             if static.num_faces
             else None
         )
+        # Rays end a metre past the range: Embree then skips what lies beyond, and every return within range
+        # is the same nearest hit as with unbounded rays (what lies further is dropped as out of range anyway).
+        self._ray_length = float(spec.max_range_m) + 1.0
         self._directions32 = beam_directions(spec).astype(np.float32)  # sensor frame
         self._ego_directions = (beam_directions(spec) @ spec.mount[:3, :3].T).astype(np.float32)
         self._mount_origin = spec.mount[:3, 3].astype(np.float32)
@@ -123,7 +132,7 @@ class LidarSimulator:
         n = len(directions)
         if scene is None:
             return np.full(n, _NO_HIT, np.float32), np.full(n, -1, np.int32), np.zeros((n, 3), np.float32)
-        hit = scene.run(origins, directions, output=1)
+        hit = scene.run(origins, directions, dists=self._ray_length, output=1)
         distance = np.where(hit["primID"] >= 0, hit["tfar"], _NO_HIT).astype(np.float32)
         return distance, hit["primID"], np.array(hit["Ng"], dtype=np.float32)
 
@@ -173,7 +182,7 @@ class LidarSimulator:
         dyn_vertices, dyn_faces, dyn_class = self._dynamic_mesh(snapshot, sensor_to_world[:3, 3])
         rays = self._rays_toward(dyn_vertices.reshape(-1, 8, 3), sensor_to_world) if len(dyn_faces) else None
         if rays is not None and len(rays):
-            scene = _embree_scene(dyn_vertices, dyn_faces)
+            scene = _embree_scene(dyn_vertices, dyn_faces, self._device)
             d_distance, d_prim, d_normal = self._cast(scene, origins[rays], directions[rays])
             nearer = np.flatnonzero(d_distance < distance[rays])
             d_distance, d_prim, d_normal, nearer = d_distance[nearer], d_prim[nearer], d_normal[nearer], rays[nearer]
