@@ -40,6 +40,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 # the commands that drive SimTown: they need the ``simtown`` extra
 SIMTOWN_COMMANDS = frozenset({"quickstart", "generate", "show", "evaluate"})
+# numpy's OpenBLAS starts its threads when numpy loads, and a started thread spins for about 0.1 s of CPU
+# before it sleeps (again after every product it helps with); SimTown's products are small (32k beams x 3), so
+# its commands, and the generator's workers that inherit the environment, keep numpy's BLAS on one thread,
+# unless OPENBLAS_NUM_THREADS is set already
+SIMTOWN_BLAS_THREADS = "1"
 
 
 def _usage() -> str:
@@ -129,6 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             extras.require("simtown", extras.SIMTOWN_REQUIRES)
         except extras.MissingExtraError as err:
             return _error_line(command, err)
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", SIMTOWN_BLAS_THREADS)
     return run_command(command, _resolve(COMMANDS[command][0]), rest)
 
 

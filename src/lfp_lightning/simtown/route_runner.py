@@ -126,12 +126,13 @@ class RouteRunner:
         from lfp_lightning.simtown.weather import weather_by_name
 
         weather = weather_by_name(job.weather)
-        with self.clock("world"):
-            world = self.cache.world(job.town)
         last_error: Exception | None = None
-        # numpy's BLAS on one thread: its products here are small (32k beams x 3), and a second BLAS thread
-        # spends more CPU waiting for work than it saves (the same numbers: the rows are split, not the sums)
+        # numpy's BLAS on one thread: its products here are small (32k beams x 3), and a second BLAS thread,
+        # once woken, spins for up to 0.1 s of CPU waiting for more work (the same numbers: OpenBLAS splits a
+        # product's rows between threads, not its sums)
         with threadpool_limits(1, user_api="blas"):
+            with self.clock("world"):
+                world = self.cache.world(job.town)
             for attempt in range(self.max_attempts):
                 seed = job.seed if attempt == 0 else _retry_seed(job.seed, attempt)
                 try:
