@@ -19,9 +19,11 @@ naming ``pip install 'lfp-lightning[simtown]'``, exit status 2.
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import os
 import sys
+import threading
 from collections.abc import Callable, Sequence
 
 from lfp_lightning import extras
@@ -138,5 +140,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_command(command, _resolve(COMMANDS[command][0]), rest)
 
 
+# commands whose process has nothing left to do once ``main`` returns: the console script ends them without the
+# interpreter's teardown (freeing every object of a town's world, ~0.1-0.2 s of CPU for ``lfp generate``)
+QUICK_EXIT_COMMANDS = frozenset({"generate"})
+
+
+def console_main() -> None:
+    """The ``lfp`` console script: ``main()`` and exit with its status.
+
+    After a ``QUICK_EXIT_COMMANDS`` command the ``atexit`` handlers run and the standard streams are flushed,
+    then the process ends with ``os._exit``, skipping the interpreter's teardown; with another thread still
+    running (nothing of ours starts one that outlives the command) it exits the ordinary way, joining it.
+    """
+    status = main()
+    if sys.argv[1:2] and sys.argv[1] in QUICK_EXIT_COMMANDS and threading.active_count() == 1:
+        atexit._run_exitfuncs()  # what interpreter shutdown would run: temp folders, logging, multiprocessing
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        os._exit(status)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    console_main()

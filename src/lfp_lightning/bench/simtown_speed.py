@@ -40,7 +40,7 @@ def _children_cpu_s() -> float:
 def _whole_command(town: str, routes: int, frames: int, width: int, height: int, seed: int) -> dict[str, float]:
     """One ``lfp generate`` child process (it inherits ``$LFP_CACHE_DIR`` from ``run_simtown_speed``)."""
     with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-") as tmp:
-        command = [sys.executable, "-c", "import sys; from lfp_lightning.cli import main; sys.exit(main())",
+        command = [sys.executable, "-c", "from lfp_lightning.cli import console_main; console_main()",
                    "generate", "--out", str(Path(tmp) / "data"), "--towns", town, "--test-towns", town,
                    "--routes", str(routes), "--frames-per-route", str(frames), "--width", str(width),
                    "--height", str(height), "--seed", str(seed), "--workers", "1", "--no-progress"]  # fmt: skip
