@@ -187,7 +187,7 @@ def _run_one(name: str, args: argparse.Namespace, inputs: _Inputs, device: torch
         from lfp_lightning.simtown.towns import TOWN_PRESETS
 
         if quick:
-            return run_simtown_speed([args.town], routes=1, frames=4, width=128, height=64)
+            return run_simtown_speed([args.town], routes=1, frames=4, width=128, height=64, repeats=1)
         return run_simtown_speed(list(TOWN_PRESETS))
     raise ValueError(f"unknown benchmark {name!r}")
 

@@ -125,7 +125,7 @@ def goals(data: dict[str, Any]) -> list[dict[str, Any]]:
             )
             out.append({"goal": f"SimTown >= {sim['goal_frames_per_cpu_s']:.0f} frames per CPU-second, every town "
                         f"({sim['image_size'][0]}x{sim['image_size'][1]}, whole lfp generate, network and mesh "
-                        "cached)",
+                        f"cached, median of {sim.get('repeats', 1)} runs)",
                         "measured": f"worst {worst:.1f} ({sim['worst_town']}){first}",
                         "met": worst >= sim["goal_frames_per_cpu_s"]})  # fmt: skip
         for row in run.get("memory", {}).get("rows", []):
@@ -306,25 +306,30 @@ def _simtown(section: dict[str, Any]) -> list[str]:
     from lfp_lightning.simtown.stage_clock import STAGES
 
     machine = section.get("machine", {})
+    repeats = section.get("repeats", 1)
+    probes = section.get("host_probe_s", [])
+    drift = (f" A fixed CPU probe took {', '.join(f'{1000 * p:.0f}' for p in probes)} ms before the rounds: "
+             "the host's own speed moved by that much." if probes else "")  # fmt: skip
     lines = [f"Whole command per town: `{section['command']}` (a child process; CPU = user + system of it and "
-             "its children), run twice with a fresh `$LFP_CACHE_DIR`: *first* builds the town's network and mesh "
-             "into the cache, as a town's first command on a machine does; the main columns are the second run, "
-             "which finds them, as every later command does. Stages: one route of the town in the bench process "
-             "(`RouteRunner.clock`), CPU ms per frame; `world` is per route (network, cached mesh, renderer and "
-             "ray-casting scene of the town). Measured "
-             f"{machine.get('time_utc', '?')}, load {_f(machine.get('load_average_1m'), 2)} on "
-             f"{_f(machine.get('cpu_usable_cores'))} cores: CPU time grows when other jobs share the cores.",
-             ""]  # fmt: skip
+             "its children), with a fresh `$LFP_CACHE_DIR`: *first* (once) builds the town's network, lanes and "
+             "mesh into the cache, as a town's first command on a machine does; the main columns are the median "
+             f"of {repeats} later runs (rounds over all towns), which find them, as every later command does; "
+             "*runs* lists each. Stages: one route of the town in the bench process (`RouteRunner.clock`), CPU ms "
+             "per frame; `world` is per route (network, cached lanes and mesh, renderer and ray-casting scene of "
+             f"the town). Measured {machine.get('time_utc', '?')}, load {_f(machine.get('load_average_1m'), 2)} "
+             f"on {_f(machine.get('cpu_usable_cores'))} cores: CPU time grows when other jobs share the cores."
+             f"{drift}", ""]  # fmt: skip
     stages = [s for s in STAGES if s != "world"]
     rows = []
     for town, entry in section["towns"].items():
         c, st = entry["command"], entry["stage_ms_per_frame"]
         cold = entry.get("cold_command")
         first = f"{cold['frames_per_cpu_s']:.1f}" if cold else "—"
-        rows.append([f"`{town}`", f"{c['frames_per_cpu_s']:.1f}", f"{c['cpu_s']:.1f}", f"{c['wall_s']:.1f}", first,
-                     *[f"{st[s]:.1f}" for s in stages], f"{st['world_per_route']:.0f}"])  # fmt: skip
-    header = ["town", "frames / CPU-s", "CPU s", "wall s", "first: frames / CPU-s", *[f"{s} ms" for s in stages],
-              "world ms / route"]  # fmt: skip
+        runs = " / ".join(f"{run['frames_per_cpu_s']:.1f}" for run in entry.get("command_runs", [c]))
+        rows.append([f"`{town}`", f"{c['frames_per_cpu_s']:.1f}", runs, f"{c['cpu_s']:.1f}", f"{c['wall_s']:.1f}",
+                     first, *[f"{st[s]:.1f}" for s in stages], f"{st['world_per_route']:.0f}"])  # fmt: skip
+    header = ["town", "frames / CPU-s", "runs", "CPU s", "wall s", "first: frames / CPU-s",
+              *[f"{s} ms" for s in stages], "world ms / route"]  # fmt: skip
     return [*lines, *_table(header, rows)]
 
 

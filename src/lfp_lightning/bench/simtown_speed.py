@@ -1,16 +1,17 @@
 """SimTown generation speed: frames per CPU-second of whole ``lfp generate`` commands, and where the time goes.
 
 For each town, ``lfp generate --towns TOWN --routes R --frames-per-route F
---workers 1`` runs as a child process into a temporary folder, twice, with
-``$LFP_CACHE_DIR`` a fresh folder of this benchmark: ``cold`` finds the cache
-empty and builds the town's SUMO network (``netgenerate``) and static mesh
-(``mesh_store``), as the first command on a machine does; ``warm`` finds them
-built, as every later command does. Its CPU time (user + system, from
+--workers 1`` runs as a child process into a temporary folder, with
+``$LFP_CACHE_DIR`` a fresh folder of this benchmark: ``cold`` (once) finds the
+cache empty and builds the town's SUMO network (``netgenerate``), lanes and
+static mesh (``mesh_store``), as the first command on a machine does; ``warm``
+(``repeats`` times, in rounds over the towns; the median is reported) finds
+them built, as every later command does. Its CPU time (user + system, from
 ``resource.getrusage(RUSAGE_CHILDREN)``: the command and anything it started)
 and wall time give ``frames / CPU-second`` as a user gets it, start-up, world
 building, SUMO warm-up and writing included (with Python's bytecode cache on,
-as by default, whatever ``PYTHONDONTWRITEBYTECODE`` the caller has). Then one route of the town runs
-in this process through ``RouteRunner`` (warm cache), whose ``StageClock``
+as by default, whatever ``PYTHONDONTWRITEBYTECODE`` the caller has). Then one
+route of the town runs in this process through ``RouteRunner`` (warm cache), whose ``StageClock``
 splits its CPU time by stage (``stage_clock.STAGES``), reported in
 milliseconds per frame (``world`` per route).
 """
@@ -27,7 +28,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["GOAL_FRAMES_PER_CPU_S", "run_simtown_speed"]
+__all__ = ["GOAL_FRAMES_PER_CPU_S", "host_probe_s", "run_simtown_speed"]
 
 GOAL_FRAMES_PER_CPU_S = 20.0
 
@@ -79,24 +80,47 @@ def _stages(town: str, frames: int, width: int, height: int, seed: int) -> dict[
     return out
 
 
+def host_probe_s() -> float:
+    """CPU seconds of a fixed pure-Python loop: how fast the host runs now (shared hosts drift by 2x and more)."""
+    start = time.process_time()
+    sum(i * i for i in range(1_000_000))
+    return time.process_time() - start
+
+
 def run_simtown_speed(
-    towns: Sequence[str], routes: int = 2, frames: int = 40, width: int = 256, height: int = 128, seed: int = 5
+    towns: Sequence[str],
+    routes: int = 2,
+    frames: int = 40,
+    width: int = 256,
+    height: int = 128,
+    seed: int = 5,
+    repeats: int = 3,
 ) -> dict[str, Any]:
-    """Per town: the whole command's frames per CPU-second with an empty (``cold``) and a filled (``warm``)
-    SimTown cache, and one route's per-stage milliseconds per frame (warm)."""
-    per_town = {}
+    """Per town: the whole command's frames per CPU-second with an empty (``cold``, once) and a filled
+    (``warm``, ``repeats`` times) SimTown cache, and one route's per-stage milliseconds per frame (warm).
+
+    The warm runs go in rounds over all towns, so that a slow spell of the host falls on every town alike;
+    ``command`` is each town's median run, ``command_runs`` all of them, and ``host_probe_s`` the CPU seconds of
+    a fixed probe (``host_probe_s()``) before each round, which shows how much the host's speed moved meanwhile.
+    """
+    if repeats < 1:
+        raise ValueError(f"run_simtown_speed: repeats must be >= 1, got {repeats}")
+    per_town: dict[str, dict[str, Any]] = {town: {"command_runs": []} for town in towns}
+    probes = []
     with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-cache-") as cache:
         previous = os.environ.get("LFP_CACHE_DIR")
         os.environ["LFP_CACHE_DIR"] = cache  # the child commands and the in-process stage run share it
         try:
             for town in towns:
-                cold = _whole_command(town, routes, frames, width, height, seed)
-                warm = _whole_command(town, routes, frames, width, height, seed)
-                per_town[town] = {
-                    "command": warm,
-                    "cold_command": cold,
-                    "stage_ms_per_frame": _stages(town, frames, width, height, seed),
-                }
+                per_town[town]["cold_command"] = _whole_command(town, routes, frames, width, height, seed)
+            for _ in range(repeats):
+                probes.append(host_probe_s())
+                for town in towns:
+                    per_town[town]["command_runs"].append(_whole_command(town, routes, frames, width, height, seed))
+            for town in towns:
+                runs = sorted(per_town[town]["command_runs"], key=lambda run: run["frames_per_cpu_s"])
+                per_town[town]["command"] = runs[len(runs) // 2]  # the median (the upper one of an even count)
+                per_town[town]["stage_ms_per_frame"] = _stages(town, frames, width, height, seed)
         finally:
             if previous is None:
                 os.environ.pop("LFP_CACHE_DIR", None)
@@ -108,6 +132,8 @@ def run_simtown_speed(
         "command": f"lfp generate --towns TOWN --routes {routes} --frames-per-route {frames} --width {width} "
         f"--height {height} --seed {seed} --workers 1",
         "image_size": [height, width],
+        "repeats": repeats,
+        "host_probe_s": probes,
         "towns": per_town,
         "worst_town": worst,
         "worst_town_cold": worst_cold,
