@@ -149,11 +149,13 @@ def console_main() -> None:
     """The ``lfp`` console script: ``main()`` and exit with its status.
 
     After a ``QUICK_EXIT_COMMANDS`` command the ``atexit`` handlers run and the standard streams are flushed,
-    then the process ends with ``os._exit``, skipping the interpreter's teardown; with another thread still
-    running (nothing of ours starts one that outlives the command) it exits the ordinary way, joining it.
+    then the process ends with ``os._exit``, skipping the interpreter's teardown. Daemon threads (tqdm's
+    monitor) end with the process either way; with a non-daemon thread still running, which the ordinary exit
+    would wait for, it exits the ordinary way.
     """
     status = main()
-    if sys.argv[1:2] and sys.argv[1] in QUICK_EXIT_COMMANDS and threading.active_count() == 1:
+    others = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon]
+    if sys.argv[1:2] and sys.argv[1] in QUICK_EXIT_COMMANDS and not others:
         atexit._run_exitfuncs()  # what interpreter shutdown would run: temp folders, logging, multiprocessing
         for stream in (sys.stdout, sys.stderr):
             stream.flush()

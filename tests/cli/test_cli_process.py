@@ -59,8 +59,12 @@ def test_quick_exit_keeps_exit_handlers_output_and_status(args: tuple[str, ...])
     assert "usage" in done.stdout or "--routes: must be a positive number" in done.stderr
 
 
-def test_a_running_thread_gets_the_ordinary_exit_that_waits_for_it() -> None:
-    worker = "threading.Thread(target=lambda: (time.sleep(0.5), print('thread finished', flush=True))).start()\n"
+@pytest.mark.parametrize("daemon", [False, True])
+def test_a_running_thread_gets_the_ordinary_exit_that_waits_for_it_unless_a_daemon(daemon: bool) -> None:
+    worker = (
+        "threading.Thread(target=lambda: (time.sleep(0.5), print('thread finished', flush=True)), "
+        f"daemon={daemon}).start()\n"
+    )  # a daemon thread (tqdm's monitor) ends with the process on either path
     done = _console(_PRELUDE + worker + "console_main()", "generate", "--help")
-    assert done.returncode == 0 and "thread finished" in done.stdout and "exit handler ran" in done.stdout
-    assert "teardown ran" in done.stdout
+    assert done.returncode == 0 and "exit handler ran" in done.stdout
+    assert ("thread finished" in done.stdout) is not daemon and ("teardown ran" in done.stdout) is not daemon
