@@ -176,3 +176,30 @@ def _box_corners(spec: LidarSpec, snap, static: StaticMesh) -> tuple[np.ndarray,
     sensor_to_world = np.asarray(snap.ego_to_world) @ spec.mount
     vertices, _, _ = lidar._dynamic_mesh(snap, sensor_to_world[:3, 3])
     return vertices.reshape(-1, 8, 3), sensor_to_world
+
+
+def test_rays_ending_past_the_range_give_the_scan_of_unbounded_rays() -> None:
+    """Rays stop one metre past ``max_range_m``: every return is the one an unbounded ray finds (walls just inside
+    and just outside the range, actors near it)."""
+    spec = LidarSpec(dropout=0.1, range_noise_m=0.02, max_range_m=40.0)
+    road = road_world(hilly=True, extent=90.0)
+    walls = []
+    for x in (39.4, 40.6, -39.8):  # vertical walls across the road, inside / outside the 40 m range
+        walls.append(np.array([[x, -30, -10], [x, 30, -10], [x, 30, 20], [x, -30, 20]], np.float32))
+    vertices = np.concatenate([road.vertices, *walls]).astype(np.float32)
+    base = len(road.vertices)
+    wall_faces = [[base + 4 * k, base + 4 * k + 1, base + 4 * k + 2] for k in range(3)]
+    wall_faces += [[base + 4 * k, base + 4 * k + 2, base + 4 * k + 3] for k in range(3)]
+    static = StaticMesh(vertices, np.concatenate([road.faces, np.array(wall_faces, np.int32)]),
+                        np.concatenate([road.face_colors, np.full((6, 3), 90, np.uint8)]),
+                        np.concatenate([road.face_class, np.full(6, SurfaceClass.BUILDING, np.uint8)]))  # fmt: skip
+    ego = ego_pose(0.0, -1.75, 0.05, hilly=True)
+    actors = [ActorBox(Agent.VEHICLE, ego[:3, 3] + [dx, 2.0, 0.8], 0.2, np.array([4.5, 1.9, 1.6]), (1, 2, 3))
+              for dx in (38.5, -39.0, 12.0)]  # fmt: skip
+    bounded = LidarSimulator(static, spec)
+    unbounded = LidarSimulator(static, spec)
+    unbounded._ray_length = 1e30
+    for snap in (snapshot(ego), snapshot(ego, actors)):
+        fast = bounded.scan(snap, np.random.default_rng(4))
+        assert fast.tobytes() == unbounded.scan(snap, np.random.default_rng(4)).tobytes()
+        assert (np.linalg.norm(fast[:, :3] - spec.mount[:3, 3], axis=1) > 38.0).sum() > 100  # returns near the range
