@@ -155,7 +155,7 @@ class CameraRenderer:
         """
         static_np = self._root.attach_new_node("static")
         corners = np.asarray(static.vertices, dtype=np.float32)[static.faces]  # [F,3,3]
-        centroid = (corners[:, 0] + corners[:, 1] + corners[:, 2]) / np.float32(3)  # corners.mean(axis=1), 10x faster
+        centroid = (corners[:, 0] + corners[:, 1] + corners[:, 2]) / np.float32(3)  # corners.mean(axis=1), 5x faster
         tile = np.floor(centroid[:, :2] / tile_m).astype(np.int64)
         blocks: dict[tuple[int, int], NodePath] = {}
         face_class = np.asarray(static.face_class, dtype=np.int64)
