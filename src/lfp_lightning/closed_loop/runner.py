@@ -65,7 +65,7 @@ from lfp_lightning.closed_loop.ego_motion import EgoMotion, KinematicMotion
 from lfp_lightning.closed_loop.route_types import Route
 from lfp_lightning.closed_loop.score_types import RouteScore, StepObservation
 from lfp_lightning.closed_loop.scoring import RouteScorer
-from lfp_lightning.closed_loop.sumo_upkeep import remove_stuck, retime_lights
+from lfp_lightning.closed_loop.sumo_upkeep import remove_stuck, remove_vehicle, retime_lights
 from lfp_lightning.closed_loop.world_checks import RouteLanes, boxes_overlap, contacts, ego_arc, red_lights_crossed
 from lfp_lightning.closed_loop.world_view import WorldView
 from lfp_lightning.data.rig import SensorRig
@@ -225,7 +225,7 @@ class ClosedLoopRunner:
         for vid in list(api.vehicle.getIDList()):
             x, y = api.vehicle.getPosition(vid)
             if math.hypot(x - cx, y - cy) < self.config.clear_radius_m:
-                api.vehicle.remove(vid)
+                remove_vehicle(api, vid)
         route_name = f"lfp_{route.route_id}"
         api.route.add(route_name, list(route.edges))
         first_lane = self.town.lanes[route.segments[0].lane_id]

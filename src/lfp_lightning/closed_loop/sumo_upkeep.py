@@ -6,7 +6,7 @@ from typing import Any
 
 from lfp_lightning.simtown.traffic import EGO_ID
 
-__all__ = ["remove_stuck", "retime_lights"]
+__all__ = ["remove_stuck", "remove_vehicle", "retime_lights"]
 
 
 def retime_lights(api: Any, green_s: float, yellow_s: float) -> None:
@@ -24,6 +24,13 @@ def retime_lights(api: Any, green_s: float, yellow_s: float) -> None:
         api.trafficlight.setProgramLogic(tls, api.trafficlight.Logic(logic.programID, logic.type, 0, phases))
 
 
+def remove_vehicle(api: Any, vid: str) -> None:
+    """Remove SUMO vehicle ``vid`` (dropping its subscription first)."""
+    if vid in api.vehicle.getAllSubscriptionResults():
+        api.vehicle.unsubscribe(vid)
+    api.vehicle.remove(vid)
+
+
 def remove_stuck(api: Any, limit_s: float) -> None:
     """Remove background vehicles waiting ``limit_s`` seconds or more, not at a red or yellow light (never the ego):
     those caught in SUMO lane-change or junction deadlocks."""
@@ -33,4 +40,4 @@ def remove_stuck(api: Any, limit_s: float) -> None:
         lights = api.vehicle.getNextTLS(vid)
         if lights and lights[0][3] in "rRyY":
             continue
-        api.vehicle.remove(vid)
+        remove_vehicle(api, vid)

@@ -25,7 +25,7 @@ from lfp_lightning.simtown.mesh_store import static_mesh
 from lfp_lightning.simtown.perturb import PosePerturbation, perturb_snapshot
 from lfp_lightning.simtown.stage_clock import StageClock
 from lfp_lightning.simtown.towns import Town, load_network_town, load_opendrive_town, load_town
-from lfp_lightning.simtown.traffic import TrafficConfig, TrafficSimulation
+from lfp_lightning.simtown.traffic import PolledPoses, TrafficConfig, TrafficSimulation
 from lfp_lightning.simtown.world_mesh import LightMount, traffic_light_mounts
 
 __all__ = ["RouteJob", "RouteRunner", "WorldCache", "is_opendrive", "resolve_town", "town_label"]
@@ -163,7 +163,7 @@ class RouteRunner:
         offsets: list[list[float]] = []
         clock = self.clock
         try:
-            sim = TrafficSimulation(town, seed, work, self.traffic, duration)
+            sim = TrafficSimulation(town, seed, work, self.traffic, duration, PolledPoses())  # poses once a frame
             with clock("sumo"):
                 sim.start()
             try:

@@ -38,7 +38,15 @@ try:
 except ImportError:  # pragma: no cover - traci is the slow fallback
     import traci as sumo_api
 
-__all__ = ["EGO_ID", "EgoState", "TrafficConfig", "TrafficSimulation", "signal_from_state"]
+__all__ = [
+    "EGO_ID",
+    "EgoState",
+    "PolledPoses",
+    "SubscribedPoses",
+    "TrafficConfig",
+    "TrafficSimulation",
+    "signal_from_state",
+]
 
 EGO_ID = "ego"
 VEHICLE_TYPES = (  # id, length, width, height, probability
@@ -49,6 +57,48 @@ VEHICLE_TYPES = (  # id, length, width, height, probability
 )
 PALETTE = ((200, 30, 30), (30, 60, 170), (230, 230, 230), (25, 25, 25), (140, 140, 145), (200, 160, 30), (40, 120, 60))
 PED_PALETTE = ((180, 60, 60), (60, 80, 160), (70, 70, 70), (200, 180, 120), (90, 140, 90))
+_POS3D = sumo_api.constants.VAR_POSITION3D
+_ANGLE = sumo_api.constants.VAR_ANGLE
+_POSE_VARS = (_POS3D, _ANGLE)
+Pose = tuple[str, tuple[float, float, float], float]  # SUMO id, position (x, y, z; front bumper for vehicles), angle
+
+
+class SubscribedPoses:
+    """Actor poses by subscription: every vehicle and person is subscribed to its position and angle when it
+    departs, SUMO computes them after every step, and they are read in one call.
+
+    For a caller that reads poses every step (the closed loop). A vehicle removed by TraCI in a step stays in
+    that step's results (so in the actors) until the next step; unsubscribe it first (libsumo refuses a
+    subscribed vehicle that is gone).
+    """
+
+    def after_step(self) -> None:
+        for vid in sumo_api.simulation.getDepartedIDList():
+            sumo_api.vehicle.subscribe(vid, _POSE_VARS)
+        for pid in sumo_api.simulation.getDepartedPersonIDList():
+            sumo_api.person.subscribe(pid, _POSE_VARS)
+
+    def read(self, domain: Any) -> list[Pose]:
+        """Poses of ``domain`` (``vehicle`` or ``person``), sorted by id."""
+        results = domain.getAllSubscriptionResults()
+        return [(i, results[i][_POS3D], results[i][_ANGLE]) for i in sorted(results)]
+
+
+class PolledPoses:
+    """Actor poses read by getters when asked, for the actors SUMO has on the road (``getIDList``).
+
+    For a caller that reads poses once in several steps (dataset generation, once in five): a subscription
+    costs SUMO about 0.2 ms of each 0.7 ms step with ~280 actors in ``town_eval``, read or not. The actors
+    are the subscribed ones within any radius: a vehicle being teleported is off the road, and its subscribed
+    position is SUMO's invalid value.
+    """
+
+    def after_step(self) -> None:
+        pass
+
+    def read(self, domain: Any) -> list[Pose]:
+        """Poses of ``domain`` (``vehicle`` or ``person``), sorted by id."""
+        return [(i, domain.getPosition3D(i), domain.getAngle(i)) for i in sorted(domain.getIDList())]
 
 
 def signal_from_state(char: str) -> Signal:
@@ -102,6 +152,7 @@ class TrafficSimulation:
     work_dir: Path
     config: TrafficConfig = field(default_factory=TrafficConfig)
     duration_s: float = 600.0
+    poses: SubscribedPoses | PolledPoses = field(default_factory=SubscribedPoses)  # how actor poses are read
     _rng: np.random.Generator = field(init=False, repr=False)
     _started: bool = field(default=False, init=False)
     _ego_route_counter: int = field(default=0, init=False)
@@ -226,13 +277,9 @@ class TrafficSimulation:
         self.close()
 
     def _step(self) -> None:
-        """One SUMO step.
-
-        Poses are read by getters when a snapshot asks for them, not subscribed: SUMO would compute a
-        subscription after every step (0.2 ms a step for ~280 actors in ``town_eval``, about a quarter of
-        the step), while a route reads poses once in five steps.
-        """
+        """One SUMO step (and what ``poses`` does after one)."""
         sumo_api.simulationStep()
+        self.poses.after_step()
 
     @property
     def time_s(self) -> float:
@@ -367,14 +414,12 @@ class TrafficSimulation:
         rows = []  # kind, x, y, z_sumo, yaw, size, color
         radius2 = self.config.actor_radius_m**2
         for kind, domain in ((Agent.VEHICLE, sumo_api.vehicle), (Agent.PEDESTRIAN, sumo_api.person)):
-            # getIDList: the vehicles on the road (not those waiting to be inserted or being teleported)
-            for actor_id in sorted(domain.getIDList()):
+            for actor_id, (x, y, z), angle in self.poses.read(domain):
                 if actor_id == EGO_ID:
                     continue
-                x, y, z = domain.getPosition3D(actor_id)
                 if around is not None and (x - around[0]) ** 2 + (y - around[1]) ** 2 > radius2:
                     continue
-                yaw = math.radians(90.0 - domain.getAngle(actor_id))
+                yaw = math.radians(90.0 - angle)
                 size = self._size(domain, actor_id)
                 if kind == Agent.VEHICLE:
                     color = PALETTE[zlib.crc32(actor_id.encode()) % len(PALETTE)]
