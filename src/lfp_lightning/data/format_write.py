@@ -40,8 +40,7 @@ __all__ = ["DatasetWriter", "RouteWriter"]
 
 
 def _write(path: Path, write: Callable[[IO[bytes]], object]) -> None:
-    """Write one file of a ``.partial`` route folder (made if missing) in place: the folder is what is published."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write one file of a ``.partial`` route folder in place: the folder is what is published."""
     with open(path, "wb") as handle:
         write(handle)
 
@@ -60,6 +59,7 @@ class RouteWriter:
         if self.partial_dir.exists():
             shutil.rmtree(self.partial_dir)  # a half-written route from an interrupted run is redone
         self.partial_dir.mkdir(parents=True)
+        self._folders: set[Path] = set()
         self.num_frames = 0
 
     def _check(self, frame: FrameRecord) -> None:
@@ -85,6 +85,9 @@ class RouteWriter:
         files = frame_files(self.info, self.name, self.num_frames)
         for key, path in files.items():
             files[key] = self.partial_dir / path.relative_to(self.final_dir)
+            if files[key].parent not in self._folders:  # each kind's folder made once a route
+                files[key].parent.mkdir(parents=True, exist_ok=True)
+                self._folders.add(files[key].parent)
         for name, image in frame.images.items():
             _write(files[f"rgb_{name}"], partial(self._save_image, Image.fromarray(np.asarray(image, np.uint8))))
         _write(files["lidar"], lambda f: np.save(f, np.asarray(frame.lidar, dtype=np.float32)))

@@ -19,9 +19,10 @@ from __future__ import annotations
 import contextlib
 import math
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -42,6 +43,7 @@ __all__ = [
     "EGO_ID",
     "EgoState",
     "PolledPoses",
+    "PoseReader",
     "SubscribedPoses",
     "TrafficConfig",
     "TrafficSimulation",
@@ -56,11 +58,22 @@ VEHICLE_TYPES = (  # id, length, width, height, probability
     ("truck", 8.0, 2.45, 3.3, 0.08),
 )
 PALETTE = ((200, 30, 30), (30, 60, 170), (230, 230, 230), (25, 25, 25), (140, 140, 145), (200, 160, 30), (40, 120, 60))
-PED_PALETTE = ((180, 60, 60), (60, 80, 160), (70, 70, 70), (200, 180, 120), (90, 140, 90))
 _POS3D = sumo_api.constants.VAR_POSITION3D
 _ANGLE = sumo_api.constants.VAR_ANGLE
 _POSE_VARS = (_POS3D, _ANGLE)
+PED_PALETTE = ((180, 60, 60), (60, 80, 160), (70, 70, 70), (200, 180, 120), (90, 140, 90))
 Pose = tuple[str, tuple[float, float, float], float]  # SUMO id, position (x, y, z; front bumper for vehicles), angle
+Near = Callable[[float, float], bool]  # whether an actor at planar (x, y) is wanted
+
+
+class PoseReader(Protocol):
+    """How ``TrafficSimulation`` reads actor poses: ``SubscribedPoses`` or ``PolledPoses``."""
+
+    def after_step(self) -> None:
+        """Called after every SUMO step."""
+
+    def read(self, domain: Any, near: Near | None = None) -> list[Pose]:
+        """Poses of ``domain`` (``vehicle`` or ``person``) sorted by id, only those ``near`` admits if given."""
 
 
 class SubscribedPoses:
@@ -78,10 +91,10 @@ class SubscribedPoses:
         for pid in sumo_api.simulation.getDepartedPersonIDList():
             sumo_api.person.subscribe(pid, _POSE_VARS)
 
-    def read(self, domain: Any) -> list[Pose]:
-        """Poses of ``domain`` (``vehicle`` or ``person``), sorted by id."""
+    def read(self, domain: Any, near: Near | None = None) -> list[Pose]:
         results = domain.getAllSubscriptionResults()
-        return [(i, results[i][_POS3D], results[i][_ANGLE]) for i in sorted(results)]
+        poses = [(i, results[i][_POS3D], results[i][_ANGLE]) for i in sorted(results)]
+        return poses if near is None else [pose for pose in poses if near(pose[1][0], pose[1][1])]
 
 
 class PolledPoses:
@@ -96,9 +109,13 @@ class PolledPoses:
     def after_step(self) -> None:
         pass
 
-    def read(self, domain: Any) -> list[Pose]:
-        """Poses of ``domain`` (``vehicle`` or ``person``), sorted by id."""
-        return [(i, domain.getPosition3D(i), domain.getAngle(i)) for i in sorted(domain.getIDList())]
+    def read(self, domain: Any, near: Near | None = None) -> list[Pose]:
+        poses = []
+        for actor_id in sorted(domain.getIDList()):
+            position = domain.getPosition3D(actor_id)
+            if near is None or near(position[0], position[1]):  # the angle only of the actors kept
+                poses.append((actor_id, position, domain.getAngle(actor_id)))
+        return poses
 
 
 def signal_from_state(char: str) -> Signal:
@@ -152,7 +169,7 @@ class TrafficSimulation:
     work_dir: Path
     config: TrafficConfig = field(default_factory=TrafficConfig)
     duration_s: float = 600.0
-    poses: SubscribedPoses | PolledPoses = field(default_factory=SubscribedPoses)  # how actor poses are read
+    poses: PoseReader = field(default_factory=SubscribedPoses)  # how actor poses are read
     _rng: np.random.Generator = field(init=False, repr=False)
     _started: bool = field(default=False, init=False)
     _ego_route_counter: int = field(default=0, init=False)
@@ -413,11 +430,10 @@ class TrafficSimulation:
         ids: list[str] = []
         rows = []  # kind, x, y, z_sumo, yaw, size, color
         radius2 = self.config.actor_radius_m**2
+        near = None if around is None else lambda x, y: (x - around[0]) ** 2 + (y - around[1]) ** 2 <= radius2
         for kind, domain in ((Agent.VEHICLE, sumo_api.vehicle), (Agent.PEDESTRIAN, sumo_api.person)):
-            for actor_id, (x, y, z), angle in self.poses.read(domain):
+            for actor_id, (x, y, z), angle in self.poses.read(domain, near):
                 if actor_id == EGO_ID:
-                    continue
-                if around is not None and (x - around[0]) ** 2 + (y - around[1]) ** 2 > radius2:
                     continue
                 yaw = math.radians(90.0 - angle)
                 size = self._size(domain, actor_id)
