@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from lfp_lightning.model.lane_sampling import sample_lane_pillars
-from lfp_lightning.model.lidar_branch import LidarBranch, decoder_inference, distinct_rows
+from lfp_lightning.model.lidar_branch import LidarBranch, distinct_rows
 from lfp_lightning.model.pillars import pillarize
+from lfp_lightning.model.transformer_inference import decoder_inference
 from lfp_lightning.structures import SensorBatch
 from model_helpers import random_lidar
 
@@ -116,7 +117,7 @@ def test_distinct_rows_and_decoder_inference_in_half_precision() -> None:
     memory = _repeated_memory(g, 2, 40, 32, (7, 23)).bfloat16()
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
         expected = branch.block(query, memory)
-        got = decoder_inference(branch.block, query, memory)
+        got = branch.refine(query, memory)  # distinct rows of the bf16 memory, then decoder_inference
     assert got.dtype == expected.dtype
     assert torch.allclose(got.float(), expected.float(), atol=0.05, rtol=0.05)
     assert (got.float() - expected.float()).abs().mean() < 0.01

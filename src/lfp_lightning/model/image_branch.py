@@ -10,7 +10,8 @@ tokens of all views, plus one token for the driving condition (an injected
 point alone), go through a transformer image block of ``K`` encoder and ``K``
 decoder layers whose queries are ``N_d*N_p`` lane-level queries (a learned
 embedding plus an embedding of their ``R_lane`` point) and one speed and one
-traffic-signal query.
+traffic-signal query. Outside training the block runs
+``transformer_inference`` (the same computation, oneDNN linears on the CPU).
 
 Shapes: images ``[B, V, 3, H, W]`` uint8 in; lane features
 ``[B, N_d*N_p, E]`` (lane-major, then left-edge points, then right-edge
@@ -30,6 +31,7 @@ from torch import Tensor, nn
 from lfp_lightning.model.condition import TargetSpeedCondition
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN, CLMLanePrior, bev_bounds
 from lfp_lightning.model.recording import RecordsInitArgs
+from lfp_lightning.model.transformer_inference import inference_supported, transformer_inference
 from lfp_lightning.structures import SensorBatch
 
 __all__ = ["ImageBranch", "ImageFeatures", "ResNetBackbone", "sinusoidal_encoding_2d"]
@@ -197,7 +199,10 @@ class ImageBranch(RecordsInitArgs, nn.Module):
         lane_pos = self.prior_embedding(self._unit_bev(prior).flatten(1, 2))  # [B, N_d*N_p, E]
         queries = self.query_embedding[None].expand(b, -1, -1) + cond[:, None]
         queries = torch.cat([queries[:, :-2] + lane_pos, queries[:, -2:]], dim=1)
-        out = self.transformer(memory_in, queries)
+        if self.training or not inference_supported(self.transformer):
+            out = self.transformer(memory_in, queries)
+        else:  # the same computation, oneDNN linears on the CPU (transformer_inference)
+            out = transformer_inference(self.transformer, memory_in, queries)
         return ImageFeatures(
             lane_prior=prior,
             lane_weight=weight,

@@ -12,10 +12,10 @@ same result up to float summation order): two ROI points that keep the same
 pillar get the same ``f_lane`` row, so the pillar encoder runs once per
 distinct kept pillar, and cross-attention attends to the distinct memory
 rows only, each with the log of its multiplicity added to its score
-(``softmax`` over repeated keys equals that). The layers then call
-``scaled_dot_product_attention`` on batch-first tensors directly
-(``decoder_inference``). Training keeps ``nn.TransformerDecoder`` (dropout
-acts per key; BatchNorm statistics count every kept point).
+(``softmax`` over repeated keys equals that), through
+``transformer_inference.decoder_inference`` (``scaled_dot_product_attention``
+and oneDNN linears on the CPU). Training keeps ``nn.TransformerDecoder``
+(dropout acts per key; BatchNorm statistics count every kept point).
 
 An empty or all-out-of-range sweep is valid input: its lanes get zero
 pillar features and ``empty`` is set in the diagnostics (``LidarDiagnostics``).
@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from lfp_lightning.model.lane_sampling import LanePillars, sample_lane_pillars
@@ -34,9 +33,10 @@ from lfp_lightning.model.pillar_encoder import PillarVFE
 from lfp_lightning.model.pillars import PillarGrid, pillarize
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN
 from lfp_lightning.model.recording import RecordsInitArgs
+from lfp_lightning.model.transformer_inference import decoder_inference, inference_supported
 from lfp_lightning.structures import LidarDiagnostics, SensorBatch
 
-__all__ = ["LaneLidarFeatures", "LidarBranch", "decoder_inference", "distinct_rows"]
+__all__ = ["LaneLidarFeatures", "LidarBranch", "distinct_rows"]
 
 
 @dataclass
@@ -87,58 +87,6 @@ def distinct_rows(memory: Tensor) -> tuple[Tensor, Tensor] | None:
     multiplicity = multiplicity.scatter_add(1, group, torch.ones_like(sorted_key, dtype=count_dtype))
     rows = memory[batch, first.clamp(max=m - 1)]  # [B, U, E]
     return rows, multiplicity.log().to(memory.dtype)[:, None, None, :]
-
-
-def _attend(attn: nn.MultiheadAttention, x: Tensor, memory: Tensor | None, bias: Tensor | None) -> Tensor:
-    """``attn`` (batch-first, eval) on ``x [B, T, E]``: self-attention, or cross-attention to ``memory [B, U, E]``.
-
-    The projections of ``nn.MultiheadAttention`` (packed ``in_proj``, ``out_proj``) and
-    ``scaled_dot_product_attention`` with the additive ``bias [B, 1, 1, U]`` on the scores.
-    """
-    b, t, e = x.shape
-    h = attn.num_heads
-    w, w_bias = attn.in_proj_weight, attn.in_proj_bias
-    if memory is None:
-        q, k, v = F.linear(x, w, w_bias).chunk(3, dim=-1)
-    else:
-        q = F.linear(x, w[:e], None if w_bias is None else w_bias[:e])
-        k, v = F.linear(memory, w[e:], None if w_bias is None else w_bias[e:]).chunk(2, dim=-1)
-
-    def heads(z: Tensor) -> Tensor:
-        return z.unflatten(-1, (h, e // h)).transpose(1, 2)  # [B, H, L, E / H]
-
-    out = F.scaled_dot_product_attention(heads(q), heads(k), heads(v), attn_mask=bias)
-    return attn.out_proj(out.transpose(1, 2).reshape(b, t, e))
-
-
-def inference_supported(block: nn.TransformerDecoder) -> bool:
-    """Whether ``decoder_inference`` computes what ``block`` does: post-norm, ReLU, batch-first layers."""
-    return all(
-        isinstance(layer, nn.TransformerDecoderLayer)
-        and not layer.norm_first
-        and layer.activation is F.relu
-        and layer.self_attn.batch_first
-        and layer.self_attn._qkv_same_embed_dim
-        and layer.multihead_attn._qkv_same_embed_dim
-        and layer.self_attn.bias_k is None
-        and layer.multihead_attn.bias_k is None
-        for layer in block.layers
-    )
-
-
-def decoder_inference(block: nn.TransformerDecoder, query: Tensor, memory: Tensor) -> Tensor:
-    """``block(query, memory)`` in eval mode (``[B, T, E]``, ``[B, M, E]`` -> ``[B, T, E]``), repeated memory rows once.
-
-    Needs ``inference_supported(block)``; dropout is not applied (eval).
-    """
-    distinct = distinct_rows(memory)
-    rows, bias = distinct if distinct is not None else (memory, None)
-    x = query
-    for layer in block.layers:
-        x = layer.norm1(x + _attend(layer.self_attn, x, None, None))
-        x = layer.norm2(x + _attend(layer.multihead_attn, x, rows, bias))
-        x = layer.norm3(x + layer.linear2(F.relu(layer.linear1(x))))
-    return block.norm(x) if block.norm is not None else x
 
 
 class LidarBranch(RecordsInitArgs, nn.Module):
@@ -211,4 +159,6 @@ class LidarBranch(RecordsInitArgs, nn.Module):
         """LiDAR transformer block: ``q_integrated [B, Q, E]`` attends to ``memory [B, Q, E]`` -> ``f_lidar``."""
         if self.training or not inference_supported(self.block):
             return self.block(query, memory)
-        return decoder_inference(self.block, query, memory)
+        distinct = distinct_rows(memory)
+        rows, bias = distinct if distinct is not None else (memory, None)
+        return decoder_inference(self.block, query, rows, bias)
