@@ -121,3 +121,31 @@ def test_distinct_rows_and_decoder_inference_in_half_precision() -> None:
     assert got.dtype == expected.dtype
     assert torch.allclose(got.float(), expected.float(), atol=0.05, rtol=0.05)
     assert (got.float() - expected.float()).abs().mean() < 0.01
+
+
+def test_lidar_branch_compiles_under_inference_mode() -> None:
+    """``torch.compile`` (``lfp bench --compile``) traces the lane-level sampling and the LiDAR block under
+    ``torch.inference_mode``, with the eager result: the sampling's own inference-mode block steps aside."""
+    g = torch.Generator().manual_seed(6)
+    torch.manual_seed(6)
+    branch = LidarBranch(embed_dim=32, num_layers=1, num_heads=4).eval()
+    lidar = random_lidar(g, 1, 3000)
+    sensors = SensorBatch(
+        images=torch.zeros(1, 1, 3, 8, 8, dtype=torch.uint8),
+        intrinsics=torch.eye(3).expand(1, 1, 3, 3),
+        extrinsics=torch.eye(4).expand(1, 1, 4, 4),
+        lidar=lidar,
+        lidar_counts=torch.tensor([3000]),
+        target_point=torch.zeros(1, 2),
+        ego_speed=torch.zeros(1),
+    )
+    prior = torch.rand(1, 4, 20, 3, generator=g) * torch.tensor([80.0, 60.0, 8.0]) + torch.tensor([-20.0, -30.0, -4.0])
+    query = torch.randn(1, 80, 32, generator=g)
+
+    def run(s: SensorBatch, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+        return branch.refine(q, branch.encode(s, p).memory)
+
+    with torch.inference_mode():
+        expected = run(sensors, prior, query)
+        got = torch.compile(run, backend="aot_eager")(sensors, prior, query)
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)

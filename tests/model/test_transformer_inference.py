@@ -154,3 +154,14 @@ def test_image_branch_eval_equals_its_module_path(monkeypatch: pytest.MonkeyPatc
     torch.testing.assert_close(fast.lane_features, module.lane_features, atol=5e-5, rtol=1e-5)
     torch.testing.assert_close(fast.speed_feature, module.speed_feature, atol=5e-5, rtol=1e-5)
     torch.testing.assert_close(fast.signal_feature, module.signal_feature, atol=5e-5, rtol=1e-5)
+
+
+def test_linear_leaves_compiled_graphs_to_f_linear(onednn_calls: list[str]) -> None:
+    """Under ``torch.compile`` the operator is not called (inductor lowers it only with frozen weights)."""
+    g = torch.Generator().manual_seed(5)
+    x, w, b = torch.randn(300, 256, generator=g), torch.randn(512, 256, generator=g), torch.randn(512, generator=g)
+    compiled = torch.compile(lambda t: linear(t, w, b, relu=True), backend="eager", fullgraph=True)
+    with torch.no_grad():
+        got = compiled(x)
+    assert onednn_calls == []
+    assert torch.equal(got, F.relu(F.linear(x, w, b)))

@@ -22,6 +22,7 @@ equals the brute force bit for bit, ties included.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import itertools
 from dataclasses import dataclass
@@ -263,7 +264,9 @@ def _nearest(roi: Tensor, pillars: Pillars, grid: PillarGrid | None = None) -> t
         dist = box_distance_sq(roi, pillars.lower, pillars.upper).masked_fill(~pillars.valid[:, None], float("inf"))
         best, index = dist.min(dim=-1)
         return index, best.sqrt()
-    with torch.inference_mode():  # fewer dispatcher steps; the outputs are cloned into ordinary tensors
+    # inference mode: fewer dispatcher steps, the outputs cloned into ordinary tensors; torch.compile cannot
+    # trace inference tensors, and its graph has no dispatcher steps to save
+    with contextlib.nullcontext() if torch.compiler.is_compiling() else torch.inference_mode():
         levels, slot, edges = _levels(pillars, grid)
         batch = torch.arange(b, device=roi.device).repeat_interleave(q)
         index, best = _pyramid_search(roi.reshape(b * q, 3), batch, levels, slot, edges)

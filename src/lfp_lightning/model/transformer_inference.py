@@ -11,7 +11,8 @@ the feed-forward fused in) instead of ``F.linear``'s BLAS call. On this project'
 PyTorch's MKL sgemm reached ≈ 70 GFLOP/s on one thread for the ``[600, 256] x [256, 1024]`` feed-forward
 product and oneDNN ≈ 155 (docs/model.md, "Inference kernels"). Small products (under ``ONEDNN_MIN_MACS``
 multiply-adds, where oneDNN's ≈ 15 µs call overhead dominates), CUDA, autocast, other dtypes, autograd,
-``torch.backends.mkldnn.flags(enabled=False)`` and a PyTorch without the operator use ``F.linear``.
+``torch.compile`` (inductor chooses its own kernels), ``torch.backends.mkldnn.flags(enabled=False)`` and a
+PyTorch without the operator use ``F.linear``.
 
 ``decoder_inference`` takes an optional additive score bias for the cross-attention, so that a caller can
 hand it the distinct rows of a memory with repeats and the log of their multiplicities (the LiDAR branch).
@@ -44,6 +45,8 @@ def onednn_linear_available() -> bool:
 
 
 def _use_onednn(x: Tensor, weight: Tensor, bias: Tensor | None) -> bool:
+    if torch.compiler.is_compiling():
+        return False  # inductor lowers F.linear itself (and this operator only with frozen weights)
     if x.device.type != "cpu" or x.dtype != torch.float32 or weight.dtype != torch.float32:
         return False
     if bias is not None and bias.dtype != torch.float32:
