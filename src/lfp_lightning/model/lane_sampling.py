@@ -181,6 +181,8 @@ def _levels(pillars: Pillars, grid: PillarGrid) -> tuple[list[_Level], Tensor, _
         z_low = levels[-1].z_low.view(b, fx // f, f, fy // f, f).amin(dim=(2, 4))
         z_high = levels[-1].z_high.view(b, fx // f, f, fy // f, f).amax(dim=(2, 4))
         levels.append(_Level(side, z_low, z_high))
+    if torch.compiler.is_compiling():  # traced into the graph (dynamo would skip the cache, with a warning)
+        return levels[::-1], slot, _Edges.of(grid, nx, ny, dtype, device)
     return levels[::-1], slot, _edges(grid, nx, ny, dtype, device)
 
 
