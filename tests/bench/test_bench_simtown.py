@@ -24,9 +24,13 @@ def test_simtown_section_measures_the_command_and_its_stages(tmp_path):
     assert stages["cameras"] > 0 and stages["lidar"] > 0 and stages["sumo"] > 0
     assert stages["world_per_route"] > 10  # milliseconds: building a town's renderer and ray-casting scene
     assert [run["frames"] for run in entry["command_runs"]] == [4] and len(section["host_probe_s"]) == 1  # quick: 1
+    assert [run["frames"] for run in entry["one_frame_runs"]] == [1]
+    split = entry["split"]  # 3 frames' difference is within two commands' noise; the fixed part is most of a second
+    assert set(split) == {"per_frame_ms", "frames_per_cpu_s_beyond_fixed", "fixed_cpu_s"} and split["fixed_cpu_s"] > 0.3
     report = (tmp_path / "bench.md").read_text()
     assert "SimTown generation speed" in report and "frames per CPU-second, every town" in report
     assert "first command on a machine" in report and "median of 1 runs" in report and "runs" in report
+    assert "fixed CPU s" in report and "beyond it: frames / CPU-s" in report
 
 
 def test_warm_runs_go_in_rounds_over_the_towns_and_the_median_is_reported(monkeypatch):
@@ -34,21 +38,33 @@ def test_warm_runs_go_in_rounds_over_the_towns_and_the_median_is_reported(monkey
 
     calls = []
     cpu = {"a": iter([9.0, 4.0, 5.0, 2.0]), "b": iter([8.0, 3.0, 2.0, 2.5])}  # cold, then three warm runs
+    one_frame = {"a": iter([1.5, 1.0, 1.2]), "b": iter([0.9, 0.7, 0.8])}  # the same command, 1 frame a route
 
     def fake_command(town, routes, frames, width, height, seed):
-        calls.append(town)
-        seconds = next(cpu[town])
-        return {"frames": 10, "cpu_s": seconds, "wall_s": seconds, "frames_per_cpu_s": 10 / seconds}
+        calls.append((town, frames))
+        seconds = next(cpu[town] if frames == 10 else one_frame[town])
+        return {"frames": routes * frames, "cpu_s": seconds, "wall_s": seconds, "frames_per_cpu_s": frames / seconds}
 
     monkeypatch.setattr(simtown_speed, "_whole_command", fake_command)
     monkeypatch.setattr(simtown_speed, "_stages", lambda *args: {"world_per_route": 1.0})
-    section = simtown_speed.run_simtown_speed(["a", "b"], repeats=3)
-    assert calls == ["a", "b", "a", "b", "a", "b", "a", "b"]  # the cold runs, then rounds
-    assert section["towns"]["a"]["command"]["cpu_s"] == 4.0 and section["towns"]["b"]["command"]["cpu_s"] == 2.5
-    assert [run["cpu_s"] for run in section["towns"]["a"]["command_runs"]] == [4.0, 5.0, 2.0]
+    section = simtown_speed.run_simtown_speed(["a", "b"], routes=2, frames=10, repeats=3)
+    # the cold runs, then rounds (each town's command and its one-frame twin)
+    assert calls == [("a", 10), ("b", 10), *[(t, f) for _ in range(3) for t in "ab" for f in (10, 1)]]
+    a, b = section["towns"]["a"], section["towns"]["b"]
+    assert a["command"]["cpu_s"] == 4.0 and b["command"]["cpu_s"] == 2.5
+    assert [run["cpu_s"] for run in a["command_runs"]] == [4.0, 5.0, 2.0]
+    assert a["one_frame_command"]["cpu_s"] == 1.2 and b["one_frame_command"]["cpu_s"] == 0.8
+    # a: (4.0 - 1.2) CPU-s for 2 x 9 more frames; fixed: 1.2 less the two frames it wrote
+    assert a["split"]["per_frame_ms"] == pytest.approx(1000 * 2.8 / 18)
+    assert a["split"]["frames_per_cpu_s_beyond_fixed"] == pytest.approx(18 / 2.8)
+    assert a["split"]["fixed_cpu_s"] == pytest.approx(1.2 - 2 * 2.8 / 18)
     assert section["worst_town"] == "a" and section["worst_town_cold"] == "a" and len(section["host_probe_s"]) == 3
     with pytest.raises(ValueError, match="repeats must be >= 1"):
         simtown_speed.run_simtown_speed(["a"], repeats=0)
+    no_dearer = simtown_speed.fixed_and_per_frame({"cpu_s": 1.0}, {"cpu_s": 1.1}, 2, 10)  # host noise
+    assert no_dearer["frames_per_cpu_s_beyond_fixed"] is None and no_dearer["fixed_cpu_s"] > 1.1
+    with pytest.raises(ValueError, match="needs frames >= 2"):
+        simtown_speed.fixed_and_per_frame(a["command"], a["one_frame_command"], 2, 1)
 
 
 def test_stage_clock_adds_cpu_time_and_refuses_unknown_stages():

@@ -318,7 +318,9 @@ def _simtown(section: dict[str, Any]) -> list[str]:
              "per frame; `world` is per route (network, cached lanes and mesh, renderer and ray-casting scene of "
              f"the town). Measured {machine.get('time_utc', '?')}, load {_f(machine.get('load_average_1m'), 2)} "
              f"on {_f(machine.get('cpu_usable_cores'))} cores: CPU time grows when other jobs share the cores."
-             f"{drift}", ""]  # fmt: skip
+             f"{drift} *Fixed* and *beyond it*: the same command with one frame a route, run in the same rounds, "
+             "splits the CPU time into what the command pays whatever its frames (imports, the town's world, SUMO's "
+             "start and warm-up of each route) and the rate of the frames themselves.", ""]  # fmt: skip
     stages = [s for s in STAGES if s != "world"]
     rows = []
     for town, entry in section["towns"].items():
@@ -326,10 +328,12 @@ def _simtown(section: dict[str, Any]) -> list[str]:
         cold = entry.get("cold_command")
         first = f"{cold['frames_per_cpu_s']:.1f}" if cold else "—"
         runs = " / ".join(f"{run['frames_per_cpu_s']:.1f}" for run in entry.get("command_runs", [c]))
+        split = entry.get("split")
+        fixed = [_f(split["fixed_cpu_s"], 2), _f(split["frames_per_cpu_s_beyond_fixed"], 1)] if split else ["—"] * 2
         rows.append([f"`{town}`", f"{c['frames_per_cpu_s']:.1f}", runs, f"{c['cpu_s']:.1f}", f"{c['wall_s']:.1f}",
-                     first, *[f"{st[s]:.1f}" for s in stages], f"{st['world_per_route']:.0f}"])  # fmt: skip
-    header = ["town", "frames / CPU-s", "runs", "CPU s", "wall s", "first: frames / CPU-s",
-              *[f"{s} ms" for s in stages], "world ms / route"]  # fmt: skip
+                     *fixed, first, *[f"{st[s]:.1f}" for s in stages], f"{st['world_per_route']:.0f}"])  # fmt: skip
+    header = ["town", "frames / CPU-s", "runs", "CPU s", "wall s", "fixed CPU s", "beyond it: frames / CPU-s",
+              "first: frames / CPU-s", *[f"{s} ms" for s in stages], "world ms / route"]  # fmt: skip
     return [*lines, *_table(header, rows)]
 
 

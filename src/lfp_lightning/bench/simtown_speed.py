@@ -10,7 +10,11 @@ them built, as every later command does. Its CPU time (user + system, from
 ``resource.getrusage(RUSAGE_CHILDREN)``: the command and anything it started)
 and wall time give ``frames / CPU-second`` as a user gets it, start-up, world
 building, SUMO warm-up and writing included (with Python's bytecode cache on,
-as by default, whatever ``PYTHONDONTWRITEBYTECODE`` the caller has). Then one
+as by default, whatever ``PYTHONDONTWRITEBYTECODE`` the caller has). In each
+round the same command with one frame a route runs too: the difference gives
+the CPU time a frame costs beyond what every command pays once (imports, the
+town's world) and every route once (SUMO's start and warm-up), and that fixed
+part itself (``split``). Then one
 route of the town runs in this process through ``RouteRunner`` (warm cache), whose ``StageClock``
 splits its CPU time by stage (``stage_clock.STAGES``), reported in
 milliseconds per frame (``world`` per route).
@@ -28,7 +32,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["GOAL_FRAMES_PER_CPU_S", "host_probe_s", "run_simtown_speed"]
+__all__ = ["GOAL_FRAMES_PER_CPU_S", "fixed_and_per_frame", "host_probe_s", "run_simtown_speed"]
 
 GOAL_FRAMES_PER_CPU_S = 20.0
 
@@ -80,6 +84,29 @@ def _stages(town: str, frames: int, width: int, height: int, seed: int) -> dict[
     return out
 
 
+def _median_run(runs: Sequence[dict[str, float]]) -> dict[str, float]:
+    """The run of median CPU time (of an even count, the slower of the middle two)."""
+    return sorted(runs, key=lambda run: run["cpu_s"])[len(runs) // 2]
+
+
+def fixed_and_per_frame(
+    command: dict[str, float], one_frame: dict[str, float], routes: int, frames: int
+) -> dict[str, float | None]:
+    """Split a command's CPU time into a fixed part and a cost per frame, from the same command with ``frames``
+    and with 1 frame a route: ``per_frame_ms``, ``frames_per_cpu_s_beyond_fixed`` (its inverse) and
+    ``fixed_cpu_s`` (imports, the town's world, SUMO's start and warm-up of every route, all but the frames).
+    The rate is None when host noise made the longer command no dearer.
+    """
+    if frames < 2:
+        raise ValueError(f"fixed_and_per_frame: needs frames >= 2 a route, got {frames}")
+    per_frame = (command["cpu_s"] - one_frame["cpu_s"]) / (routes * (frames - 1))
+    return {
+        "per_frame_ms": 1000.0 * per_frame,
+        "frames_per_cpu_s_beyond_fixed": 1.0 / per_frame if per_frame > 0 else None,
+        "fixed_cpu_s": one_frame["cpu_s"] - routes * per_frame,
+    }
+
+
 def host_probe_s() -> float:
     """CPU seconds of a fixed pure-Python loop: how fast the host runs now (shared hosts drift by 2x and more)."""
     start = time.process_time()
@@ -97,7 +124,8 @@ def run_simtown_speed(
     repeats: int = 3,
 ) -> dict[str, Any]:
     """Per town: the whole command's frames per CPU-second with an empty (``cold``, once) and a filled
-    (``warm``, ``repeats`` times) SimTown cache, and one route's per-stage milliseconds per frame (warm).
+    (``warm``, ``repeats`` times) SimTown cache, its fixed and per-frame parts (``split``, from the same command
+    with one frame a route, run in the same rounds), and one route's per-stage milliseconds per frame (warm).
 
     The warm runs go in rounds over all towns, so that a slow spell of the host falls on every town alike;
     ``command`` is each town's median run, ``command_runs`` all of them, and ``host_probe_s`` the CPU seconds of
@@ -105,7 +133,7 @@ def run_simtown_speed(
     """
     if repeats < 1:
         raise ValueError(f"run_simtown_speed: repeats must be >= 1, got {repeats}")
-    per_town: dict[str, dict[str, Any]] = {town: {"command_runs": []} for town in towns}
+    per_town: dict[str, dict[str, Any]] = {town: {"command_runs": [], "one_frame_runs": []} for town in towns}
     probes = []
     with tempfile.TemporaryDirectory(prefix="lfp-bench-simtown-cache-") as cache:
         previous = os.environ.get("LFP_CACHE_DIR")
@@ -117,10 +145,13 @@ def run_simtown_speed(
                 probes.append(host_probe_s())
                 for town in towns:
                     per_town[town]["command_runs"].append(_whole_command(town, routes, frames, width, height, seed))
+                    per_town[town]["one_frame_runs"].append(_whole_command(town, routes, 1, width, height, seed))
             for town in towns:
-                runs = sorted(per_town[town]["command_runs"], key=lambda run: run["frames_per_cpu_s"])
-                per_town[town]["command"] = runs[len(runs) // 2]  # the median (the upper one of an even count)
-                per_town[town]["stage_ms_per_frame"] = _stages(town, frames, width, height, seed)
+                entry = per_town[town]
+                entry["command"] = _median_run(entry["command_runs"])
+                entry["one_frame_command"] = _median_run(entry["one_frame_runs"])
+                entry["split"] = fixed_and_per_frame(entry["command"], entry["one_frame_command"], routes, frames)
+                entry["stage_ms_per_frame"] = _stages(town, frames, width, height, seed)
         finally:
             if previous is None:
                 os.environ.pop("LFP_CACHE_DIR", None)
