@@ -82,11 +82,17 @@ def test_flop_counter_counts_linear_and_attention():
 
 
 def test_flops_quick_structure():
-    result = run_flops({"small": SMALL}, ring_scan(2000), variants=["C"], warmup=0, repeats=1)
+    result = run_flops({"small": SMALL}, ring_scan(2000), variants=["C", "D"], warmup=0, repeats=1)
     entry = result["configs"]["small"]
     gflops = entry["variants"]["C"]["gflops"]
     assert gflops["total"] >= gflops["backbone"] > 0 and gflops["lfe_encoder"] == 0
+    assert gflops["lfe_lidar_block"] == 0
     assert entry["matmul"]["gflop_per_s"] > 0 and entry["variants"]["C"]["achieved_gflop_per_s"] > 0
+    d = entry["variants"]["D"]["gflops"]  # the LiDAR block runs its eval path (no block.forward): still counted
+    assert d["lfe_lidar_block"] > 0 and d["lfe_encoder"] > 0
+    named = ("backbone", "clm", "lfe_encoder", "lfe_lidar_block", "heads")
+    assert sum(d[s] for s in named) == pytest.approx(d["total"], rel=1e-6)  # every counted FLOP in a section
+    assert d["total"] - gflops["total"] == pytest.approx(d["lfe_encoder"] + d["lfe_lidar_block"], rel=1e-6)
 
 
 def test_memory_quick_structure_fresh_process():

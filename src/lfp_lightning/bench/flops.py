@@ -63,7 +63,9 @@ def _sections(counts: dict[str, int]) -> dict[str, int]:
         "pillarisation": 0,
         "sampling": 0,
         "lfe_encoder": lfe,
-        "lfe_lidar_block": get("lidar_branch.block"),
+        # the eval path (transformer_inference) calls no block.forward: its products count under the fusion, whose
+        # forward runs the LiDAR branch (encoder and block; the CQF's own arithmetic counts 0)
+        "lfe_lidar_block": get("fusion") - lfe,
         "cqf": 0,
         "heads": get("heads"),
         "total": counts.get("Global", 0),
