@@ -53,6 +53,27 @@ def test_section_times_add_up_to_the_forward_wall_time(sensors):
     assert sum(timer.seconds.values()) == pytest.approx(wall, rel=0.05, abs=2e-3)
 
 
+def test_breakdown_rounds_take_the_variants_in_turn(monkeypatch, sensors):
+    """The instrumented pass alternates the variants round by round (a slow phase hits all of them), and each
+    variant's sections come from its own timer only."""
+    from lfp_lightning.bench import latency
+
+    order: list[str] = []
+    made = latency._forward_fn
+
+    def recording(net, sensors, device, bf16):
+        run = made(net, sensors, device, bf16)
+        name = "D" if net.lidar_branch is not None else "C"
+        return lambda: (order.append(name), run())[1]
+
+    monkeypatch.setattr(latency, "_forward_fn", recording)
+    nets = {v: build(v, SMALL).eval() for v in ("C", "D")}
+    out = latency._breakdown(nets, sensors, torch.device("cpu"), bf16=False, repeats=3)
+    assert order == ["C", "D"] + ["C", "D"] * 3  # warm-up, then rounds
+    assert out["C"]["ms"]["pillarisation"] == 0.0 and out["D"]["ms"]["pillarisation"] > 0.0
+    assert out["D"]["lidar_total_ms"] > 0.0 and out["C"]["lidar_total_ms"] == 0.0
+
+
 def test_latency_quick_structure():
     result = run_latency(
         {"small": SMALL}, ring_scan(2000), "ring", variants=["C", "D"], warmup=0, repeats=1, breakdown_repeats=1

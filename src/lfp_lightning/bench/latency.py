@@ -9,7 +9,8 @@ IQR (paired, so slow phases of a shared machine cancel), and a third way
 from the breakdown, ``(C_total + D_lidar_sections) / C_total``. On a GPU the
 forward runs under bf16 autocast; ``compile=True`` wraps each net in
 ``torch.compile`` first (eager otherwise). A second, instrumented pass
-(``sections.SectionTimer``, eager only) gives the per-module breakdown.
+(``sections.SectionTimer``, eager only, the variants again taking turns
+round by round) gives the per-module breakdown.
 """
 
 from __future__ import annotations
@@ -85,24 +86,32 @@ def _ratio(samples: dict[str, list[float]], num: str, den: str) -> dict[str, flo
 def _breakdown(
     nets: dict[str, LFPNet], sensors: SensorBatch, device: torch.device, bf16: bool, repeats: int
 ) -> dict[str, dict[str, Any]]:
-    """Median exclusive milliseconds per section (``sections.SECTIONS``) and share of the total, per variant."""
-    out: dict[str, dict[str, Any]] = {}
-    for name, net in nets.items():
-        per_section: dict[str, list[float]] = {s: [] for s in SECTIONS}
-        totals: list[float] = []
-        timer = SectionTimer(net, device)
-        with timer:
-            run = _forward_fn(net, sensors, device, bf16)
-            run()  # warm the wrappers' path
-            for _ in range(repeats):
+    """Median exclusive milliseconds per section (``sections.SECTIONS``) and share of the total, per variant.
+
+    The variants take turns, one instrumented forward each per round (as in the latency rounds), so that a slow
+    phase of the host falls on all of them alike rather than on whichever variant ran then.
+    """
+    timers = {name: SectionTimer(net, device) for name, net in nets.items()}
+    runs = {name: _forward_fn(net, sensors, device, bf16) for name, net in nets.items()}
+    per_section: dict[str, dict[str, list[float]]] = {name: {s: [] for s in SECTIONS} for name in nets}
+    totals: dict[str, list[float]] = {name: [] for name in nets}
+    for name in nets:
+        with timers[name]:
+            runs[name]()  # warm the wrappers' path
+    for _ in range(repeats):
+        for name in nets:
+            timer = timers[name]  # one timer active at a time: they swap module functions while active
+            with timer:
                 timer.reset()
-                run()
+                runs[name]()
                 synchronize(device)
-                for section, seconds in timer.seconds.items():
-                    per_section[section].append(1000 * seconds)
-                totals.append(1000 * sum(timer.seconds.values()))
-        total = statistics.median(totals)
-        medians = {s: statistics.median(v) for s, v in per_section.items()}
+            for section, seconds in timer.seconds.items():
+                per_section[name][section].append(1000 * seconds)
+            totals[name].append(1000 * sum(timer.seconds.values()))
+    out: dict[str, dict[str, Any]] = {}
+    for name in nets:
+        total = statistics.median(totals[name])
+        medians = {s: statistics.median(v) for s, v in per_section[name].items()}
         out[name] = {
             "ms": medians,
             "share": {s: (m / total if total > 0 else 0.0) for s, m in medians.items()},
