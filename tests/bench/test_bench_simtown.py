@@ -19,7 +19,8 @@ def test_simtown_section_measures_the_command_and_its_stages(tmp_path):
     assert command["frames"] == 4 and command["cpu_s"] > 0.5  # a child process: imports alone cost that
     assert command["frames_per_cpu_s"] == pytest.approx(command["frames"] / command["cpu_s"])
     cold = entry["cold_command"]  # the first run built the network and the mesh (SciPy imported), the second read them
-    assert cold["frames"] == 4 and cold["cpu_s"] > command["cpu_s"] + 0.2 and section["worst_town_cold"] == "town_grid"
+    # (no fixed margin: the host's speed can move by more than the build costs between two commands)
+    assert cold["frames"] == 4 and cold["cpu_s"] > command["cpu_s"] and section["worst_town_cold"] == "town_grid"
     assert set(stages) == {*(s for s in STAGES if s != "world"), "world_per_route"}
     assert stages["cameras"] > 0 and stages["lidar"] > 0 and stages["sumo"] > 0
     assert stages["world_per_route"] > 10  # milliseconds: building a town's renderer and ray-casting scene
