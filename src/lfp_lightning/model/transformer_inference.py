@@ -8,8 +8,8 @@ on batch-first tensors, up to float summation order: the packed ``in_proj`` of `
 What differs is the kernel of the linear layers (``linear``): on the CPU, in float32, when nothing needs a
 gradient, they run through oneDNN's inner product (``torch.ops.mkldnn._linear_pointwise``, with the ReLU of
 the feed-forward fused in) instead of ``F.linear``'s BLAS call. On this project's AMD EPYC (Zen 4) host,
-PyTorch's MKL sgemm reached ≈ 70 GFLOP/s on one thread for the ``[600, 256] x [256, 1024]`` feed-forward
-product and oneDNN ≈ 155 (docs/model.md, "Inference kernels"). Small products (under ``ONEDNN_MIN_MACS``
+PyTorch's MKL sgemm reached ≈ 69 GFLOP/s on one thread for the ``[600, 256] x [256, 1024]`` feed-forward
+product and oneDNN ≈ 158 (docs/model.md, "Inference kernels"). Small products (under ``ONEDNN_MIN_MACS``
 multiply-adds, where oneDNN's ≈ 15 µs call overhead dominates), CUDA, autocast, other dtypes, autograd,
 ``torch.compile`` (inductor chooses its own kernels), ``torch.backends.mkldnn.flags(enabled=False)`` and a
 PyTorch without the operator use ``F.linear``.
