@@ -165,3 +165,8 @@ def test_linear_leaves_compiled_graphs_to_f_linear(onednn_calls: list[str]) -> N
         got = compiled(x)
     assert onednn_calls == []
     assert torch.equal(got, F.relu(F.linear(x, w, b)))
+
+
+def test_linear_names_the_shapes_that_do_not_fit() -> None:
+    with torch.no_grad(), pytest.raises(ValueError, match=r"input \[300, 256\] does not fit weight \[512, 128\]"):
+        linear(torch.randn(300, 256), torch.randn(512, 128), torch.randn(512))

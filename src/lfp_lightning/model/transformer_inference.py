@@ -61,6 +61,8 @@ def _use_onednn(x: Tensor, weight: Tensor, bias: Tensor | None) -> bool:
 
 def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None, relu: bool = False) -> Tensor:
     """``x [..., in] @ weight[out, in].T + bias[out]`` (then ReLU when ``relu``) -> ``[..., out]``."""
+    if x.shape[-1:] != weight.shape[1:] or weight.dim() != 2:  # oneDNN's own message names no shapes
+        raise ValueError(f"linear: input {list(x.shape)} does not fit weight {list(weight.shape)} ([out, in])")
     if not _use_onednn(x, weight, bias):
         y = F.linear(x, weight, bias)
         return F.relu(y, inplace=True) if relu else y

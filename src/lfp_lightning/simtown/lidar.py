@@ -99,8 +99,9 @@ class LidarSimulator:
         # Rays end a metre past the range: Embree then skips what lies beyond, and every return within range
         # is the same nearest hit as with unbounded rays (what lies further is dropped as out of range anyway).
         self._ray_length = float(spec.max_range_m) + 1.0
-        self._directions32 = beam_directions(spec).astype(np.float32)  # sensor frame
-        self._ego_directions = (beam_directions(spec) @ spec.mount[:3, :3].T).astype(np.float32)
+        directions = beam_directions(spec)  # sensor frame
+        self._directions32 = directions.astype(np.float32)
+        self._ego_directions = (directions @ spec.mount[:3, :3].T).astype(np.float32)
         self._mount_origin = spec.mount[:3, 3].astype(np.float32)
 
     def _dynamic_mesh(
