@@ -29,6 +29,7 @@ import torchvision
 from torch import Tensor, nn
 
 from lfp_lightning.model.condition import TargetSpeedCondition
+from lfp_lightning.model.onednn import use_onednn_convolutions
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN, CLMLanePrior, bev_bounds
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.model.transformer_inference import inference_supported, transformer_inference
@@ -59,7 +60,8 @@ class ResNetBackbone(nn.Module):
     ``num_stages`` residual stages are kept after the stem: 4 (``layer1`` to
     ``layer4``, stride 32, the paper's) or 3 (to ``layer3``, stride 16: a
     quarter fewer FLOPs, three quarters fewer parameters for ResNet-18, and
-    four times as many tokens per view — the CPU recipe's choice).
+    four times as many tokens per view — the CPU recipe's choice). Its convolutions are
+    ``model.onednn.OneDnnConv2d`` (same parameters and state-dict keys as torchvision's).
     """
 
     def __init__(self, name: str = "resnet18", weights_path: str | None = None, num_stages: int = 4) -> None:
@@ -79,7 +81,9 @@ class ResNetBackbone(nn.Module):
         self.out_channels = int(getattr(last, "conv3", last.conv2).out_channels)
         self.stride = 2 ** (num_stages + 1)
         stem = [net.conv1, net.bn1, net.relu, net.maxpool]
-        self.trunk = nn.Sequential(*stem, *stages)
+        # the same convolutions; outside training they call oneDNN even where PyTorch's dispatch would not
+        # (1x1 on one thread, model.onednn): 1.4x on ResNet-50's trunk on this project's CPU host
+        self.trunk = use_onednn_convolutions(nn.Sequential(*stem, *stages))
 
     def forward(self, images: Tensor) -> Tensor:
         """``[N, 3, H, W]`` normalised float -> ``[N, C, H/stride, W/stride]`` (channels-last strides).

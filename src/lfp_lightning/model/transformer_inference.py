@@ -24,6 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from lfp_lightning.model.onednn import onednn_available, onednn_inference_ok
+
 __all__ = [
     "ONEDNN_MIN_MACS",
     "attend",
@@ -41,22 +43,15 @@ _ONEDNN_LINEAR = getattr(torch.ops.mkldnn, "_linear_pointwise", None)
 
 def onednn_linear_available() -> bool:
     """Whether this PyTorch has oneDNN's inner product and it is enabled (``torch.backends.mkldnn``)."""
-    return _ONEDNN_LINEAR is not None and torch.backends.mkldnn.is_available() and bool(torch.backends.mkldnn.enabled)
+    return _ONEDNN_LINEAR is not None and onednn_available()
 
 
 def _use_onednn(x: Tensor, weight: Tensor, bias: Tensor | None) -> bool:
-    if torch.compiler.is_compiling():
-        return False  # inductor lowers F.linear itself (and this operator only with frozen weights)
-    if x.device.type != "cpu" or x.dtype != torch.float32 or weight.dtype != torch.float32:
+    # not under torch.compile: inductor lowers F.linear itself (and this operator only with frozen weights);
+    # not with a gradient: oneDNN's operator has no backward
+    if _ONEDNN_LINEAR is None or x.numel() // x.shape[-1] * weight.shape[0] * weight.shape[1] < ONEDNN_MIN_MACS:
         return False
-    if bias is not None and bias.dtype != torch.float32:
-        return False
-    if x.numel() // x.shape[-1] * weight.shape[0] * weight.shape[1] < ONEDNN_MIN_MACS:
-        return False
-    needs_grad = x.requires_grad or weight.requires_grad or (bias is not None and bias.requires_grad)
-    if needs_grad and torch.is_grad_enabled():
-        return False  # oneDNN's operator has no backward
-    return not torch.is_autocast_enabled("cpu") and onednn_linear_available()
+    return onednn_inference_ok(x, weight, bias)
 
 
 def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None, relu: bool = False) -> Tensor:
