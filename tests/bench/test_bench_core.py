@@ -120,3 +120,15 @@ def test_merge_keeps_other_benchmarks_of_the_same_device():
     run = second["runs"]["cpu"]
     assert run["latency"] == {"a": 1} and run["memory"] == {"rows": []}
     assert run["errors"] == {} and run["seconds"] == {"memory": 2.0}
+
+
+def test_flops_section_states_the_rate_of_the_added_flops():
+    def variant(gflop: float, ms: float) -> dict[str, object]:
+        return {"gflops": {"total": gflop}, "forward_ms": ms, "achieved_gflop_per_s": gflop / ms * 1000,
+                "share_of_matmul_rate": 1.0}  # fmt: skip
+
+    entry = {"variants": {"C": variant(100.0, 800.0), "D": variant(110.0, 900.0)},
+             "matmul": {"n": 1024, "gflop_per_s": 80.0},
+             "d_beyond_c": {"gflop": 10.0, "ms": 100.0, "gflop_per_s": 100.0}}  # fmt: skip
+    md = render_markdown({"runs": {"cpu": {"machine": {}, "flops": {"configs": {"paper": entry}}}}})
+    assert "D's FLOPs beyond C's: 10.00 GFLOP in 100.0 ms more (100.0 GFLOP/s, against C's own 125.0 GFLOP/s)" in md

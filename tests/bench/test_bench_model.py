@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from lfp_lightning.bench import cli
-from lfp_lightning.bench.flops import count_module_flops, run_flops
+from lfp_lightning.bench.flops import beyond, count_module_flops, run_flops
 from lfp_lightning.bench.inputs import make_batch, make_sensors
 from lfp_lightning.bench.latency import run_latency
 from lfp_lightning.bench.memory import run_memory, training_batch_sizes
@@ -114,6 +114,17 @@ def test_flops_quick_structure():
     named = ("backbone", "clm", "lfe_encoder", "lfe_lidar_block", "heads")
     assert sum(d[s] for s in named) == pytest.approx(d["total"], rel=1e-6)  # every counted FLOP in a section
     assert d["total"] - gflops["total"] == pytest.approx(d["lfe_encoder"] + d["lfe_lidar_block"], rel=1e-6)
+    extra = entry["d_beyond_c"]
+    assert extra["gflop"] == pytest.approx(d["total"] - gflops["total"])
+    assert extra["ms"] == entry["variants"]["D"]["forward_ms"] - entry["variants"]["C"]["forward_ms"]
+
+
+def test_beyond_is_the_rate_of_the_added_flops():
+    base = {"gflops": {"total": 100.0}, "forward_ms": 800.0}
+    assert beyond(base, {"gflops": {"total": 110.0}, "forward_ms": 900.0}) == pytest.approx(
+        {"gflop": 10.0, "ms": 100.0, "gflop_per_s": 100.0}
+    )
+    assert beyond(base, {"gflops": {"total": 110.0}, "forward_ms": 790.0})["gflop_per_s"] is None  # host noise
 
 
 def test_memory_quick_structure_fresh_process():

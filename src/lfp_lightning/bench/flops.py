@@ -32,7 +32,7 @@ from lfp_lightning.bench.latency import autocast_for, build_eval_nets
 from lfp_lightning.bench.timing import interleaved_samples, summarize
 from lfp_lightning.variants import VARIANTS
 
-__all__ = ["count_module_flops", "run_flops"]
+__all__ = ["beyond", "count_module_flops", "run_flops"]
 
 
 def _cpu_flash_attention_flops(query_shape: Any, key_shape: Any, value_shape: Any, *args: Any, **kwargs: Any) -> int:
@@ -70,6 +70,18 @@ def _sections(counts: dict[str, int]) -> dict[str, int]:
         "heads": get("heads"),
         "total": counts.get("Global", 0),
     }
+
+
+def beyond(base: Mapping[str, Any], more: Mapping[str, Any]) -> dict[str, float | None]:
+    """The FLOPs and time that ``more`` (a variant's entry: ``gflops``, ``forward_ms``) adds to ``base``, and
+    their rate: ``gflop``, ``ms`` and ``gflop_per_s`` (None when ``more`` was not slower).
+
+    The time ratio ``more / base`` stays under the FLOPs ratio only when the added FLOPs run at least as fast
+    as ``base``'s own (``base["achieved_gflop_per_s"]``).
+    """
+    gflop = float(more["gflops"]["total"] - base["gflops"]["total"])
+    ms = float(more["forward_ms"] - base["forward_ms"])
+    return {"gflop": gflop, "ms": ms, "gflop_per_s": gflop / (ms / 1000) if ms > 0 else None}
 
 
 def _matmul_size(flops: float, device: torch.device) -> int:
@@ -135,6 +147,8 @@ def run_flops(
             entry["variants"][variant].update(
                 forward_ms=ms, achieved_gflop_per_s=achieved, share_of_matmul_rate=achieved / matmul_gflops_s
             )
+        if "C" in nets and "D" in nets:
+            entry["d_beyond_c"] = beyond(entry["variants"]["C"], entry["variants"]["D"])
         out["configs"][config] = entry
         del nets
     return out

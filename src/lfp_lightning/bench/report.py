@@ -299,6 +299,16 @@ def _flops(section: dict[str, Any]) -> list[str]:
         lines.append(f"**{config}** (GFLOPs; dense matmul n={mm['n']}: {mm['gflop_per_s']:.1f} GFLOP/s)")
         lines.append("")
         lines += _table(["section", *variants.keys()], rows)
+        extra = entry.get("d_beyond_c")
+        if extra:
+            rate = "no slower" if extra["gflop_per_s"] is None else f"{extra['gflop_per_s']:.1f} GFLOP/s"
+            lines += [
+                "",
+                f"D's FLOPs beyond C's: {extra['gflop']:.2f} GFLOP in {extra['ms']:.1f} ms more ({rate}, against "
+                f"C's own {variants['C']['achieved_gflop_per_s']:.1f} GFLOP/s): D/C by time stays under D/C by "
+                "FLOPs only when the added FLOPs run at C's rate or faster.",
+                "",
+            ]
     return lines
 
 
