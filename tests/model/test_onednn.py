@@ -145,3 +145,15 @@ def test_backbone_trunk_is_direct_and_equals_torchvision(direct_calls: list[tupl
         assert len(direct_calls) == sum(isinstance(m, nn.Conv2d) for m in trunk.modules())
         expected = trunk(x.contiguous(memory_format=torch.channels_last))
     torch.testing.assert_close(got, expected, atol=1e-4, rtol=1e-4)
+
+
+def test_compiled_graphs_keep_nn_conv2d(direct_calls: list[tuple[int, ...]]) -> None:
+    """Under ``torch.compile`` the direct call steps aside (inductor picks its own kernels)."""
+    conv = _conv(kernel_size=3, padding=1)
+    x = torch.randn(1, 16, 8, 8, generator=torch.Generator().manual_seed(3))
+    compiled = torch.compile(conv, backend="eager", fullgraph=True)
+    with torch.no_grad():
+        got = compiled(x)
+        expected = F.conv2d(x, conv.weight, conv.bias, padding=1)
+    assert direct_calls == []
+    assert torch.equal(got, expected)

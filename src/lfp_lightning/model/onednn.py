@@ -5,11 +5,11 @@
 every direct call here off). ``transformer_inference.linear`` adds its size threshold on top.
 
 ``OneDnnConv2d`` exists because of one rule in PyTorch's convolution dispatch (``ConvParams::use_mkldnn``):
-on one thread and below batch 16, an unstrided 1x1 convolution in float32 runs as an im2col-free GEMM
+on one thread and below batch 16, an unstrided 1x1 convolution in float32 runs as a GEMM
 (``_slow_conv2d_forward``, MKL) rather than through oneDNN, on the premise that this is faster
 single-threaded. On this project's AMD EPYC (Zen 4) host it is not: torchvision's ResNet-50 trunk on
 4 x 256x512 channels-last images took 1.18 s as is against 0.83 s with every convolution sent to
-``torch.mkldnn_convolution`` (docs/model.md, "Inference kernels"), and ResNet-50's convolutions are
+``torch.mkldnn_convolution`` (docs/model.md, "Backbone convolutions"), and ResNet-50's convolutions are
 mostly 1x1. With more threads, or strided and 3x3 convolutions, PyTorch already picks oneDNN, so the direct
 call runs the same kernel. Parameters, state-dict keys and training are those of ``nn.Conv2d``.
 """
@@ -46,8 +46,8 @@ def onednn_inference_ok(*tensors: Tensor | None) -> bool:
 class OneDnnConv2d(nn.Conv2d):
     """``nn.Conv2d`` whose forward calls ``torch.mkldnn_convolution`` where ``onednn_inference_ok`` holds.
 
-    Only for 4-D input, zero padding given as numbers; anything else (and training) runs ``nn.Conv2d``'s
-    forward. Same output up to float summation order.
+    Only for 4-D input, zero padding given as numbers; anything else (and whatever needs a gradient, as in
+    training) runs ``nn.Conv2d``'s forward. Same output up to float summation order.
     """
 
     def _conv_forward(self, input: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
