@@ -157,3 +157,17 @@ def test_compiled_graphs_keep_nn_conv2d(direct_calls: list[tuple[int, ...]]) -> 
         expected = F.conv2d(x, conv.weight, conv.bias, padding=1)
     assert direct_calls == []
     assert torch.equal(got, expected)
+
+
+@needs_onednn
+@pytest.mark.filterwarnings("ignore::FutureWarning", "ignore::torch.jit.TracerWarning")  # trace is deprecated
+def test_graph_capture_records_plain_convolutions_where_documented() -> None:
+    """docs/model.md, known limits: ``torch.jit.trace`` records the direct call unless oneDNN is turned off;
+    ``torch.export`` records PyTorch's own convolution."""
+    conv = _conv()
+    x = torch.randn(1, 16, 6, 6)
+    with torch.no_grad():
+        assert "mkldnn" in str(torch.jit.trace(conv, x).graph)
+        with torch.backends.mkldnn.flags(enabled=False):
+            assert "mkldnn" not in str(torch.jit.trace(conv, x).graph)
+    assert "mkldnn" not in str(torch.export.export(conv, (x,)).graph)
