@@ -171,3 +171,19 @@ def test_graph_capture_records_plain_convolutions_where_documented() -> None:
         with torch.backends.mkldnn.flags(enabled=False):
             assert "mkldnn" not in str(torch.jit.trace(conv, x).graph)
     assert "mkldnn" not in str(torch.export.export(conv, (x,)).graph)
+
+
+def test_fx_tracing_and_feature_extraction_see_plain_convolutions() -> None:
+    """The trunk stays FX-traceable as torchvision's is (its feature extraction, FX quantisation)."""
+    from torchvision.models.feature_extraction import create_feature_extractor
+
+    backbone = ResNetBackbone("resnet18", num_stages=2).eval()
+    traced = torch.fx.symbolic_trace(backbone.trunk)
+    assert sum(node.target is F.conv2d for node in traced.graph.nodes) == sum(
+        isinstance(m, nn.Conv2d) for m in backbone.trunk.modules()
+    )
+    x = torch.randn(1, 3, 64, 96, generator=torch.Generator().manual_seed(4))
+    with torch.no_grad():
+        torch.testing.assert_close(traced(x), backbone.trunk(x), atol=1e-5, rtol=1e-5)
+        features = create_feature_extractor(backbone.trunk, return_nodes={"4": "layer1"})(x)
+    assert features["layer1"].shape == (1, 64, 16, 24)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.fx import Proxy
 
 __all__ = ["OneDnnConv2d", "onednn_available", "onednn_inference_ok", "use_onednn_convolutions"]
 
@@ -46,11 +47,13 @@ def onednn_inference_ok(*tensors: Tensor | None) -> bool:
 class OneDnnConv2d(nn.Conv2d):
     """``nn.Conv2d`` whose forward calls ``torch.mkldnn_convolution`` where ``onednn_inference_ok`` holds.
 
-    Only for 4-D input, zero padding given as numbers; anything else (and whatever needs a gradient, as in
-    training) runs ``nn.Conv2d``'s forward. Same output up to float summation order.
+    Only for 4-D input, zero padding given as numbers; anything else (whatever needs a gradient, as in
+    training, and FX symbolic tracing) runs ``nn.Conv2d``'s forward. Same output up to float summation order.
     """
 
     def _conv_forward(self, input: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+        if isinstance(input, Proxy):  # FX symbolic tracing (torchvision's feature extraction, FX
+            return super()._conv_forward(input, weight, bias)  # quantisation) records nn.Conv2d's convolution
         padding = self.padding
         direct = input.dim() == 4 and self.padding_mode == "zeros" and onednn_inference_ok(input, weight, bias)
         if not direct or isinstance(padding, str):  # "same"/"valid" padding: nn.Conv2d's own forward
