@@ -123,7 +123,8 @@ def test_swap_keeps_parameters_keys_and_subclasses() -> None:
     net.eval()
     assert use_onednn_convolutions(net) is net
     assert [type(m) for m in (net[0], net[1][1], net[2])] == [OneDnnConv2d, OneDnnConv2d, OwnConv]
-    assert [net[0].weight, net[1][1].weight, net[2].weight] == weights  # the same objects: optimisers keep them
+    swapped = [net[0].weight, net[1][1].weight, net[2].weight]
+    assert all(a is b for a, b in zip(swapped, weights, strict=True))  # the same objects: optimisers keep them
     assert net[1][1].bias is None and not net[0].training
     assert list(net.state_dict()) == keys
 

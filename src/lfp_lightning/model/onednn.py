@@ -52,11 +52,14 @@ class OneDnnConv2d(nn.Conv2d):
     """
 
     def _conv_forward(self, input: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
-        if isinstance(input, Proxy):  # FX symbolic tracing (torchvision's feature extraction, FX
-            return super()._conv_forward(input, weight, bias)  # quantisation) records nn.Conv2d's convolution
         padding = self.padding
-        direct = input.dim() == 4 and self.padding_mode == "zeros" and onednn_inference_ok(input, weight, bias)
-        if not direct or isinstance(padding, str):  # "same"/"valid" padding: nn.Conv2d's own forward
+        if (
+            isinstance(input, Proxy)  # FX symbolic tracing (torchvision's feature extraction, FX quantisation)
+            or isinstance(padding, str)  # "same" / "valid"
+            or input.dim() != 4
+            or self.padding_mode != "zeros"
+            or not onednn_inference_ok(input, weight, bias)
+        ):
             return super()._conv_forward(input, weight, bias)
         if input.shape[1] != weight.shape[1] * self.groups:  # oneDNN's own message names no shapes
             raise ValueError(

@@ -58,10 +58,10 @@ VEHICLE_TYPES = (  # id, length, width, height, probability
     ("truck", 8.0, 2.45, 3.3, 0.08),
 )
 PALETTE = ((200, 30, 30), (30, 60, 170), (230, 230, 230), (25, 25, 25), (140, 140, 145), (200, 160, 30), (40, 120, 60))
+PED_PALETTE = ((180, 60, 60), (60, 80, 160), (70, 70, 70), (200, 180, 120), (90, 140, 90))
 _POS3D = sumo_api.constants.VAR_POSITION3D
 _ANGLE = sumo_api.constants.VAR_ANGLE
 _POSE_VARS = (_POS3D, _ANGLE)
-PED_PALETTE = ((180, 60, 60), (60, 80, 160), (70, 70, 70), (200, 180, 120), (90, 140, 90))
 Pose = tuple[str, tuple[float, float, float], float]  # SUMO id, position (x, y, z; front bumper for vehicles), angle
 Near = Callable[[float, float], bool]  # whether an actor at planar (x, y) is wanted
 
