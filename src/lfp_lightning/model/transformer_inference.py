@@ -14,6 +14,9 @@ multiply-adds, where oneDNN's ≈ 15 µs call overhead dominates), CUDA, autocas
 ``torch.compile`` (inductor chooses its own kernels), ``torch.backends.mkldnn.flags(enabled=False)`` and a
 PyTorch without the operator use ``F.linear``.
 
+The attention itself is ``attention.scaled_dot_product_attention``: PyTorch's kernel, or on the CPU for the
+larger products two grouped oneDNN convolutions around an in-place softmax.
+
 ``decoder_inference`` takes an optional additive score bias for the cross-attention, so that a caller can
 hand it the distinct rows of a memory with repeats and the log of their multiplicities (the LiDAR branch).
 """
@@ -24,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from lfp_lightning.model.attention import scaled_dot_product_attention
 from lfp_lightning.model.onednn import onednn_available, onednn_inference_ok
 
 __all__ = [
@@ -85,7 +89,7 @@ def attend(attn: nn.MultiheadAttention, x: Tensor, memory: Tensor | None, bias: 
     def heads(z: Tensor) -> Tensor:
         return z.unflatten(-1, (h, e // h)).transpose(1, 2)  # [B, H, L, E / H]
 
-    out = F.scaled_dot_product_attention(heads(q), heads(k), heads(v), attn_mask=bias)
+    out = scaled_dot_product_attention(heads(q), heads(k), heads(v), bias)
     return linear(out.transpose(1, 2).reshape(b, t, e), attn.out_proj.weight, attn.out_proj.bias)
 
 
