@@ -27,6 +27,7 @@ import threading
 from collections.abc import Callable, Sequence
 
 from lfp_lightning import extras
+from lfp_lightning.malloc_tuning import keep_freed_memory
 
 LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
 
@@ -148,11 +149,16 @@ QUICK_EXIT_COMMANDS = frozenset({"generate"})
 def console_main() -> None:
     """The ``lfp`` console script: ``main()`` and exit with its status.
 
+    First it sets glibc's malloc to keep freed memory (``malloc_tuning.keep_freed_memory``; off with
+    ``LFP_KEEP_FREED_MEMORY=0``): without that, a CPU forward of the paper config spends about a third of its
+    time in page faults on memory it had just freed.
+
     After a ``QUICK_EXIT_COMMANDS`` command the ``atexit`` handlers run and the standard streams are flushed,
     then the process ends with ``os._exit``, skipping the interpreter's teardown. Daemon threads (tqdm's
     monitor) end with the process either way; with a non-daemon thread still running, which the ordinary exit
     would wait for, it exits the ordinary way.
     """
+    keep_freed_memory()  # before anything large is allocated: every later tensor reuses freed pages
     status = main()
     others = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon]
     if sys.argv[1:2] and sys.argv[1] in QUICK_EXIT_COMMANDS and not others:

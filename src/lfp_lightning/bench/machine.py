@@ -9,6 +9,8 @@ from typing import Any
 
 import torch
 
+from lfp_lightning.malloc_tuning import allocator_setting
+
 __all__ = ["cpu_model", "machine_info"]
 
 
@@ -47,6 +49,7 @@ def machine_info(device: str | torch.device = "cpu") -> dict[str, Any]:
         "python_version": platform.python_version(),
         "platform": platform.platform(),
         "cuda_available": torch.cuda.is_available(),
+        "malloc": allocator_setting(),
     }
     if device.type == "cuda":
         index = device.index if device.index is not None else torch.cuda.current_device()

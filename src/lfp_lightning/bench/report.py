@@ -146,7 +146,7 @@ def goals(data: dict[str, Any]) -> list[dict[str, Any]]:
 def _machine(run: dict[str, Any]) -> list[str]:
     m = run.get("machine", {})
     keys = ("device", "cpu_model", "cpu_usable_cores", "torch_threads", "load_average_1m", "torch_version",
-            "gpu_name", "cuda_version", "time_utc")  # fmt: skip
+            "malloc", "gpu_name", "cuda_version", "time_utc")  # fmt: skip
     return _table(["field", "value"], [[k, _f(m.get(k), 2)] for k in keys if k in m])
 
 

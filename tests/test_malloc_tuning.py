@@ -1,0 +1,82 @@
+"""``keep_freed_memory``: freed memory is reused without page faults (glibc), measured in a child process."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from lfp_lightning import cli, malloc_tuning
+
+glibc_only = pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt tuning applies to glibc only")
+
+_CHILD = textwrap.dedent(
+    """
+    import ctypes, json, resource
+    from lfp_lightning.malloc_tuning import allocator_setting, keep_freed_memory
+
+    kept = keep_freed_memory()
+    libc = ctypes.CDLL(None)
+    libc.malloc.restype = ctypes.c_void_p
+    libc.malloc.argtypes = [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    size = 64 << 20
+    faults = []
+    for _ in range(3):  # allocate, write every page, free
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        block = libc.malloc(size)
+        ctypes.memset(block, 1, size)
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+        libc.free(block)
+    print(json.dumps({"kept": kept, "faults": faults, "setting": allocator_setting()}))
+    """
+)
+
+
+def _child(opt_out: bool) -> dict[str, object]:
+    env = dict(os.environ)
+    env.pop(malloc_tuning.OPT_OUT_ENV, None)
+    if opt_out:
+        env[malloc_tuning.OPT_OUT_ENV] = "0"
+    done = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, check=True)
+    return dict(json.loads(done.stdout.strip().splitlines()[-1]))
+
+
+@glibc_only
+def test_freed_memory_is_reused_without_page_faults() -> None:
+    pages = (64 << 20) // os.sysconf("SC_PAGE_SIZE")
+    kept, default = _child(opt_out=False), _child(opt_out=True)
+    assert kept["kept"] is True and "freed memory kept" in str(kept["setting"])
+    assert default["kept"] is False and str(default["setting"]).endswith("defaults")
+    kept_faults, default_faults = kept["faults"], default["faults"]
+    assert isinstance(kept_faults, list) and isinstance(default_faults, list)
+    # the first pass faults its pages in either way; later passes reuse them only when freed memory is kept
+    assert kept_faults[0] > pages // 2 and default_faults[0] > pages // 2
+    assert max(kept_faults[1:]) < pages // 20
+    assert min(default_faults[1:]) > pages // 2
+
+
+def test_console_script_sets_it_first(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    calls: list[str] = []
+
+    def recorded() -> bool:
+        calls.append("kept")
+        return True
+
+    monkeypatch.setattr(cli, "keep_freed_memory", recorded)
+    monkeypatch.setattr(sys, "argv", ["lfp", "--help"])
+    with pytest.raises(SystemExit) as exit_info:
+        cli.console_main()
+    assert exit_info.value.code == 0 and calls == ["kept"]
+    assert "usage: lfp" in capsys.readouterr().out
+
+
+def test_other_c_libraries_are_left_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(malloc_tuning.platform, "libc_ver", lambda: ("", ""))
+    monkeypatch.delenv(malloc_tuning.OPT_OUT_ENV, raising=False)
+    assert malloc_tuning.keep_freed_memory() is False
