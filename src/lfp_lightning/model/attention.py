@@ -15,9 +15,10 @@ one group per (sample, head), on channels-last tensors laid out so that no opera
   element before it writes it, checked once per process by ``inplace_softmax_ok``);
 * output ``[T, B*E]``: the probabilities ``[T, B*H*U]`` convolved with ``v`` transposed, ``[B*E, U]``.
 
-Why: PyTorch's CPU flash-attention kernel runs its block products through MKL's sgemm, which on this
-project's AMD EPYC host reaches about a third of oneDNN's rate at head dimension 32 (its time barely
-changes between head dimensions 8 and 32; docs/model.md, "Attention kernel"). The softmax is done in
+Why: PyTorch's CPU flash-attention kernel does its block products with MKL's sgemm, which on this
+project's AMD EPYC host runs far below oneDNN (about 69 against 158 GFLOP/s on the feed-forward's
+product), and its time there is not its FLOPs: 7.0 ms for 8 heads x 600 x 600 at head dimension 8 as at
+32 (docs/model.md, "Attention kernel"). The softmax is done in
 place because a second scores-sized buffer (11.5 MB at 8 heads x 600 x 600) is, as often as not, fresh
 memory from the kernel, whose page faults cost more than the products. Anything else, and the smaller
 products where the two calls' overhead wins, use ``F.scaled_dot_product_attention``. Same result up to
