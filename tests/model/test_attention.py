@@ -140,3 +140,19 @@ def test_lidar_sized_decoder_takes_the_onednn_path_and_equals_the_module(
         expected = decoder(query, memory)
     assert onednn_calls == [(1, 8, 300, 32), (1, 8, 300, 32)]
     torch.testing.assert_close(got, expected, atol=2e-5, rtol=1e-5)
+
+
+@needs_onednn
+def test_scores_in_another_layout_are_still_right(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Should oneDNN return the scores in plain NCHW layout, the path copies them and stays exact."""
+    convolution = torch.mkldnn_convolution
+
+    def nchw(*args: Any) -> Tensor:
+        return convolution(*args).contiguous()  # [1, C, T, 1] in NCHW order: not channels-last any more
+
+    monkeypatch.setattr(torch, "mkldnn_convolution", nchw)
+    g = torch.Generator().manual_seed(7)
+    q, k, v = _heads(2, 300, 8, 32, g), _heads(2, 200, 8, 32, g), _heads(2, 200, 8, 32, g)
+    with torch.inference_mode():
+        got = attention.onednn_attention(q, k, v, None)
+    torch.testing.assert_close(got, _reference(q, k, v, None), atol=3e-6, rtol=1e-5)
