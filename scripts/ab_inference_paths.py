@@ -1,0 +1,133 @@
+"""A/B of two CPU inference choices on the paper config, C and D interleaved (batch 1, one thread, float32).
+
+    python scripts/ab_inference_paths.py attention --rounds 12   # oneDNN attention against PyTorch's kernel
+    python scripts/ab_inference_paths.py attention --malloc-defaults   # the same with glibc's malloc as is
+    python scripts/ab_inference_paths.py allocator --rounds 8    # freed memory kept against glibc's defaults
+
+``attention`` times both kernels in one process, round by round (``model.attention``'s eligibility test
+switched off for "pytorch"), with freed memory kept as the ``lfp`` command keeps it unless
+``--malloc-defaults``. ``allocator`` runs the same timing twice in child processes, one with
+``keep_freed_memory()`` and one without, one after the other, and counts page faults a forward. Prints one
+JSON object per setting: median ms of C and D, D - C, the paired median of D/C with its IQR, faults.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+
+import torch
+
+
+def _faults() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+
+def _forwards() -> dict[str, Callable[[], object]]:
+    from lfp_lightning.bench.inputs import make_sensors, named_configs
+    from lfp_lightning.bench.latency import build_eval_nets
+    from lfp_lightning.bench.scans import simtown_static_scans
+
+    scan = simtown_static_scans("town_grid", 1, seed=1)[0].points
+    ((_, config),) = named_configs(["paper"])
+    sensors = make_sensors(config, 1, scan, seed=0)
+    nets = build_eval_nets(config, ["C", "D"], torch.device("cpu"))
+
+    def forward(net: torch.nn.Module) -> Callable[[], object]:
+        def run() -> object:
+            with torch.inference_mode():
+                return net(sensors)
+
+        return run
+
+    return {variant: forward(net) for variant, net in nets.items()}
+
+
+def _summary(setting: str, ms: dict[str, list[float]], faults: dict[str, list[int]]) -> dict[str, object]:
+    ratios = sorted(d / c for c, d in zip(ms["C"], ms["D"], strict=True))
+    q = len(ratios) // 4
+    return {
+        "setting": setting,
+        "rounds": len(ratios),
+        "c_ms": round(statistics.median(ms["C"]), 1),
+        "d_ms": round(statistics.median(ms["D"]), 1),
+        "d_minus_c_ms": round(statistics.median(ms["D"]) - statistics.median(ms["C"]), 1),
+        "d_over_c_paired": round(statistics.median(ratios), 4),
+        "d_over_c_iqr": [round(ratios[q], 4), round(ratios[-1 - q], 4)],
+        "faults_per_forward": {v: int(statistics.median(f)) for v, f in faults.items()},
+    }
+
+
+def _time(rounds: int, settings: dict[str, Callable[[], None]]) -> list[dict[str, object]]:
+    """Rounds of C and D under each setting (orders alternate), one warm-up round first."""
+    forwards = _forwards()
+    ms: dict[str, dict[str, list[float]]] = {s: {"C": [], "D": []} for s in settings}
+    faults: dict[str, dict[str, list[int]]] = {s: {"C": [], "D": []} for s in settings}
+    for r in range(rounds + 1):
+        for setting in list(settings) if r % 2 == 0 else list(settings)[::-1]:
+            settings[setting]()
+            for variant in ("D", "C") if r % 2 == 0 else ("C", "D"):
+                before, start = _faults(), time.perf_counter()
+                forwards[variant]()
+                elapsed = 1e3 * (time.perf_counter() - start)
+                if r:
+                    ms[setting][variant].append(elapsed)
+                    faults[setting][variant].append(_faults() - before)
+    return [_summary(s, ms[s], faults[s]) for s in settings]
+
+
+def _attention(rounds: int, malloc_defaults: bool) -> None:
+    from lfp_lightning.malloc_tuning import allocator_setting, keep_freed_memory
+    from lfp_lightning.model import attention
+
+    if not malloc_defaults:
+        keep_freed_memory()
+
+    eligible = attention._onednn_eligible
+
+    def use(kernel: str) -> Callable[[], None]:
+        def switch() -> None:
+            attention._onednn_eligible = eligible if kernel == "onednn" else (lambda *args: False)
+
+        return switch
+
+    for row in _time(rounds, {"pytorch": use("pytorch"), "onednn": use("onednn")}):
+        print(json.dumps({**row, "malloc": allocator_setting()}))
+
+
+def _allocator(rounds: int, _: bool) -> None:
+    for keep in ("0", "1"):
+        env = dict(os.environ, AB_KEEP_FREED_MEMORY=keep)
+        subprocess.run([sys.executable, __file__, "allocator-child", "--rounds", str(rounds)], env=env, check=True)
+
+
+def _allocator_child(rounds: int, _: bool) -> None:
+    from lfp_lightning.malloc_tuning import allocator_setting, keep_freed_memory
+
+    if os.environ.get("AB_KEEP_FREED_MEMORY") == "1":
+        keep_freed_memory()
+    (row,) = _time(rounds, {allocator_setting(): lambda: None})
+    row["peak_rss_gib"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)
+    print(json.dumps(row), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("compare", choices=("attention", "allocator", "allocator-child"))
+    parser.add_argument("--rounds", type=int, default=8)
+    parser.add_argument("--malloc-defaults", action="store_true", help="attention: leave glibc's malloc as is")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    compare = {"attention": _attention, "allocator": _allocator, "allocator-child": _allocator_child}[args.compare]
+    compare(args.rounds, args.malloc_defaults)
+
+
+if __name__ == "__main__":
+    main()
