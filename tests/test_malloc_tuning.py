@@ -18,8 +18,9 @@ glibc_only = pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallo
 _CHILD = textwrap.dedent(
     """
     import ctypes, json, resource
-    from lfp_lightning.malloc_tuning import allocator_setting, keep_freed_memory
+    from lfp_lightning.malloc_tuning import allocator_setting, freed_memory_kept, keep_freed_memory
 
+    kept_before = freed_memory_kept()
     kept = keep_freed_memory()
     libc = ctypes.CDLL(None)
     libc.malloc.restype = ctypes.c_void_p
@@ -33,7 +34,8 @@ _CHILD = textwrap.dedent(
         ctypes.memset(block, 1, size)
         faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
         libc.free(block)
-    print(json.dumps({"kept": kept, "faults": faults, "setting": allocator_setting()}))
+    print(json.dumps({"before": kept_before, "kept": kept, "after": freed_memory_kept(), "faults": faults,
+                      "setting": allocator_setting()}))
     """
 )
 
@@ -51,8 +53,9 @@ def _child(opt_out: bool) -> dict[str, object]:
 def test_freed_memory_is_reused_without_page_faults() -> None:
     pages = (64 << 20) // os.sysconf("SC_PAGE_SIZE")
     kept, default = _child(opt_out=False), _child(opt_out=True)
-    assert kept["kept"] is True and "freed memory kept" in str(kept["setting"])
-    assert default["kept"] is False and str(default["setting"]).endswith("defaults")
+    assert kept["before"] is False and kept["kept"] is True and kept["after"] is True
+    assert "freed memory kept" in str(kept["setting"])
+    assert default["kept"] is False and default["after"] is False and str(default["setting"]).endswith("defaults")
     kept_faults, default_faults = kept["faults"], default["faults"]
     assert isinstance(kept_faults, list) and isinstance(default_faults, list)
     # the first pass faults its pages in either way; later passes reuse them only when freed memory is kept
@@ -80,3 +83,28 @@ def test_other_c_libraries_are_left_alone(monkeypatch: pytest.MonkeyPatch) -> No
     monkeypatch.setattr(malloc_tuning.platform, "libc_ver", lambda: ("", ""))
     monkeypatch.delenv(malloc_tuning.OPT_OUT_ENV, raising=False)
     assert malloc_tuning.keep_freed_memory() is False
+
+
+@pytest.mark.parametrize("parent_kept", [True, False])
+def test_closed_loop_workers_follow_their_parent(parent_kept: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A spawned closed-loop worker keeps freed memory exactly when the process that started it did."""
+    import torch
+
+    from lfp_lightning import worker_lifetime
+    from lfp_lightning.closed_loop import evaluation
+
+    calls: list[str] = []
+
+    def recorded() -> bool:
+        calls.append("kept")
+        return True
+
+    monkeypatch.setattr(malloc_tuning, "keep_freed_memory", recorded)
+    monkeypatch.setattr(worker_lifetime, "exit_with_parent", lambda: None)
+    monkeypatch.setattr(evaluation, "_PROGRESS", None)
+    threads = torch.get_num_threads()
+    try:
+        evaluation._init_worker("queue", threads, parent_kept)
+    finally:
+        torch.set_num_threads(threads)
+    assert calls == (["kept"] if parent_kept else [])

@@ -9,7 +9,8 @@ off (``M_MMAP_MAX = 0``: requests come from the heap; glibc still maps memory wh
 trimming off (``M_TRIM_THRESHOLD`` at its largest), so the next forward reuses the pages the last one freed.
 The price is that the process's resident size stays at its peak.
 
-The ``lfp`` console script calls it first thing (``LFP_KEEP_FREED_MEMORY=0`` turns it off). A Python program
+The ``lfp`` console script calls it first thing (``LFP_KEEP_FREED_MEMORY=0`` turns it off), and the closed
+loop's spawned workers repeat it where their parent had it (``freed_memory_kept``). A Python program
 that runs LFP in a loop can call it itself, or preload jemalloc or tcmalloc as PyTorch's CPU tuning guide
 suggests. Other C libraries (musl, macOS, Windows) are left alone.
 """
@@ -20,7 +21,14 @@ import ctypes
 import os
 import platform
 
-__all__ = ["M_MMAP_MAX", "M_TRIM_THRESHOLD", "OPT_OUT_ENV", "allocator_setting", "keep_freed_memory"]
+__all__ = [
+    "M_MMAP_MAX",
+    "M_TRIM_THRESHOLD",
+    "OPT_OUT_ENV",
+    "allocator_setting",
+    "freed_memory_kept",
+    "keep_freed_memory",
+]
 
 M_TRIM_THRESHOLD = -1  # glibc's mallopt parameters (malloc.h)
 M_MMAP_MAX = -4
@@ -41,6 +49,11 @@ def keep_freed_memory() -> bool:
     mallopt.restype = ctypes.c_int
     global _kept
     _kept = bool(mallopt(M_MMAP_MAX, 0)) and bool(mallopt(M_TRIM_THRESHOLD, _LARGEST_INT))
+    return _kept
+
+
+def freed_memory_kept() -> bool:
+    """Whether ``keep_freed_memory`` took effect in this process (spawned workers ask so as to do the same)."""
     return _kept
 
 

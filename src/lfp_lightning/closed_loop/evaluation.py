@@ -34,6 +34,7 @@ from lfp_lightning.closed_loop.ego_motion import EgoMotion, SumoDriverMotion
 from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
 from lfp_lightning.closed_loop.score_types import RouteScore
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.malloc_tuning import freed_memory_kept
 from lfp_lightning.planning.vehicle import VehicleModel
 
 __all__ = [
@@ -329,12 +330,16 @@ def run_job(
 _PROGRESS: Any = None  # the worker's progress queue
 
 
-def _init_worker(progress: Any, threads: int) -> None:
+def _init_worker(progress: Any, threads: int, keep_memory: bool) -> None:
+    """A spawned worker: progress queue, exit with the parent, its share of threads, the parent's malloc setting."""
     global _PROGRESS
     _PROGRESS = progress
+    from lfp_lightning.malloc_tuning import keep_freed_memory
     from lfp_lightning.worker_lifetime import exit_with_parent
 
     exit_with_parent()
+    if keep_memory:
+        keep_freed_memory()
     import torch
 
     torch.set_num_threads(threads)
@@ -414,7 +419,7 @@ def _run_in_workers(
     threads = max(1, (os.cpu_count() or 1) // workers)
     try:
         with ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_init_worker, initargs=(progress, threads)
+            workers, mp_context=context, initializer=_init_worker, initargs=(progress, threads, freed_memory_kept())
         ) as pool:
             pending: dict[Future[RouteScore], tuple[AgentSpec, int]] = {
                 pool.submit(_worker_job, setup, spec, index): (spec, index) for spec, index in jobs
