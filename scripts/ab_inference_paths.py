@@ -32,22 +32,14 @@ def _faults() -> int:
 
 def _forwards() -> dict[str, Callable[[], object]]:
     from lfp_lightning.bench.inputs import make_sensors, named_configs
-    from lfp_lightning.bench.latency import build_eval_nets
+    from lfp_lightning.bench.latency import _forward_fn, build_eval_nets
     from lfp_lightning.bench.scans import simtown_static_scans
 
     scan = simtown_static_scans("town_grid", 1, seed=1)[0].points
     ((_, config),) = named_configs(["paper"])
     sensors = make_sensors(config, 1, scan, seed=0)
-    nets = build_eval_nets(config, ["C", "D"], torch.device("cpu"))
-
-    def forward(net: torch.nn.Module) -> Callable[[], object]:
-        def run() -> object:
-            with torch.inference_mode():
-                return net(sensors)
-
-        return run
-
-    return {variant: forward(net) for variant, net in nets.items()}
+    cpu = torch.device("cpu")
+    return {v: _forward_fn(net, sensors, cpu, False) for v, net in build_eval_nets(config, ["C", "D"], cpu).items()}
 
 
 def _summary(setting: str, ms: dict[str, list[float]], faults: dict[str, list[int]]) -> dict[str, object]:
@@ -102,13 +94,13 @@ def _attention(rounds: int, malloc_defaults: bool) -> None:
         print(json.dumps({**row, "malloc": allocator_setting()}))
 
 
-def _allocator(rounds: int, _: bool) -> None:
+def _allocator(rounds: int) -> None:
     for keep in ("0", "1"):
         env = dict(os.environ, AB_KEEP_FREED_MEMORY=keep)
         subprocess.run([sys.executable, __file__, "allocator-child", "--rounds", str(rounds)], env=env, check=True)
 
 
-def _allocator_child(rounds: int, _: bool) -> None:
+def _allocator_child(rounds: int) -> None:
     from lfp_lightning.malloc_tuning import allocator_setting, keep_freed_memory
 
     if os.environ.get("AB_KEEP_FREED_MEMORY") == "1":
@@ -118,15 +110,24 @@ def _allocator_child(rounds: int, _: bool) -> None:
     print(json.dumps(row), flush=True)
 
 
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("compare", choices=("attention", "allocator", "allocator-child"))
-    parser.add_argument("--rounds", type=int, default=8)
+    parser.add_argument("--rounds", type=_positive, default=8, help="timed rounds after one warm-up round")
     parser.add_argument("--malloc-defaults", action="store_true", help="attention: leave glibc's malloc as is")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    compare = {"attention": _attention, "allocator": _allocator, "allocator-child": _allocator_child}[args.compare]
-    compare(args.rounds, args.malloc_defaults)
+    if args.compare == "attention":
+        _attention(args.rounds, args.malloc_defaults)
+    else:
+        (_allocator if args.compare == "allocator" else _allocator_child)(args.rounds)
 
 
 if __name__ == "__main__":
