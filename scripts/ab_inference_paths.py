@@ -2,11 +2,14 @@
 
     python scripts/ab_inference_paths.py attention --rounds 12   # oneDNN attention against PyTorch's kernel
     python scripts/ab_inference_paths.py attention --malloc-defaults   # the same with glibc's malloc as is
+    python scripts/ab_inference_paths.py softmax --rounds 12     # oneDNN attention: unshifted 2**s against softmax
     python scripts/ab_inference_paths.py allocator --rounds 8    # freed memory kept against glibc's defaults
 
 ``attention`` times both kernels in one process, round by round (``model.attention``'s eligibility test
 switched off for "pytorch"), with freed memory kept as the ``lfp`` command keeps it unless
-``--malloc-defaults``. ``allocator`` runs the same timing twice in child processes, one with
+``--malloc-defaults``. ``softmax`` does the same for the oneDNN path's two softmax variants (the unshifted
+base-2 exponentials, or the shifted in-place softmax for every call: ``model.attention._unshifted_attention``
+switched off for "shifted"). ``allocator`` runs the same timing twice in child processes, one with
 ``keep_freed_memory()`` and one without, one after the other, and counts page faults a forward. Prints one
 JSON object per setting: median ms of C and D, D - C, the paired median of D/C with its IQR, faults.
 """
@@ -75,23 +78,28 @@ def _time(rounds: int, settings: dict[str, Callable[[], None]]) -> list[dict[str
     return [_summary(s, ms[s], faults[s]) for s in settings]
 
 
-def _attention(rounds: int, malloc_defaults: bool) -> None:
+def _switchable(rounds: int, malloc_defaults: bool, name: str, off: object, settings: tuple[str, str]) -> None:
+    """Time ``model.attention.<name>`` replaced by ``off`` (setting ``settings[0]``) against it as is."""
     from lfp_lightning.malloc_tuning import allocator_setting, keep_freed_memory
     from lfp_lightning.model import attention
 
     if not malloc_defaults:
         keep_freed_memory()
+    original = getattr(attention, name)
 
-    eligible = attention._onednn_eligible
+    def use(replacement: object) -> Callable[[], None]:
+        return lambda: setattr(attention, name, replacement)
 
-    def use(kernel: str) -> Callable[[], None]:
-        def switch() -> None:
-            attention._onednn_eligible = eligible if kernel == "onednn" else (lambda *args: False)
-
-        return switch
-
-    for row in _time(rounds, {"pytorch": use("pytorch"), "onednn": use("onednn")}):
+    for row in _time(rounds, {settings[0]: use(off), settings[1]: use(original)}):
         print(json.dumps({**row, "malloc": allocator_setting()}))
+
+
+def _attention(rounds: int, malloc_defaults: bool) -> None:
+    _switchable(rounds, malloc_defaults, "_onednn_eligible", lambda *args: False, ("pytorch", "onednn"))
+
+
+def _softmax(rounds: int, malloc_defaults: bool) -> None:
+    _switchable(rounds, malloc_defaults, "_unshifted_attention", lambda *args: None, ("shifted", "unshifted"))
 
 
 def _allocator(rounds: int) -> None:
@@ -119,13 +127,13 @@ def _positive(text: str) -> int:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("compare", choices=("attention", "allocator", "allocator-child"))
+    parser.add_argument("compare", choices=("attention", "softmax", "allocator", "allocator-child"))
     parser.add_argument("--rounds", type=_positive, default=8, help="timed rounds after one warm-up round")
-    parser.add_argument("--malloc-defaults", action="store_true", help="attention: leave glibc's malloc as is")
+    parser.add_argument("--malloc-defaults", action="store_true", help="attention, softmax: leave glibc's malloc as is")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    if args.compare == "attention":
-        _attention(args.rounds, args.malloc_defaults)
+    if args.compare in ("attention", "softmax"):
+        (_attention if args.compare == "attention" else _softmax)(args.rounds, args.malloc_defaults)
     else:
         (_allocator if args.compare == "allocator" else _allocator_child)(args.rounds)
 

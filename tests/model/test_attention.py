@@ -156,3 +156,63 @@ def test_scores_in_another_layout_are_still_right(monkeypatch: pytest.MonkeyPatc
     with torch.inference_mode():
         got = attention.onednn_attention(q, k, v, None)
     torch.testing.assert_close(got, _reference(q, k, v, None), atol=3e-6, rtol=1e-5)
+
+
+@pytest.fixture
+def unshifted_results(monkeypatch: pytest.MonkeyPatch) -> list[bool]:
+    """Records, per oneDNN call, whether the unshifted base-2 softmax served it (False: the shifted fallback)."""
+    results: list[bool] = []
+    unshifted = attention._unshifted_attention
+
+    def recorded(*args: Any) -> Tensor | None:
+        out = unshifted(*args)
+        results.append(out is not None)
+        return out
+
+    monkeypatch.setattr(attention, "_unshifted_attention", recorded)
+    return results
+
+
+@needs_onednn
+@pytest.mark.parametrize(
+    ("case", "unshifted"),
+    [("ordinary", True), ("huge-scores", False), ("all-keys-far-below", False), ("one-row-overflows", False)],
+)
+def test_unshifted_softmax_or_its_fallback_equals_the_reference(
+    case: str, unshifted: bool, unshifted_results: list[bool]
+) -> None:
+    """Scores whose ``2**s`` row sums leave ``UNSHIFTED_SUM_RANGE`` (overflow, or every term vanishing) take the
+    shifted softmax and still give the reference, as closely as PyTorch's kernel (scores in the hundreds carry
+    float32 rounding of about 1e-5 into the weights); ordinary ones take the unshifted path."""
+    g = torch.Generator().manual_seed(11)
+    q, k, v = _heads(2, 300, 8, 32, g), _heads(2, 200, 8, 32, g), _heads(2, 200, 8, 32, g)
+    bias = torch.rand(2, 1, 1, 200, generator=g).mul(3.0).log1p()
+    if case == "huge-scores":  # |q k| / sqrt(D) in the hundreds: 2**s overflows float32
+        q = q * 60.0
+    elif case == "all-keys-far-below":  # every score near -150 (natural units): 2**s sums underflow
+        bias = bias - 150.0
+    elif case == "one-row-overflows":  # one query of one head alone
+        q = q.clone()
+        q[1, 3, 17] *= 80.0
+    with torch.inference_mode():
+        got = scaled_dot_product_attention(q, k, v, bias)
+        pytorch = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)
+    assert unshifted_results == [unshifted]
+    expected = _reference(q, k, v, bias)
+    error, pytorch_error = (got - expected).abs().max().item(), (pytorch - expected).abs().max().item()
+    assert error <= max(3e-6, 1.5 * pytorch_error), (error, pytorch_error)
+
+
+@needs_onednn
+def test_nan_queries_give_nan_rows_as_pytorch_does(unshifted_results: list[bool]) -> None:
+    """A NaN query makes its rows NaN, through the fallback, and leaves the other rows as PyTorch has them."""
+    g = torch.Generator().manual_seed(12)
+    q, k, v = _heads(1, 300, 8, 32, g), _heads(1, 200, 8, 32, g), _heads(1, 200, 8, 32, g)
+    q = q.clone()
+    q[0, 2, 5, 0] = float("nan")
+    with torch.inference_mode():
+        got = scaled_dot_product_attention(q, k, v, None)
+        pytorch = F.scaled_dot_product_attention(q, k, v)
+    assert unshifted_results == [False]
+    assert torch.equal(got.isnan(), pytorch.isnan()) and bool(got[0, 2, 5].isnan().all())
+    torch.testing.assert_close(got.nan_to_num(), pytorch.nan_to_num(), atol=3e-6, rtol=1e-5)
