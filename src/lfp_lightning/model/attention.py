@@ -106,16 +106,16 @@ def _weighted_values(rows: Tensor, v: Tensor) -> Tensor:
 
 
 def _unshifted_attention(q: Tensor, k: Tensor, v: Tensor, bias: Tensor | None) -> Tensor | None:
-    """``[T, B*H, D]`` from unshifted base-2 exponentials, or None where a row sum leaves ``UNSHIFTED_SUM_RANGE``."""
+    """``[T, B*H, D]`` from unshifted base-2 exponentials; None where a row sum leaves ``UNSHIFTED_SUM_RANGE`` or
+    the output is not finite (the caller then takes the shifted softmax)."""
     b, h, t, _ = q.shape
     rows = _scores(q, k, bias, _LOG2_E)
-    terms = rows.view(t, b * h, -1).exp2_()
-    sums = terms.sum(-1, keepdim=True)  # [T, B*H, 1]
+    sums = rows.view(t, b * h, -1).exp2_().sum(-1, keepdim=True)  # [T, B*H, 1]
     low, high = torch.aminmax(sums)
     if not (UNSHIFTED_SUM_RANGE[0] <= float(low) and float(high) <= UNSHIFTED_SUM_RANGE[1]):  # NaN fails too
         return None
     out = _weighted_values(rows, v).div_(sums)
-    return out if bool(torch.isfinite(out).all()) else None
+    return out if math.isfinite(float(out.sum())) else None  # inf or NaN anywhere makes the sum so
 
 
 def onednn_attention(q: Tensor, k: Tensor, v: Tensor, bias: Tensor | None = None) -> Tensor:
