@@ -126,7 +126,7 @@ def onednn_attention(q: Tensor, k: Tensor, v: Tensor, bias: Tensor | None = None
     """
     b, h, t, d = q.shape
     out = _unshifted_attention(q, k, v, bias)
-    if out is None:  # a row's scores too large or all too small for 2**s unshifted: the shifted softmax
+    if out is None:  # a row sum out of range (scores too large, or all far below) or a non-finite output
         rows = _scores(q, k, bias, 1.0)
         probs = rows.view(t, b * h, -1)
         torch.ops.aten._softmax.out(probs, -1, False, out=probs)
