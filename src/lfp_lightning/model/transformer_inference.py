@@ -15,7 +15,7 @@ multiply-adds, where oneDNN's ≈ 15 µs call overhead dominates), CUDA, autocas
 PyTorch without the operator use ``F.linear``.
 
 The attention itself is ``attention.scaled_dot_product_attention``: PyTorch's kernel, or on the CPU for the
-larger products two grouped oneDNN convolutions around an in-place softmax.
+larger products two grouped oneDNN convolutions around an unshifted base-2 softmax.
 
 ``decoder_inference`` takes an optional additive score bias for the cross-attention, so that a caller can
 hand it the distinct rows of a memory with repeats and the log of their multiplicities (the LiDAR branch).
