@@ -34,7 +34,7 @@ from lfp_lightning.closed_loop.ego_motion import EgoMotion, SumoDriverMotion
 from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
 from lfp_lightning.closed_loop.score_types import RouteScore
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.malloc_tuning import freed_memory_kept, keep_freed_memory
+from lfp_lightning.malloc_tuning import freed_memory_kept
 from lfp_lightning.planning.vehicle import VehicleModel
 
 __all__ = [
@@ -334,6 +334,7 @@ def _init_worker(progress: Any, threads: int, keep_memory: bool) -> None:
     """A spawned worker: progress queue, exit with the parent, its share of threads, the parent's malloc setting."""
     global _PROGRESS
     _PROGRESS = progress
+    from lfp_lightning.malloc_tuning import keep_freed_memory
     from lfp_lightning.worker_lifetime import exit_with_parent
 
     exit_with_parent()
