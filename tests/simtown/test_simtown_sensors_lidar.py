@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from lfp_lightning.data.rig import LidarSpec, translation_matrix
+from lfp_lightning.simtown.actor_shapes import LIGHT_HEAD_SIZE
 from lfp_lightning.simtown.lidar import REFLECTIVITY, LidarSimulator, beam_directions
 from lfp_lightning.simtown.scene import ActorBox, LightHead, StaticMesh, SurfaceClass
 from lfp_lightning.structures import Agent, Signal
@@ -81,7 +82,7 @@ def test_actors_and_light_heads_return_points_on_their_surfaces() -> None:
 
     in_car = np.all(np.abs(local(car.center, car.yaw)) <= car.size / 2 + 0.01, axis=1)
     in_walker = np.all(np.abs(local(walker.center, walker.yaw)) <= walker.size / 2 + 0.01, axis=1)
-    in_head = np.all(np.abs(local(head.position, head.yaw)) <= np.array([0.35, 0.35, 1.0]) / 2 + 0.01, axis=1)
+    in_head = np.all(np.abs(local(head.position, head.yaw)) <= np.array(LIGHT_HEAD_SIZE) / 2 + 0.01, axis=1)
     assert in_car.sum() > 100 and in_walker.sum() > 10 and in_head.sum() > 3
     assert (in_car | in_walker | in_head).all()  # nothing above the ground but the three solids
     assert above[in_car, 3].mean() > points[points[:, 2] <= 0.05, 3].mean()  # car paint beats asphalt

@@ -104,18 +104,19 @@ def test_buildings_and_trees_keep_clear_of_the_roads(tmp_path: Path) -> None:
         assert distance.min() > 1.75 + 0.5  # half a lane plus a margin
 
 
-def test_traffic_light_heads_hang_over_controlled_lanes(tmp_path: Path) -> None:
+def test_light_poles_stand_clear_of_every_vehicle_lane(tmp_path: Path) -> None:
+    from scipy.spatial import cKDTree
+
     town = load_town("town_grid", tmp_path)
-    mounts = traffic_light_mounts(town)
-    assert mounts
-    for mount in mounts:
-        lane = town.lanes[mount.lane_id]
-        assert np.linalg.norm(mount.position[:2] - lane.centre[-1, :2]) < 1e-6
-        assert mount.position[2] - lane.centre[-1, 2] == pytest.approx(5.0)
-        travel = lane.centre[-1, :2] - lane.centre[-2, :2]
-        facing = np.array([math.cos(mount.yaw), math.sin(mount.yaw)])
-        assert float(np.dot(facing, travel)) < 0  # faces the approaching traffic
-        assert mount.tls_id in town.net._id2tls
+    mesh = build_static_mesh(town)
+    lanes = town.vehicle_lanes()
+    tree = cKDTree(np.concatenate([lane.centre[:, :2] for lane in lanes]))
+    half = np.concatenate([np.full(len(lane.centre), lane.width / 2) for lane in lanes])
+    pole = mesh.vertices[mesh.faces[mesh.face_class == SurfaceClass.POLE].ravel()]
+    upright = pole[pole[:, 2] < float(np.percentile(pole[:, 2], 10))][:, :2]  # pole feet, not the arms
+    assert len(upright) and traffic_light_mounts(town)
+    distance, index = tree.query(upright)
+    assert (distance > half[index] + 0.4).all()  # 0.6 m clearance from the pole's centre, less its 0.11 m half side
 
 
 @pytest.mark.skipif(not CARLA_TOWN05.is_file(), reason="CARLA Town05 SUMO network not available on this machine")

@@ -18,10 +18,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["CAMERA_NAMES", "CameraSpec", "LidarSpec", "SensorRig", "camera_to_ego", "translation_matrix"]
+__all__ = [
+    "CAMERA_NAMES",
+    "SIGNAL_CAMERA_NAME",
+    "CameraSpec",
+    "LidarSpec",
+    "SensorRig",
+    "camera_to_ego",
+    "signal_camera",
+    "translation_matrix",
+]
 
 CAMERA_NAMES = ("front", "left", "right", "rear")
 _CAMERA_YAW_DEG = {"front": 0.0, "left": 90.0, "right": -90.0, "rear": 180.0}
+FRONT_CAMERA_POSITION = (1.3, 0.0, 2.3)  # metres, ego frame: 1.0 m behind the front bumper of a 4.6 m car
+SIGNAL_CAMERA_NAME = "signal"
 
 
 def camera_to_ego(position: tuple[float, float, float], yaw_deg: float, pitch_deg: float = 0.0) -> NDArray[np.float64]:
@@ -34,6 +45,13 @@ def camera_to_ego(position: tuple[float, float, float], yaw_deg: float, pitch_de
     transform[:3, 0], transform[:3, 1], transform[:3, 2] = right, down, forward
     transform[:3, 3] = position
     return transform
+
+
+def signal_camera(width: int = 128, height: int = 128, fov_deg: float = 26.0, pitch_up_deg: float = 7.0) -> CameraSpec:
+    """A narrow front camera for traffic lights, beside the front camera (InterFuser's focus view, TransFuser's
+    full-resolution light input): at the defaults a far-side signal head's 0.30 m lamp is >= 1.9 px on 95 % of
+    SimTown's signalised lanes from the stop line to 10 m before it (``simtown.signal_visibility``)."""
+    return CameraSpec.pinhole(SIGNAL_CAMERA_NAME, width, height, fov_deg, FRONT_CAMERA_POSITION, 0.0, -pitch_up_deg)
 
 
 def _matrix(value: Any, shape: tuple[int, int], what: str) -> NDArray[np.float64]:
@@ -166,7 +184,7 @@ class SensorRig:
     def default(cls, width: int = 256, height: int = 128, fov_deg: float = 100.0) -> SensorRig:
         """Four cameras (front, left, right, rear) at 2.3 m and a roof LiDAR at 2.5 m, TransFuser-like."""
         offsets = {
-            "front": (1.3, 0.0, 2.3),
+            "front": FRONT_CAMERA_POSITION,
             "left": (0.0, 0.5, 2.3),
             "right": (0.0, -0.5, 2.3),
             "rear": (-1.3, 0.0, 2.3),

@@ -58,13 +58,13 @@ VEHICLE_LAMPS: PartTable = (
 )
 """Head and tail lamps of a vehicle (camera only), fractions of its size."""
 
-LIGHT_HEAD_SIZE = (0.35, 0.35, 1.0)
-"""Housing of a traffic-light head (depth along ``yaw``, width, height), metres."""
+LIGHT_HEAD_SIZE = (0.35, 0.40, 1.15)
+"""Housing of a traffic-light head (depth along ``yaw``, width, height), metres: a three-lamp 12-inch head."""
 
 LIGHT_LAMPS: tuple[tuple[Signal, tuple[float, float, float], tuple[float, float, float]], ...] = (
-    (Signal.RED, (0.195, 0.0, 0.3), (0.04, 0.24, 0.24)),
-    (Signal.YELLOW, (0.195, 0.0, 0.0), (0.04, 0.24, 0.24)),
-    (Signal.GREEN, (0.195, 0.0, -0.3), (0.04, 0.24, 0.24)),
+    (Signal.RED, (0.195, 0.0, 0.36), (0.04, 0.30, 0.30)),
+    (Signal.YELLOW, (0.195, 0.0, 0.0), (0.04, 0.30, 0.30)),
+    (Signal.GREEN, (0.195, 0.0, -0.36), (0.04, 0.30, 0.30)),
 )
 """The three lamps of a light head, top to bottom: offset and size in metres."""
 

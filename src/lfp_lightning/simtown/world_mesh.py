@@ -10,8 +10,11 @@ Built once per town, deterministically from the town and a seed:
   lines at controlled junction entries, zebra crossings;
 * sidewalks and walking areas, 12 cm above the road;
 * buildings (boxes) in the blocks between roads, and low-poly trees;
-* traffic-light poles with an arm over the lanes; the heads themselves are
-  dynamic (``scene.LightHead``, placed by ``traffic_light_mounts``).
+* traffic-light poles at the far-right corner of each signalised junction,
+  with an arm over the lanes that leave it: every head hangs across the
+  junction from the stop line it governs (the US far-side layout), so a driver
+  waiting at the line sees it ahead; the heads themselves are dynamic
+  (``scene.LightHead``, placed by ``traffic_light_mounts``).
 
 Everything is in the world frame (SUMO x, y; z up; metres).
 """
@@ -32,13 +35,16 @@ from lfp_lightning.simtown.towns import LaneShape, Town
 if TYPE_CHECKING:  # SciPy's import costs half a second: only a mesh build needs it (mesh_store caches meshes)
     from scipy.spatial import cKDTree
 
-__all__ = ["LightMount", "MeshBuilder", "build_static_mesh", "traffic_light_mounts"]
+__all__ = ["LightMount", "MeshBuilder", "build_static_mesh", "far_side_distance", "traffic_light_mounts"]
 
 TERRAIN_DROP_M = 0.05
 MARKING_LIFT_M = 0.02
 SIDEWALK_LIFT_M = 0.12
 MARKING_WIDTH_M = 0.15
-LIGHT_HEIGHT_M = 5.0
+LIGHT_HEIGHT_M = 5.0  # head centre above the road under it
+FAR_SIDE_BEYOND_M = 1.0  # a head hangs this far past the junction's far edge, along its approach
+FAR_SIDE_MIN_M = 8.0  # and at least this far past its stop line (tiny or degenerate junction shapes)
+POLE_CLEARANCE_M = 0.6  # a pole stands at least this far outside every vehicle lane
 MESH_STEP_M = 4.0
 
 ASPHALT = (70, 70, 74)
@@ -365,7 +371,7 @@ def _add_trees(
 
 @dataclass(frozen=True)
 class LightMount:
-    """Where one traffic-light head hangs: over a lane's stop line, facing the approaching traffic."""
+    """Where one traffic-light head hangs: across the junction from a lane's stop line, facing that lane."""
 
     tls_id: str
     link_index: int  # index into the TLS state string
@@ -374,8 +380,37 @@ class LightMount:
     yaw: float  # facing direction (against the lane's travel), radians
 
 
+def _ray_exit(polygon: NDArray[np.float64], origin: NDArray[np.float64], direction: NDArray[np.float64]) -> float:
+    """Farthest distance (m) along the ray ``origin + t·direction`` (t > 0) that crosses ``polygon`` ``[M, 2]``'s
+    outline; 0 where it crosses none."""
+    if len(polygon) < 3:
+        return 0.0
+    a = polygon
+    edge = np.roll(polygon, -1, axis=0) - a
+    rel = a - origin
+    denominator = edge[:, 0] * direction[1] - edge[:, 1] * direction[0]  # cross(edge, direction)
+    ok = np.abs(denominator) > 1e-12
+    safe = np.where(ok, denominator, 1.0)
+    t = (edge[:, 0] * rel[:, 1] - edge[:, 1] * rel[:, 0]) / safe  # distance along the ray
+    u = (direction[0] * rel[:, 1] - direction[1] * rel[:, 0]) / safe  # fraction along the edge
+    hit = ok & (t > 0.0) & (u >= 0.0) & (u <= 1.0)
+    return float(t[hit].max()) if hit.any() else 0.0
+
+
+def far_side_distance(town: Town, lane_id: str) -> float:
+    """Distance (m) from ``lane_id``'s stop line (its end) to where its head hangs, along the lane's last heading:
+    ``FAR_SIDE_BEYOND_M`` past the far edge of the junction polygon, at least ``FAR_SIDE_MIN_M``."""
+    shape = town.lanes[lane_id]
+    end, before = shape.centre[-1, :2], shape.centre[-2, :2]
+    direction = (end - before) / max(float(np.linalg.norm(end - before)), 1e-9)
+    node = town.net.getLane(lane_id).getEdge().getToNode()
+    polygon = np.asarray([point[:2] for point in node.getShape()], dtype=np.float64).reshape(-1, 2)
+    return max(_ray_exit(polygon, end, direction) + FAR_SIDE_BEYOND_M, FAR_SIDE_MIN_M)
+
+
 def traffic_light_mounts(town: Town) -> list[LightMount]:
-    """One head per TLS-controlled incoming vehicle lane (state of its straight link, else its first link)."""
+    """One head per TLS-controlled incoming vehicle lane (state of its straight link, else its first link), hung
+    ``LIGHT_HEIGHT_M`` above the road on the lane's line extended across the junction (``far_side_distance``)."""
     mounts = []
     for edge in town.net.getEdges(withInternal=False):
         for lane in edge.getLanes():
@@ -388,29 +423,50 @@ def traffic_light_mounts(town: Town) -> list[LightMount]:
             link = next((c for c in links if c.getDirection() == "s"), links[0])
             end, before = shape.centre[-1], shape.centre[-2]
             heading = math.atan2(end[1] - before[1], end[0] - before[0])
-            position = np.array([end[0], end[1], end[2] + LIGHT_HEIGHT_M])
+            xy = end[:2] + far_side_distance(town, lane.getID()) * np.array([math.cos(heading), math.sin(heading)])
+            # the road's z at the stop line, carried over the terrain's rise to the far side
+            ground = end[2] + float(town.lift(xy[0], xy[1]) - town.lift(end[0], end[1]))
+            position = np.array([xy[0], xy[1], ground + LIGHT_HEIGHT_M])
             mounts.append(
                 LightMount(link.getTLSID(), int(link.getTLLinkIndex()), lane.getID(), position, heading + math.pi)
             )
     return mounts
 
 
+def _clear_of_lanes(
+    tree: cKDTree, half_widths: NDArray[np.float64], start: NDArray[np.float64], outward: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The first point from ``start`` outwards (0.25 m steps, up to 10 m) that stands ``POLE_CLEARANCE_M`` clear of
+    every lane in ``tree``; ``start`` pushed the whole 10 m where none does."""
+    for step in np.arange(0.0, 10.25, 0.25):
+        point = start + outward * step
+        near = tree.query_ball_point(point, r=float(half_widths.max()) + POLE_CLEARANCE_M)
+        if all(np.linalg.norm(tree.data[i] - point) > half_widths[i] + POLE_CLEARANCE_M for i in near):
+            return point
+    return start + outward * 10.0
+
+
 def _add_light_poles(builder: MeshBuilder, town: Town, mounts: list[LightMount]) -> None:
-    """A pole at the right of each controlled approach and an arm carrying its heads."""
+    """Per signalised approach, a pole right of its heads on the junction's far side, clear of every vehicle lane,
+    and an arm from it over the heads (which hang from the arm)."""
+    vehicle = [lane for lane in town.lanes.values() if lane.kind == "vehicle"]
+    if not mounts or not vehicle:
+        return
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(np.concatenate([lane.centre[:, :2] for lane in vehicle]))
+    half_widths = np.concatenate([np.full(len(lane.centre), lane.width / 2) for lane in vehicle])
     by_edge: dict[str, list[LightMount]] = {}
     for mount in mounts:
         by_edge.setdefault(town.lanes[mount.lane_id].edge_id, []).append(mount)
-    for edge_id, group in by_edge.items():
-        edge = town.net.getEdge(edge_id)
-        rightmost = min((town.lanes[m.lane_id] for m in group), key=lambda lane: lane.index)
-        end, before = rightmost.centre[-1], rightmost.centre[-2]
-        heading = math.atan2(end[1] - before[1], end[0] - before[0])
+    for group in by_edge.values():
+        rightmost = min(group, key=lambda m: town.lanes[m.lane_id].index)
+        heading = rightmost.yaw - math.pi  # the approach's travel direction
         right = np.array([math.sin(heading), -math.cos(heading)])
-        sidewalk = [town.lanes[lane.getID()] for lane in edge.getLanes() if town.lanes.get(lane.getID()) is not None]
-        extra = sum(lane.width for lane in sidewalk if lane.kind == "sidewalk" and lane.index < rightmost.index)
-        base = end[:2] + right * (rightmost.width / 2 + max(extra, 0.0) * 0.5 + 0.6)
-        z = float(town.lift(base[0], base[1]))
-        top = z + LIGHT_HEIGHT_M + 0.6
+        start = rightmost.position[:2] + right * town.lanes[rightmost.lane_id].width / 2
+        base = _clear_of_lanes(tree, half_widths, start, right)
+        top = float(rightmost.position[2]) + 0.6
+        z = top - LIGHT_HEIGHT_M - 0.6 + float(town.lift(base[0], base[1]) - town.lift(*rightmost.position[:2]))
         builder.add_box((base[0], base[1]), (0.22, 0.22), heading, z - 0.1, top, POLE, SurfaceClass.POLE)
         far = max(group, key=lambda m: float(np.dot(m.position[:2] - base, -right)))
         span = float(np.dot(far.position[:2] - base, -right)) + 0.3
