@@ -20,14 +20,23 @@ batch, and every lane term is a sum over those pairs divided by ``N_gt``
   equation (``point_reduction="sum"``) or averaged over them (``"mean"``).
 * ``L_int``, ``L_dir`` (per lane) and ``L_occ`` (per point):
   ``torchvision.ops.sigmoid_focal_loss``.
-* ``L_plan`` (per point): ``(ρ (1 − e^{−CE}))^γ_plan · CE / D_p2t``, with
-  ``CE`` the binary cross-entropy and ``D_p2t`` the BEV distance (m) from the
-  ground-truth edge point to the target point, clamped below at 1 m.
+* ``L_plan`` (per point): ``(ρ (1 − e^{−CE}))^γ_plan · CE · w``, with ``CE``
+  the binary cross-entropy and ``w`` the injected ``plan_weight`` of each
+  station: the paper's ``TargetDistanceWeight``, ``1 / D_p2t`` with ``D_p2t``
+  the BEV distance (m) from the ground-truth edge point to the target point,
+  clamped below at 1 m — the stations nearest the ego weigh least — or
+  ``EgoDistanceWeight``, 1 within ``near_m`` of the ego and ``near_m / D_ego``
+  beyond, so the stations the controller follows first weigh most.
+* ``L_occ`` uses its own focal ``occupancy_alpha`` (the positive class's
+  weight; default ``focal_alpha``): about 5 % of SimTown's lane stations are
+  occupied, and at the paper's 0.25 a network learns never to predict one.
 * ``L_exist``: focal loss on every predicted slot (1 for matched slots).
 * ``L_W``: binary cross-entropy between ``W_lane`` and the detached target
   ``exp(−mean|R_lane − gt| / τ)`` of each matched lane (docs/model.md).
 * ``L_spd``: SmoothL1 to the expert's speed (m/s); ``L_sig``: cross-entropy
-  over the four signal classes (both averaged over the batch).
+  over the four signal classes, optionally weighted per class
+  (``signal_class_weights``, e.g. inverse frequencies: yellow is rare), both
+  averaged over the batch.
 
 ``L_roi`` and ``L_W`` are zero for samples whose prior is not learned
 (``output.lane_prior_learned`` False, ablation A).
@@ -44,6 +53,7 @@ by each process's own counts.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Literal
 
@@ -58,7 +68,44 @@ from lfp_lightning.matching import HungarianMatcher, LaneMatch, SlotOrderMatcher
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput
 
-__all__ = ["PAPER_LOSS_WEIGHTS", "LFPLoss", "LFPLossTerms"]
+__all__ = [
+    "PAPER_LOSS_WEIGHTS",
+    "EgoDistanceWeight",
+    "LFPLoss",
+    "LFPLossTerms",
+    "TargetDistanceWeight",
+    "gradient_shares",
+]
+
+
+class TargetDistanceWeight(RecordsInitArgs, nn.Module):
+    """The paper's plan weight: ``1 / max(D_p2t, min_distance_m)`` per station (``D_p2t`` in metres, BEV)."""
+
+    def __init__(self, min_distance_m: float = 1.0) -> None:
+        super().__init__()
+        if min_distance_m <= 0:
+            raise ValueError(f"TargetDistanceWeight: min_distance_m must be > 0, got {min_distance_m}")
+        self.min_distance_m = min_distance_m
+
+    def forward(self, gt_points: Tensor, target_point: Tensor) -> Tensor:
+        """``gt_points [K, 2, P, 3]`` m, ``target_point [K, 2]`` m -> ``[K, 2, P]`` weights."""
+        distance = (gt_points[..., :2] - target_point[:, None, None, :]).norm(dim=-1)
+        return 1.0 / distance.clamp(min=self.min_distance_m)
+
+
+class EgoDistanceWeight(RecordsInitArgs, nn.Module):
+    """Near stations first: ``near_m / max(D_ego, near_m)`` per station (1 within ``near_m`` metres of the ego)."""
+
+    def __init__(self, near_m: float = 10.0) -> None:
+        super().__init__()
+        if near_m <= 0:
+            raise ValueError(f"EgoDistanceWeight: near_m must be > 0, got {near_m}")
+        self.near_m = near_m
+
+    def forward(self, gt_points: Tensor, target_point: Tensor) -> Tensor:
+        """``gt_points [K, 2, P, 3]`` m (ego frame), ``target_point [K, 2]`` (unused) -> ``[K, 2, P]`` weights."""
+        del target_point
+        return self.near_m / gt_points[..., :2].norm(dim=-1).clamp(min=self.near_m)
 
 
 @dataclass
@@ -109,6 +156,9 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         match_exist_weight: float = 1.0,
         matcher: HungarianMatcher | SlotOrderMatcher | None = None,
         sync_dist: bool = True,
+        plan_weight: TargetDistanceWeight | EgoDistanceWeight | None = None,
+        occupancy_alpha: float | None = None,
+        signal_class_weights: tuple[float, float, float, float] | None = None,
     ) -> None:
         super().__init__()
         if point_reduction not in ("sum", "mean"):
@@ -136,6 +186,17 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         self.match_point_weight, self.match_exist_weight = match_point_weight, match_exist_weight
         self.matcher = matcher if matcher is not None else HungarianMatcher(match_point_weight, match_exist_weight)
         self.sync_dist = sync_dist
+        self.plan_weight = plan_weight if plan_weight is not None else TargetDistanceWeight(min_target_distance)
+        self.occupancy_alpha = focal_alpha if occupancy_alpha is None else occupancy_alpha
+        if not 0.0 <= self.occupancy_alpha <= 1.0:
+            raise ValueError(f"occupancy_alpha: expected a weight in [0, 1], got {occupancy_alpha}")
+        if signal_class_weights is not None:
+            values = [float(v) for v in signal_class_weights]
+            if len(values) != 4 or min(values) < 0 or not all(math.isfinite(v) for v in values):
+                raise ValueError(f"signal_class_weights: expected four finite weights >= 0, got {signal_class_weights}")
+            self.register_buffer("signal_class_weights", torch.tensor(values), persistent=False)
+        else:
+            self.signal_class_weights = None
 
     def _normalisers(self, counts: tuple[int, ...], device: torch.device) -> list[float]:
         """``max(n, 1)`` of each count ``n``; in a distributed run (``sync_dist``) ``n`` summed over the processes
@@ -156,17 +217,17 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         diff = (pred - gt).abs().flatten(1)
         return diff.sum(1) if self.point_reduction == "sum" else diff.mean(1)
 
-    def _focal(self, logits: Tensor, targets: Tensor) -> Tensor:
+    def _focal(self, logits: Tensor, targets: Tensor, alpha: float | None = None) -> Tensor:
+        alpha = self.focal_alpha if alpha is None else alpha
         return sigmoid_focal_loss(
-            logits, targets.to(logits.dtype), alpha=self.focal_alpha, gamma=self.focal_gamma, reduction="sum"
+            logits, targets.to(logits.dtype), alpha=alpha, gamma=self.focal_gamma, reduction="sum"
         )
 
     def plan_loss(self, logits: Tensor, targets: Tensor, gt_points: Tensor, target_point: Tensor) -> Tensor:
-        """Paper ``L_plan`` summed over ``logits [K, 2, P]``; ``gt_points [K, 2, P, 3]``, ``target_point [K, 2]``."""
+        """``L_plan`` summed over ``logits [K, 2, P]``; ``gt_points [K, 2, P, 3]``, ``target_point [K, 2]``."""
         ce = F.binary_cross_entropy_with_logits(logits, targets.to(logits.dtype), reduction="none")
         modulation = (self.rho * (1 - torch.exp(-ce))) ** self.plan_gamma
-        distance = (gt_points[..., :2] - target_point[:, None, None, :]).norm(dim=-1)
-        return (modulation * ce / distance.clamp(min=self.min_target_distance)).sum()
+        return (modulation * ce * self.plan_weight(gt_points, target_point)).sum()
 
     def forward(self, output: LFPOutput, batch: LFPBatch, match: LaneMatch | None = None) -> LFPLossTerms:
         """All terms for ``output`` against ``batch.labels``, with ``match`` as the pairing (``self.match`` if None)."""
@@ -187,7 +248,7 @@ class LFPLoss(RecordsInitArgs, nn.Module):
         edge = self._point_l1(pred.points[mb, mp], gt_points).sum() / norm
         intersection = self._focal(pred.intersection[mb, mp], gt.intersection[mb, mg]) / norm
         direction = self._focal(pred.direction[mb, mp], gt.direction[mb, mg]) / norm
-        occupancy = self._focal(pred.occ[mb, mp], gt.occ[mb, mg]) / norm
+        occupancy = self._focal(pred.occ[mb, mp], gt.occ[mb, mg], self.occupancy_alpha) / norm
         target_point = batch.sensors.target_point[mb].to(pred.plan.dtype)
         plan = self.plan_loss(pred.plan[mb, mp], gt.plan[mb, mg], gt_points, target_point) / norm
         exist_target = torch.zeros_like(pred.exist)
@@ -210,7 +271,7 @@ class LFPLoss(RecordsInitArgs, nn.Module):
             roi = roi + output.lane_prior.sum() * 0.0
 
         speed = F.smooth_l1_loss(output.speed, labels.target_speed.to(output.speed.dtype))
-        signal = F.cross_entropy(output.signal, labels.signal)
+        signal = F.cross_entropy(output.signal, labels.signal, weight=self.signal_class_weights)
         terms = {
             "roi": roi,
             "intersection": intersection,
@@ -231,3 +292,23 @@ def _labels(batch: LFPBatch) -> DrivingLabels:
     if batch.labels is None:
         raise ValueError("LFPLoss: batch.labels is None; the loss needs a labelled LFPBatch")
     return batch.labels
+
+
+def gradient_shares(
+    loss: LFPLoss, terms: LFPLossTerms, parameters: list[nn.Parameter]
+) -> dict[str, tuple[float, float]]:
+    """Each weighted term's gradient on ``parameters``: ``{term: (L2 norm, share of the terms' summed norms)}``.
+
+    The graph of ``terms`` is kept (``retain_graph``), so the caller may still backpropagate ``terms.total``.
+    A term that does not reach ``parameters`` has norm 0.
+    """
+    norms: dict[str, float] = {}
+    for name, weight in loss.weights.items():
+        value = weight * getattr(terms, name)
+        if not value.requires_grad:
+            norms[name] = 0.0
+            continue
+        grads = torch.autograd.grad(value, parameters, retain_graph=True, allow_unused=True)
+        norms[name] = float(torch.sqrt(sum((g.float() ** 2).sum() for g in grads if g is not None) + 0.0))
+    total = sum(norms.values()) or 1.0
+    return {name: (norm, norm / total) for name, norm in norms.items()}

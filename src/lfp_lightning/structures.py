@@ -6,7 +6,8 @@ Shapes (the double-edge of PHP/LFP, paper Sec. III-A; docs/dataset_format.md):
   intrinsics ``[B,V,3,3]``, camera-to-ego extrinsics ``[B,V,4,4]`` (metres),
   LiDAR ``[B,N_max,4]`` (x, y, z in the ego frame in metres, intensity) padded
   with zeros beyond ``lidar_counts[b]``, target point ``[B,2]`` (metres, ego
-  frame) and ego speed ``[B]`` (m/s).
+  frame), ego speed ``[B]`` (m/s) and, where the rig has its narrow signal
+  camera, ``signal_image [B,3,H_s,W_s]`` uint8 (None otherwise).
 * ``DoubleEdge`` — ground-truth lanes: ``points [B,N_d,2,P,3]`` (edge 0 left,
   edge 1 right, ``P = N_p/2``), point flags ``occ``/``plan`` ``[B,N_d,2,P]``,
   lane flags ``intersection``/``direction``/``valid`` ``[B,N_d]`` (bool).
@@ -136,6 +137,7 @@ class SensorBatch(_TensorContainer):
     lidar_counts: Tensor  # [B] long, valid points per sample
     target_point: Tensor  # [B, 2] float, metres, ego frame
     ego_speed: Tensor  # [B] float, m/s
+    signal_image: Tensor | None = None  # [B, 3, H_s, W_s] uint8: the rig's narrow signal camera, when it has one
 
     @property
     def batch_size(self) -> int:
@@ -151,6 +153,10 @@ class SensorBatch(_TensorContainer):
         _check(o, "lidar_counts", self.lidar_counts, (None,), (torch.int64, torch.int32), d, "B")
         _check(o, "target_point", self.target_point, (None, 2), _FLOATS, d, "B2")
         _check(o, "ego_speed", self.ego_speed, (None,), _FLOATS, d, "B")
+        if self.signal_image is not None:
+            _check(
+                o, "signal_image", self.signal_image, (None, 3, None, None), (torch.uint8,), d, ("B", "3", "Hs", "Ws")
+            )
         n_max = self.lidar.shape[1]
         if (self.lidar_counts < 0).any() or (self.lidar_counts > n_max).any():
             _fail(
@@ -367,7 +373,14 @@ def _collate_sensors(items: Sequence[SensorBatch]) -> SensorBatch:
         keep = min(n_max, s.lidar.shape[1])
         padded[:, :keep] = s.lidar[:, :keep]
         lidar.append(padded)
-    names = [f.name for f in dataclasses.fields(SensorBatch) if f.name != "lidar"]
+    has_signal = [s.signal_image is not None for s in items]
+    if any(has_signal) and not all(has_signal):
+        raise ValueError("collate_frames: some samples have a signal_image and some do not")
+    names = [
+        f.name
+        for f in dataclasses.fields(SensorBatch)
+        if f.name != "lidar" and (f.name != "signal_image" or all(has_signal))
+    ]
     cat = {name: _cat(name, [getattr(s, name) for s in items]) for name in names}
     cat["lidar"] = torch.cat(lidar, dim=0)
     return SensorBatch(**cat)

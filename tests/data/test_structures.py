@@ -8,7 +8,7 @@ import torch
 from lfp_lightning.structures import Agent, DoubleEdge, DrivingLabels, LFPBatch, SensorBatch, Signal, collate_frames
 
 
-def make_sensors(b: int = 2, v: int = 4, n: int = 10) -> SensorBatch:
+def make_sensors(b: int = 2, v: int = 4, n: int = 10, signal: bool = True) -> SensorBatch:
     return SensorBatch(
         images=torch.zeros(b, v, 3, 8, 16, dtype=torch.uint8),
         intrinsics=torch.eye(3).expand(b, v, 3, 3).clone(),
@@ -17,6 +17,7 @@ def make_sensors(b: int = 2, v: int = 4, n: int = 10) -> SensorBatch:
         lidar_counts=torch.full((b,), n, dtype=torch.long),
         target_point=torch.zeros(b, 2),
         ego_speed=torch.zeros(b),
+        signal_image=torch.zeros(b, 3, 12, 12, dtype=torch.uint8) if signal else None,
     )
 
 
@@ -131,3 +132,18 @@ def test_collate_rejects_mixed_labels_and_empty() -> None:
         collate_frames([LFPBatch(make_sensors(b=1)), LFPBatch(make_sensors(b=1), make_labels(b=1))])
     with pytest.raises(ValueError, match="empty list"):
         collate_frames([])
+
+
+def test_signal_image_is_optional_checked_and_collated() -> None:
+    assert make_sensors(signal=False).validate().signal_image is None
+    bad = make_sensors()
+    bad.signal_image = torch.zeros(3, 3, 12, 12, dtype=torch.uint8)  # batch of 3 beside 2
+    with pytest.raises(ValueError, match="signal_image"):
+        bad.validate()
+    bad.signal_image = torch.zeros(2, 3, 12, 12)
+    with pytest.raises(ValueError, match="signal_image.*dtype"):
+        bad.validate()
+    joined = collate_frames([LFPBatch(make_sensors(b=1)), LFPBatch(make_sensors(b=2))])
+    assert joined.sensors.signal_image is not None and joined.sensors.signal_image.shape == (3, 3, 12, 12)
+    with pytest.raises(ValueError, match="some samples have a signal_image"):
+        collate_frames([LFPBatch(make_sensors(b=1)), LFPBatch(make_sensors(b=1, signal=False))])

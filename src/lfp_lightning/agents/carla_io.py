@@ -153,9 +153,10 @@ def _fov_deg(camera: CameraSpec) -> float:
 
 
 def carla_sensor_specs(rig: SensorRig, lidar_rotation_hz: float = 20.0) -> list[dict[str, Any]]:
-    """The leaderboard ``sensors()`` list for ``rig``: RGB cameras ``rgb_<name>``, LiDAR, GNSS, IMU, speedometer."""
+    """The leaderboard ``sensors()`` list for ``rig``: RGB cameras ``rgb_<name>`` (the signal camera's too), LiDAR,
+    GNSS, IMU, speedometer."""
     specs: list[dict[str, Any]] = []
-    for camera in rig.cameras:
+    for camera in rig.all_cameras:
         specs.append(
             {
                 "type": "sensor.camera.rgb",

@@ -49,7 +49,7 @@ from lfp_lightning.agents.carla_io import (
     yaw_from_compass,
 )
 from lfp_lightning.agents.route_planner import RoutePlanner, downsample_route, world_to_ego
-from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.data.rig import CameraSpec, SensorRig
 from lfp_lightning.ego import REAR_AXLE_X_M
 from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController, PlannedPath, VehicleControl
 from lfp_lightning.structures import LFPOutput, SensorBatch
@@ -111,13 +111,8 @@ def sensor_batch_from_carla(
     input_data: Mapping[str, Any], rig: SensorRig, target_point_ego: np.ndarray, speed: float
 ) -> SensorBatch:
     """A ``SensorBatch`` of one frame from CARLA-format readings (cameras in ``rig`` order)."""
-    images = []
-    for camera in rig.cameras:
-        key = f"rgb_{camera.name}"
-        image = bgra_to_rgb_chw(np.asarray(sensor_reading(input_data, key)), key)
-        if image.shape[1:] != (camera.height, camera.width):
-            raise ValueError(f"{key}: expected {camera.height}x{camera.width} pixels, got {list(image.shape[1:])}")
-        images.append(image)
+    images = [_camera_reading(input_data, camera) for camera in rig.cameras]
+    signal = None if rig.signal is None else torch.from_numpy(_camera_reading(input_data, rig.signal)[None])
     points = carla_lidar_to_ego(np.asarray(sensor_reading(input_data, "lidar")), rig.lidar)
     n = max(points.shape[0], 1)
     lidar = np.zeros((1, n, 4), np.float32)
@@ -130,7 +125,17 @@ def sensor_batch_from_carla(
         lidar_counts=torch.tensor([points.shape[0]], dtype=torch.long),
         target_point=torch.tensor([[float(target_point_ego[0]), float(target_point_ego[1])]], dtype=torch.float32),
         ego_speed=torch.tensor([float(speed)], dtype=torch.float32),
+        signal_image=signal,
     ).validate()
+
+
+def _camera_reading(input_data: Mapping[str, Any], camera: CameraSpec) -> np.ndarray:
+    """``[3, H, W]`` uint8 of ``camera``'s ``rgb_<name>`` reading, its size checked."""
+    key = f"rgb_{camera.name}"
+    image = bgra_to_rgb_chw(np.asarray(sensor_reading(input_data, key)), key)
+    if image.shape[1:] != (camera.height, camera.width):
+        raise ValueError(f"{key}: expected {camera.height}x{camera.width} pixels, got {list(image.shape[1:])}")
+    return image
 
 
 def move_plan(plan: PlannedPath, pose: tuple[np.ndarray, float], to_pose: tuple[np.ndarray, float]) -> PlannedPath:

@@ -72,7 +72,7 @@ class CarlaSensorSuite:
     def check(self, specs: Sequence[dict[str, Any]]) -> set[str]:
         """Validate an agent's ``sensors()`` list against the rig; returns the CARLA types requested."""
         types = {str(s.get("type")) for s in specs}
-        cameras = {c.name: c for c in self.rig.cameras}
+        cameras = {c.name: c for c in self.rig.all_cameras}
         for spec in specs:
             if spec.get("type") != "sensor.camera.rgb":
                 continue

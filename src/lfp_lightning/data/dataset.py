@@ -28,6 +28,11 @@ from lfp_lightning.structures import DoubleEdge, DrivingLabels, LFPBatch, Sensor
 __all__ = ["LFPDataset", "frame_to_batch"]
 
 
+def _chw(image: np.ndarray) -> torch.Tensor:
+    """``[H, W, 3]`` uint8 -> ``[1, 3, H, W]``."""
+    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).contiguous()[None]
+
+
 def frame_to_batch(frame: FrameRecord, info: DatasetInfo) -> LFPBatch:
     """Convert one ``FrameRecord`` into an ``LFPBatch`` of batch size 1 (validated)."""
     images = np.stack([frame.images[name] for name in info.rig.camera_names])  # [V, H, W, 3]
@@ -40,6 +45,7 @@ def frame_to_batch(frame: FrameRecord, info: DatasetInfo) -> LFPBatch:
         lidar_counts=torch.tensor([lidar.shape[0]], dtype=torch.long),
         target_point=torch.from_numpy(np.asarray(frame.target_point, dtype=np.float32))[None],
         ego_speed=torch.tensor([frame.ego_speed], dtype=torch.float32),
+        signal_image=None if info.rig.signal is None else _chw(frame.images[info.rig.signal.name]),
     )
     lanes = DoubleEdge(
         points=torch.from_numpy(np.asarray(frame.points, dtype=np.float32))[None],

@@ -202,7 +202,7 @@ def read_labels(info: DatasetInfo, route: str, index: int) -> dict[str, NDArray[
 def read_frame(info: DatasetInfo, route: str, index: int) -> FrameRecord:
     """Read and check one frame; raise ``DatasetFormatError`` naming the bad file."""
     files = frame_files(info, route, index)
-    images = {name: _read_image(files[f"rgb_{name}"], info.rig.image_size) for name in info.rig.camera_names}
+    images = {c.name: _read_image(files[f"rgb_{c.name}"], (c.height, c.width)) for c in info.rig.all_cameras}
     lidar_spec = info.rig.lidar
     reach = lidar_spec.max_range_m + float(np.linalg.norm(lidar_spec.mount[:3, 3])) + LIDAR_MARGIN_M
     lidar = _read_lidar(files["lidar"], reach)

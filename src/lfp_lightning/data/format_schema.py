@@ -195,10 +195,11 @@ def check_route_name(name: Any, where: str | os.PathLike[str]) -> str:
 
 
 def frame_files(info: DatasetInfo, route: str, index: int) -> dict[str, Path]:
-    """Paths of one frame's files, keyed ``rgb_<camera>``, ``lidar``, ``labels``."""
+    """Paths of one frame's files, keyed ``rgb_<camera>`` (the signal camera's too), ``lidar``, ``labels``."""
     base = info.root / check_route_name(route, info.root / "dataset.json")
     stem = f"{index:04d}"
-    files = {f"rgb_{name}": base / f"rgb_{name}" / f"{stem}.{info.image_format}" for name in info.rig.camera_names}
+    names = [camera.name for camera in info.rig.all_cameras]
+    files = {f"rgb_{name}": base / f"rgb_{name}" / f"{stem}.{info.image_format}" for name in names}
     files["lidar"] = base / "lidar" / f"{stem}.npy"
     files["labels"] = base / "labels" / f"{stem}.npz"
     return files

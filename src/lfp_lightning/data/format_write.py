@@ -64,12 +64,12 @@ class RouteWriter:
 
     def _check(self, frame: FrameRecord) -> None:
         where = f"route {self.name} frame {self.num_frames}"
-        expected_names = set(self.info.rig.camera_names)
-        if set(frame.images) != expected_names:
-            raise ValueError(f"{where}: cameras {sorted(frame.images)} do not match the rig {sorted(expected_names)}")
-        height, width = self.info.rig.image_size
+        cameras = {camera.name: camera for camera in self.info.rig.all_cameras}
+        if set(frame.images) != set(cameras):
+            raise ValueError(f"{where}: cameras {sorted(frame.images)} do not match the rig {sorted(cameras)}")
         for name, image in frame.images.items():
-            check_shape(where, f"images[{name!r}]", np.asarray(image), (height, width, 3), np.uint8)
+            size = (cameras[name].height, cameras[name].width, 3)
+            check_shape(where, f"images[{name!r}]", np.asarray(image), size, np.uint8)
         lidar = np.asarray(frame.lidar)
         if lidar.ndim != 2 or lidar.shape[1] != 4:
             raise ValueError(f"{where}: lidar must be [N, 4], got {list(lidar.shape)}")
@@ -88,16 +88,19 @@ class RouteWriter:
             if files[key].parent not in self._folders:  # each kind's folder made once a route
                 files[key].parent.mkdir(parents=True, exist_ok=True)
                 self._folders.add(files[key].parent)
+        signal = self.info.rig.signal
         for name, image in frame.images.items():
-            _write(files[f"rgb_{name}"], partial(self._save_image, Image.fromarray(np.asarray(image, np.uint8))))
+            full_chroma = signal is not None and name == signal.name  # a lamp is 2-3 px: no 4:2:0 subsampling
+            pixels = Image.fromarray(np.asarray(image, np.uint8))
+            _write(files[f"rgb_{name}"], partial(self._save_image, pixels, full_chroma))
         _write(files["lidar"], lambda f: np.save(f, np.asarray(frame.lidar, dtype=np.float32)))
         labels = frame.label_arrays()
         _write(files["labels"], lambda f: np.savez_compressed(f, **labels))  # type: ignore[arg-type]
         self.num_frames += 1
 
-    def _save_image(self, image: Image.Image, handle: IO[bytes]) -> None:
+    def _save_image(self, image: Image.Image, full_chroma: bool, handle: IO[bytes]) -> None:
         if self.info.image_format == "jpg":
-            image.save(handle, "JPEG", quality=self.jpeg_quality)
+            image.save(handle, "JPEG", quality=self.jpeg_quality, subsampling=0 if full_chroma else -1)
         else:
             image.save(handle, "PNG")
 

@@ -158,10 +158,12 @@ def translation_matrix(position: tuple[float, float, float]) -> NDArray[np.float
 
 @dataclass(frozen=True)
 class SensorRig:
-    """The cameras (in ``CAMERA_NAMES`` order) and the LiDAR of a dataset."""
+    """The cameras (in ``CAMERA_NAMES`` order) and the LiDAR of a dataset, and optionally a narrow ``signal``
+    camera (``signal_camera()``) of its own size, which only the signal head reads."""
 
     cameras: tuple[CameraSpec, ...]
     lidar: LidarSpec
+    signal: CameraSpec | None = None
 
     def __post_init__(self) -> None:
         names = [c.name for c in self.cameras]
@@ -170,6 +172,17 @@ class SensorRig:
         sizes = {(c.width, c.height) for c in self.cameras}
         if len(sizes) != 1:
             raise ValueError(f"rig: all cameras must share one image size, got {sorted(sizes)}")
+        if self.signal is not None and self.signal.name in names:
+            raise ValueError(f"rig: the signal camera's name {self.signal.name!r} is also a view camera's")
+
+    @property
+    def all_cameras(self) -> tuple[CameraSpec, ...]:
+        """The view cameras, then the signal camera where there is one (what a renderer draws)."""
+        return self.cameras if self.signal is None else (*self.cameras, self.signal)
+
+    def with_signal(self, signal: CameraSpec | None) -> SensorRig:
+        """This rig with ``signal`` as its signal camera (None: without one)."""
+        return SensorRig(self.cameras, self.lidar, signal)
 
     @property
     def camera_names(self) -> tuple[str, ...]:
@@ -196,12 +209,21 @@ class SensorRig:
         return cls(cameras=cameras, lidar=LidarSpec())
 
     def to_json(self) -> dict[str, Any]:
-        return {"cameras": [c.to_json() for c in self.cameras], "lidar": self.lidar.to_json()}
+        out: dict[str, Any] = {"cameras": [c.to_json() for c in self.cameras], "lidar": self.lidar.to_json()}
+        if self.signal is not None:
+            out["signal_camera"] = self.signal.to_json()
+        return out
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> SensorRig:
+        unknown = set(data) - {"cameras", "lidar", "signal_camera"}
+        if unknown:
+            raise ValueError(f"rig: unknown keys {sorted(unknown)} (known: cameras, lidar, signal_camera)")
+        signal = data.get("signal_camera")
         return cls(
-            cameras=tuple(CameraSpec.from_json(c) for c in data["cameras"]), lidar=LidarSpec.from_json(data["lidar"])
+            cameras=tuple(CameraSpec.from_json(c) for c in data["cameras"]),
+            lidar=LidarSpec.from_json(data["lidar"]),
+            signal=None if signal is None else CameraSpec.from_json(signal),
         )
 
     def intrinsics(self) -> NDArray[np.float32]:

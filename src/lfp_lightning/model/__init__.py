@@ -11,6 +11,7 @@ from lfp_lightning.model.pillar_encoder import PFNLayer, PillarVFE, pillar_point
 from lfp_lightning.model.pillars import PillarGrid, Pillars, pillarize
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN, CLMLanePrior, RandomLanePrior
 from lfp_lightning.model.recording import RecordsInitArgs, component_config
+from lfp_lightning.model.signal_camera import SignalCameraHead
 
 __all__ = [
     "BEV_MAX",
@@ -34,6 +35,7 @@ __all__ = [
     "RandomLanePrior",
     "RecordsInitArgs",
     "ResNetBackbone",
+    "SignalCameraHead",
     "TargetPointCondition",
     "TargetSpeedCondition",
     "component_config",

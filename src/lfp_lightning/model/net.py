@@ -8,6 +8,7 @@
                            f_enh = β f_image + (1-β) f_lidar   (the fusion drives the LiDAR branch's
                            encoder and block around its query integration: fusion.forward)
     heads               -> double-edge logits, speed, signal
+    signal_head         -> signal logits from the signal camera instead (optional: SignalCameraHead)
 
 Each part is an injected component, so an ablation (paper Table V) is a
 different set of objects: see ``lfp_lightning.variants``. With
@@ -36,6 +37,7 @@ from lfp_lightning.model.heads import LFPHeads
 from lfp_lightning.model.image_branch import ImageBranch
 from lfp_lightning.model.lidar_branch import LidarBranch
 from lfp_lightning.model.recording import RecordsInitArgs
+from lfp_lightning.model.signal_camera import SignalCameraHead
 from lfp_lightning.structures import LFPOutput, SensorBatch
 
 __all__ = ["LFPNet"]
@@ -76,7 +78,8 @@ def _check_shared_sizes(parts: dict[str, nn.Module]) -> None:
 
 
 class LFPNet(RecordsInitArgs, nn.Module):
-    """LFP network from its four components (``lidar_branch=None`` for a camera-only model)."""
+    """LFP network from its four components (``lidar_branch=None`` for a camera-only model), and optionally a
+    ``signal_head`` that reads the rig's signal camera (``SensorBatch.signal_image``) for the signal logits."""
 
     def __init__(
         self,
@@ -84,6 +87,7 @@ class LFPNet(RecordsInitArgs, nn.Module):
         lidar_branch: LidarBranch | None,
         fusion: QueryFeatureFusion,
         heads: LFPHeads,
+        signal_head: SignalCameraHead | None = None,
     ) -> None:
         super().__init__()
         if fusion.uses_lidar and lidar_branch is None:
@@ -104,6 +108,7 @@ class LFPNet(RecordsInitArgs, nn.Module):
         self.lidar_branch = lidar_branch
         self.fusion = fusion
         self.heads = heads
+        self.signal_head = signal_head
 
     @property
     def bev_range(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -122,6 +127,13 @@ class LFPNet(RecordsInitArgs, nn.Module):
         image = self.image_branch(sensors)
         fused = self.fusion(image, sensors, self.lidar_branch)
         lanes, speed, signal = self.heads(fused.features, image.lane_prior, image.speed_feature, image.signal_feature)
+        if self.signal_head is not None:
+            if sensors.signal_image is None:
+                raise ValueError(
+                    "LFPNet: its signal_head reads SensorBatch.signal_image, which is None — the data's rig has no "
+                    "signal camera (lfp generate --signal-camera)"
+                )
+            signal = self.signal_head(sensors.signal_image)
         b = image.lane_weight.shape[0]
         return LFPOutput(
             lanes=lanes,

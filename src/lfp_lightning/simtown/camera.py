@@ -140,8 +140,8 @@ class CameraRenderer:
             raise RuntimeError("CameraRenderer: Panda3D's p3tinydisplay offscreen pipe is not available")
         self._engine = GraphicsEngine(self._pipe)
         self._outputs: dict[str, tuple[GraphicsOutput, Texture, NodePath, CameraSpec]] = {}
-        self._noise = ImageNoise(*rig.image_size)
-        for spec in rig.cameras:
+        self._noise = {(c.height, c.width): ImageNoise(c.height, c.width) for c in rig.all_cameras}
+        for spec in rig.all_cameras:
             self._outputs[spec.name] = self._make_camera(spec, near_m, far_m)
 
     # ------------------------------------------------------------------ setup
@@ -314,7 +314,7 @@ class CameraRenderer:
             raw = np.frombuffer(texture.get_ram_image_as("RGB"), dtype=np.uint8)
             rows = raw.reshape(texture.get_y_size(), texture.get_x_size(), 3)  # bottom row first
             image = np.ascontiguousarray(rows[: spec.height, : spec.width][::-1])
-            images[name] = self._noise.apply(image, weather, rng)
+            images[name] = self._noise[(spec.height, spec.width)].apply(image, weather, rng)
         return images
 
     def close(self) -> None:

@@ -55,6 +55,12 @@ def generate_parser() -> argparse.ArgumentParser:
         help=f"towns among --towns whose routes form the test split (default {EVAL_TOWN}; e.g. a Town05 .net.xml)",
     )
     parser.add_argument(
+        "--signal-camera",
+        action="store_true",
+        help="also render the narrow signal camera (128x128, HFOV 26 deg, 7 deg up, beside the front camera) that "
+        "a signal head reads (docs/simtown.md, traffic-light heads)",
+    )
+    parser.add_argument(
         "--station-spacing",
         type=float,
         default=4.0,
@@ -118,6 +124,7 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
         perturb_probability=args.perturb,
         perturb_lateral_m=args.perturb_lateral,
         perturb_yaw_deg=args.perturb_yaw,
+        signal_camera=args.signal_camera,
     )
     try:
         config.validate()

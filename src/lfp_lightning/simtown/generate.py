@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from lfp_lightning.data.format import MAX_IMAGE_PIXELS, DatasetInfo, DatasetWriter
-from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.data.rig import SensorRig, signal_camera
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
     LabelConfig,
@@ -142,6 +142,7 @@ class GenerateConfig:
     perturb_probability: float = 0.0  # share of frames rendered from a perturbed pose (0: none)
     perturb_lateral_m: float = 1.0
     perturb_yaw_deg: float = 10.0
+    signal_camera: bool = False  # also render the narrow signal camera (``rig.signal_camera``)
 
     def stations(self) -> StationPlacement:
         """The label station placement these arguments ask for."""
@@ -249,6 +250,7 @@ def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None
     config.validate()
     weathers = config.weathers or CARLA_WEATHERS  # the paper's 13; ClearNight only when asked for
     rig = SensorRig.default(width=config.width, height=config.height)
+    rig = rig.with_signal(signal_camera() if config.signal_camera else None)
     writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
     jobs = plan_routes(config.towns, weathers, config.routes, config.frames_per_route, config.seed)
     done = _check_resumed(writer, jobs, config)

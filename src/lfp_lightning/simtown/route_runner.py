@@ -9,6 +9,7 @@ the jobs and runs them in worker processes.
 
 from __future__ import annotations
 
+import math
 import shutil
 import tempfile
 from dataclasses import asdict, dataclass, field
@@ -161,6 +162,7 @@ class RouteRunner:
         }
         targets_world: list[list[float]] = []
         offsets: list[list[float]] = []
+        stop_distances: list[float | None] = []
         clock = self.clock
         try:
             sim = TrafficSimulation(town, seed, work, self.traffic, duration, PolledPoses())  # poses once a frame
@@ -177,9 +179,9 @@ class RouteRunner:
                         with clock("snapshot"):
                             ego = sim.ego_state()
                             snapshot = sim.snapshot(ego, mounts)
-                            signal = sim.signal_ahead()[0]
+                            signal, _, _, signal_distance = sim.signal_ahead()
                         if pending is not None:
-                            p_ego, p_snap, p_signal, p_index = pending
+                            p_ego, p_snap, (p_signal, p_distance), p_index = pending
                             lateral, yaw = self._offset(seed, p_index)
                             with clock("labels"):
                                 p_snap = perturb_snapshot(p_snap, lateral, yaw, town.lift)
@@ -191,13 +193,17 @@ class RouteRunner:
                             clock.frames += 1
                             target = p_snap.ego_to_world @ np.array([*labels.target_point.tolist(), 0.0, 1.0])
                             targets_world.append([round(float(v), 3) for v in target[:2]])
+                            stop_distances.append(round(p_distance, 2) if math.isfinite(p_distance) else None)
                         if index == job.frames:
                             break
-                        pending = (ego, snapshot, signal, index)
+                        pending = (ego, snapshot, (signal, signal_distance), index)
                         with clock("sumo"):
                             sim.advance(self.frame_interval_s)
                     route.meta["target_points_world"] = targets_world
                     route.meta["pose_offsets"] = offsets  # per frame: [metres to the left, degrees CCW]
+                    # per frame: metres from the ego's front bumper to the stop line of the light its signal label
+                    # names (null: no light within range), before any pose perturbation
+                    route.meta["signal_distances_m"] = stop_distances
                     return route.num_frames
             finally:
                 with clock("sumo"):
