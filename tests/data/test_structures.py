@@ -141,7 +141,7 @@ def test_signal_image_is_optional_checked_and_collated() -> None:
     with pytest.raises(ValueError, match="signal_image"):
         bad.validate()
     bad.signal_image = torch.zeros(2, 3, 12, 12)
-    with pytest.raises(ValueError, match="signal_image.*dtype"):
+    with pytest.raises(ValueError, match=r"signal_image.*dtype"):
         bad.validate()
     joined = collate_frames([LFPBatch(make_sensors(b=1)), LFPBatch(make_sensors(b=2))])
     assert joined.sensors.signal_image is not None and joined.sensors.signal_image.shape == (3, 3, 12, 12)
