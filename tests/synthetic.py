@@ -25,13 +25,12 @@ def tiny_rig(width: int = 64, height: int = 32) -> SensorRig:
 def make_frame(rng: np.random.Generator, rig: SensorRig, n_lanes: int = 4, n_points: int = 8) -> FrameRecord:
     """One random but well-formed frame."""
     p = n_points // 2
-    height, width = rig.image_size
-    yy, xx = np.mgrid[0:height, 0:width]
     images = {}
-    for name in rig.camera_names:
+    for camera in rig.all_cameras:  # the view cameras and the signal camera, each at its own size
+        yy, xx = np.mgrid[0 : camera.height, 0 : camera.width]
         base = rng.integers(0, 200, size=3)
         image = np.stack([(base[c] + xx * (c + 1) / 4 + yy / 2) % 256 for c in range(3)], axis=-1)
-        images[name] = image.astype(np.uint8)
+        images[camera.name] = image.astype(np.uint8)
     n_valid = int(rng.integers(1, n_lanes + 1))
     points = np.zeros((n_lanes, 2, p, 3), np.float32)
     for lane in range(n_valid):

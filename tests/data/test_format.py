@@ -143,3 +143,37 @@ def test_unwritable_folder_is_a_clear_error(tmp_path: Path) -> None:
     blocker.write_text("x")
     with pytest.raises(ValueError, match="cannot create the dataset folder"):
         DatasetWriter(blocker / "sub", tiny_rig())
+
+
+def test_the_signal_camera_is_written_read_and_batched(tmp_path: Path) -> None:
+    from lfp_lightning.data.rig import SIGNAL_CAMERA_NAME, SensorRig, signal_camera
+
+    rig = tiny_rig().with_signal(signal_camera(48, 40))
+    assert SensorRig.from_json(rig.to_json()).to_json() == rig.to_json()
+    assert "signal_camera" not in tiny_rig().to_json()
+    written = write_dataset(tmp_path / "png", towns=("t",), frames=2, rig=rig, image_format="png")
+    info = read_dataset_info(tmp_path / "png")
+    assert info.rig.to_json() == rig.to_json()
+    back = read_frame(info, "route_0000", 1)
+    np.testing.assert_array_equal(back.images[SIGNAL_CAMERA_NAME], written["route_0000"][1].images[SIGNAL_CAMERA_NAME])
+    item = LFPDataset(tmp_path / "png")[1].sensors
+    assert item.signal_image is not None and item.signal_image.shape == (1, 3, 40, 48)
+    assert item.images.shape[1] == 4  # the signal camera is not a view
+    # JPEG: a 2x2 red lamp on a dark housing keeps its colour (the signal camera is stored without 4:2:0)
+    frame = make_frame(np.random.default_rng(0), rig)
+    lamp = np.full((40, 48, 3), 20, np.uint8)
+    lamp[10:12, 21:23] = (250, 30, 30)
+    frame.images[SIGNAL_CAMERA_NAME] = lamp
+    writer = DatasetWriter(tmp_path / "jpg", rig=rig, n_lanes=4, n_points=8, image_format="jpg")
+    with writer.route("route_0000", {"town": "t"}) as route:
+        route.add_frame(frame)
+    writer.finalize({"train": [], "val": [], "test": ["route_0000"]})
+    red = read_frame(read_dataset_info(tmp_path / "jpg"), "route_0000", 0).images[SIGNAL_CAMERA_NAME][10:12, 21:23]
+    assert (red[..., 0].astype(int) - red[..., 1] > 120).all(), red
+    with pytest.raises(ValueError, match="do not match the rig"):
+        writer2 = DatasetWriter(tmp_path / "bad", rig=rig, n_lanes=4, n_points=8)
+        with writer2.route("route_0000", {"town": "t"}) as route:
+            frame.images.pop(SIGNAL_CAMERA_NAME)
+            route.add_frame(frame)
+    with pytest.raises(ValueError, match="unknown keys"):
+        SensorRig.from_json({**rig.to_json(), "signal": {}})

@@ -202,3 +202,22 @@ def test_two_workers_write_the_bytes_of_one(tmp_path) -> None:
     one, two = run(1), run(2)
     assert sorted(one) == sorted(two) and len(one) > 20
     assert [name for name in one if one[name] != two[name]] == []
+
+
+def test_signal_camera_frames_and_stop_line_distances(tmp_path: Path) -> None:
+    import json
+
+    from lfp_lightning.data.rig import SIGNAL_CAMERA_NAME, signal_camera
+
+    out = tmp_path / "signal"
+    assert generate_main(["--out", str(out), "--routes", "1", "--signal-camera", *TINY]) == 0
+    info = read_dataset_info(out)
+    assert info.rig.signal is not None and info.rig.signal.to_json() == signal_camera().to_json()
+    frame = read_frame(info, "route_0000", 1)
+    assert frame.images[SIGNAL_CAMERA_NAME].shape == (128, 128, 3) and frame.images[SIGNAL_CAMERA_NAME].std() > 5
+    meta = json.loads((out / "route_0000" / "meta.json").read_text())
+    distances = meta["signal_distances_m"]
+    assert len(distances) == 2
+    for distance, index in zip(distances, range(2), strict=True):
+        signal = read_frame(info, "route_0000", index).signal
+        assert (distance is None) == (signal == 0)  # a distance exactly where a light is named

@@ -209,3 +209,51 @@ def test_the_loss_trains_with_the_pairing_it_is_given() -> None:
     far = LaneMatch(torch.tensor([0]), torch.tensor([0]), torch.tensor([0]))  # the far slot 0 instead
     # L_edg of slot 0: |40-10| + |20-2| + |40-10| + |16+2| = 96 (sum over both edges' single points)
     assert float(loss(output, batch, far).edge) == pytest.approx(96.0)
+
+
+def test_ego_distance_plan_weight_weighs_near_stations_most() -> None:
+    from lfp_lightning.loss import EgoDistanceWeight, TargetDistanceWeight
+
+    points = torch.tensor([[[[5.0, 0.0, 0.0], [20.0, 0.0, 0.0], [40.0, 3.0, 0.0]]] * 2])  # [1, 2, 3, 3]
+    target = torch.tensor([[40.0, 0.0]])
+    near_first = EgoDistanceWeight(10.0)(points, target)[0, 0]
+    paper = TargetDistanceWeight(1.0)(points, target)[0, 0]
+    assert near_first.tolist() == pytest.approx([1.0, 0.5, 10.0 / math.hypot(40.0, 3.0)])
+    assert paper.tolist() == pytest.approx([1 / 35.0, 1 / 20.0, 1 / 3.0])  # the paper's: nearest weighs least
+    output, batch = _example()
+    ce = _bce(0.3, 1), _bce(-0.2, 0)
+    value = float(LFPLoss(plan_weight=EgoDistanceWeight(5.0))(output, batch).plan)
+    weight = 5.0 / math.hypot(10.0, 2.0)  # both GT edge points are 10.2 m from the ego
+    assert value == pytest.approx(sum((0.25 * (1 - math.exp(-c))) ** 2 * c * weight for c in ce))
+    with pytest.raises(ValueError, match="near_m"):
+        EgoDistanceWeight(0.0)
+
+
+def test_occupancy_alpha_and_signal_class_weights() -> None:
+    output, batch = _example()
+    terms = LFPLoss(occupancy_alpha=0.9, signal_class_weights=(0.5, 2.0, 7.0, 1.0))(output, batch)
+    assert float(terms.occupancy) == pytest.approx(_focal(2.0, 1, alpha=0.9) + _focal(-1.0, 0, alpha=0.9))
+    # one sample of class 1: a weighted mean over one sample is the plain cross-entropy
+    assert float(terms.signal) == pytest.approx(math.log(math.e + math.e**2 + 2) - 2.0)
+    for bad in ((1.0, 1.0, 1.0), (1.0, -1.0, 1.0, 1.0), (1.0, float("nan"), 1.0, 1.0)):
+        with pytest.raises(ValueError, match="signal_class_weights"):
+            LFPLoss(signal_class_weights=bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="occupancy_alpha"):
+        LFPLoss(occupancy_alpha=1.5)
+
+
+def test_gradient_shares_sum_to_one_and_match_autograd() -> None:
+    from lfp_lightning.loss import gradient_shares
+
+    output, batch = _example()
+    leaves = [output.lanes.points, output.lanes.plan, output.speed]
+    for leaf in leaves:
+        leaf.requires_grad_(True)
+    loss = LFPLoss()
+    terms = loss(output, batch)
+    shares = gradient_shares(loss, terms, leaves)
+    assert sum(share for _, share in shares.values()) == pytest.approx(1.0)
+    assert shares["signal"][0] == 0.0  # the signal logits are not among the leaves
+    (speed_grad,) = torch.autograd.grad(loss.weights["speed"] * terms.speed, [output.speed], retain_graph=True)
+    assert shares["speed"][0] == pytest.approx(float(speed_grad.norm()))
+    terms.total.backward()  # the graph is kept for the caller
