@@ -15,6 +15,7 @@ from lfp_lightning.metrics import (
     LanePointL1,
     PlanLateralError,
     SignalAccuracy,
+    SignalRecall,
     SpeedError,
     default_metrics,
     format_metric_table,
@@ -29,6 +30,7 @@ KEYS = {
     "f1_intersection", "f1_direction", "f1_occupancy", "f1_plan", "f1_existence",
     "RC_proxy", "IS_proxy", "DS_proxy", "rate_collision_vehicle", "rate_collision_pedestrian", "rate_red_light",
     "rate_off_lane", "off_lane_share", "speed_mae", "signal_acc",
+    "signal_recall_none", "signal_recall_green", "signal_recall_yellow", "signal_recall_red",
 }  # fmt: skip
 
 
@@ -39,6 +41,7 @@ def _batches():
 def test_collection_keys_and_values_match_the_single_metrics():
     collection = default_metrics().clone(prefix="val_")
     singles = [LanePointL1(), AttributeF1(), DrivingScoreProxy(), PlanLateralError(), SpeedError(), SignalAccuracy()]
+    singles.append(SignalRecall())
     for output, batch in _batches():
         collection.update(output, batch)
         for metric in singles:
@@ -46,7 +49,7 @@ def test_collection_keys_and_values_match_the_single_metrics():
     result = collection.compute()
     assert set(result) == {f"val_{k}" for k in KEYS}
     expected = {}
-    for metric, name in zip(singles, ["", "", "", "", "speed_mae", "signal_acc"], strict=True):
+    for metric, name in zip(singles, ["", "", "", "", "speed_mae", "signal_acc", ""], strict=True):
         value = metric.compute()
         expected.update(value if isinstance(value, dict) else {name: value})
     for key, value in expected.items():
@@ -107,3 +110,19 @@ def test_table_and_json(tmp_path):
     with pytest.raises(ValueError, match="scalar"):
         write_metrics_json({"bad": torch.zeros(2)}, path)
     assert json.loads(path.read_text())["metrics"]["val_signal_acc"] == 1.0  # failed write kept the old file
+
+
+def test_signal_recall_against_torchmetrics():
+    from torchmetrics.classification import MulticlassRecall
+
+    reference = MulticlassRecall(num_classes=4, average=None)
+    recall = SignalRecall()
+    seen = torch.zeros(4, dtype=torch.bool)
+    for output, batch in _batches():
+        recall.update(output, batch)
+        reference.update(output.signal.argmax(1), batch.labels.signal)
+        seen[batch.labels.signal] = True
+    ours = recall.compute()
+    values = torch.stack([ours[f"signal_recall_{n}"] for n in ("none", "green", "yellow", "red")])
+    expected = reference.compute().double()
+    assert torch.allclose(values[seen], expected[seen]) and values[~seen].isnan().all()

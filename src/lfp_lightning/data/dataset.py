@@ -29,8 +29,8 @@ __all__ = ["LFPDataset", "frame_to_batch"]
 
 
 def _chw(image: np.ndarray) -> torch.Tensor:
-    """``[H, W, 3]`` uint8 -> ``[1, 3, H, W]``."""
-    return torch.from_numpy(np.array(image, dtype=np.uint8)).permute(2, 0, 1).contiguous()[None]  # a copy: PIL arrays are read-only
+    """``[H, W, 3]`` uint8 -> ``[1, 3, H, W]`` (a copy: arrays decoded by PIL are read-only)."""
+    return torch.from_numpy(np.array(image, dtype=np.uint8)).permute(2, 0, 1).contiguous()[None]
 
 
 def frame_to_batch(frame: FrameRecord, info: DatasetInfo) -> LFPBatch:

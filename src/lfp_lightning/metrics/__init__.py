@@ -18,7 +18,7 @@ from lfp_lightning.metrics.driving_proxy import DrivingScoreProxy, FrameDrivingS
 from lfp_lightning.metrics.lane_point_l1 import LanePointL1
 from lfp_lightning.metrics.plan_lateral import PlanLateralError
 from lfp_lightning.metrics.report import format_metric_table, report_metrics, write_metrics_json
-from lfp_lightning.metrics.speed_signal import SignalAccuracy, SpeedError
+from lfp_lightning.metrics.speed_signal import SignalAccuracy, SignalRecall, SpeedError
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "LanePointL1",
     "PlanLateralError",
     "SignalAccuracy",
+    "SignalRecall",
     "SpeedError",
     "default_metrics",
     "format_metric_table",
@@ -50,7 +51,7 @@ def default_metrics(
     ``rate_collision_vehicle``, ``rate_collision_pedestrian``,
     ``rate_red_light``, ``rate_off_lane``, ``off_lane_share``;
     ``plan_lat_5m/10m/20m`` (m), ``plan_missing``; ``speed_mae`` (m/s);
-    ``signal_acc``.
+    ``signal_acc``; ``signal_recall_none/green/yellow/red``.
     """
     return MetricCollection(
         {
@@ -60,6 +61,7 @@ def default_metrics(
             "plan_lateral": PlanLateralError(interpreter=interpreter),
             "speed_mae": SpeedError(),
             "signal_acc": SignalAccuracy(),
+            "signal_recall": SignalRecall(),
         },
         prefix=prefix,
         compute_groups=False,

@@ -9,9 +9,9 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from lfp_lightning.metrics._inputs import labels_for
-from lfp_lightning.structures import LFPBatch, LFPOutput
+from lfp_lightning.structures import LFPBatch, LFPOutput, Signal
 
-__all__ = ["SignalAccuracy", "SpeedError"]
+__all__ = ["SignalAccuracy", "SignalRecall", "SpeedError"]
 
 
 class SpeedError(Metric):
@@ -68,3 +68,32 @@ class SignalAccuracy(Metric):
         if self.signal_frames == 0:
             return torch.tensor(float("nan"), dtype=torch.float64)
         return self.signal_correct / self.signal_frames
+
+
+class SignalRecall(Metric):
+    """Per signal state (``Signal``), the share of its labelled frames predicted as that state (argmax):
+    ``{"signal_recall_none": ..., "signal_recall_green": ..., "signal_recall_yellow": ..., "signal_recall_red": ...}``,
+    NaN for a state with no labelled frame."""
+
+    higher_is_better = True
+    is_differentiable = False
+    full_state_update = False
+
+    recall_hits: Tensor
+    recall_frames: Tensor
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        zeros = torch.zeros(len(Signal), dtype=torch.float64)
+        self.add_state("recall_hits", default=zeros.clone(), dist_reduce_fx="sum")
+        self.add_state("recall_frames", default=zeros.clone(), dist_reduce_fx="sum")
+
+    def update(self, output: LFPOutput, batch: LFPBatch) -> None:
+        labels = labels_for(output, batch, "SignalRecall").signal
+        hit = (output.signal.argmax(dim=1) == labels).double()
+        self.recall_frames += torch.bincount(labels, minlength=len(Signal)).double()
+        self.recall_hits += torch.zeros_like(self.recall_hits).index_add_(0, labels, hit)
+
+    def compute(self) -> dict[str, Tensor]:
+        recall = self.recall_hits / self.recall_frames  # 0 / 0 -> NaN: no frame of that state
+        return {f"signal_recall_{state.name.lower()}": recall[state] for state in Signal}
