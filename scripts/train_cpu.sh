@@ -4,17 +4,31 @@
 # model to checkpoints/lfp_cpu.ckpt. Resumable: after an interruption run the same command again (finished
 # routes are kept, training continues from runs/cpu/checkpoints/last.ckpt with the same shuffle order).
 #   scripts/train_cpu.sh          # about 85 min on 2 quiet CPU cores (7 min data, ~75 min training)
+#   RECIPE=v3 scripts/train_cpu.sh   # v3 (configs/cpu_v3.yaml): the signal camera and the driving-weighted loss,
+#                                      in runs/cpu3/, exported to runs/cpu3/lfp_cpu_v3.ckpt
 #   PERTURB=0 scripts/train_cpu.sh   # the same recipe without perturbed frames (the covariate-shift comparison):
 #                                      everything in runs/cpu_perturb0/, the shipped checkpoint is left alone
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PERTURB=${PERTURB:-0.5}  # share of training frames rendered from a perturbed ego pose
-CONFIG=configs/cpu.yaml  # writes its logs and checkpoints to runs/cpu
-if [ "$PERTURB" = "0.5" ]; then  # the shipped recipe
+RECIPE=${RECIPE:-v2}  # v2: the shipped checkpoint's recipe; v3: signal camera, near-first plan loss (configs/cpu_v3.yaml)
+SIGNAL=()
+if [ "$RECIPE" = "v3" ]; then
+  [ "$PERTURB" = "0.5" ] || { echo "train_cpu.sh: RECIPE=v3 runs with PERTURB=0.5 only" >&2; exit 2; }
+  CONFIG=configs/cpu_v3.yaml  # writes its logs and checkpoints to runs/cpu3
+  RUN=runs/cpu3
+  EXPORT=$RUN/lfp_cpu_v3.ckpt
+  PRIOR=$RUN/lfp_cpu_prior.npz
+  SIGNAL=(--signal-camera)
+elif [ "$RECIPE" != "v2" ]; then
+  echo "train_cpu.sh: RECIPE must be v2 or v3, got $RECIPE" >&2; exit 2
+elif [ "$PERTURB" = "0.5" ]; then  # the shipped recipe
+  CONFIG=configs/cpu.yaml  # writes its logs and checkpoints to runs/cpu
   RUN=runs/cpu
   EXPORT=checkpoints/lfp_cpu.ckpt
   PRIOR=checkpoints/lfp_cpu_prior.npz
 else  # another share: its own folder and a copy of the config that writes there
+  CONFIG=configs/cpu.yaml
   RUN=runs/cpu_perturb$PERTURB
   EXPORT=$RUN/lfp_cpu.ckpt
   PRIOR=$RUN/lfp_cpu_prior.npz
@@ -24,7 +38,7 @@ else  # another share: its own folder and a copy of the config that writes there
 fi
 TRAIN_TOWNS=(town_grid town_grid_wide town_grid_mixed town_spider town_spider_priority town_random
   town_random_priority town_boulevard)
-SIZES=(--width 128 --height 64 --n-lanes 8 --n-points 20 --workers 2 --no-progress)
+SIZES=(--width 128 --height 64 --n-lanes 8 --n-points 20 --workers 2 --no-progress "${SIGNAL[@]}")
 stamp() { echo "[train_cpu $(date -u +%H:%M:%S)] $*"; }
 
 stamp "SimTown training data: 300 routes x 24 frames in 8 towns, a share $PERTURB of the frames from perturbed poses"
@@ -46,4 +60,10 @@ stamp "constant per-slot prior on the same frames"
 lfp baseline --train "$RUN/data/train" --test "$RUN/data/eval" --out "$RUN/baseline_metrics.json" \
   --save "$PRIOR"
 lfp export "$RUN/checkpoints/last.ckpt" "$EXPORT" --rig "$RUN/data/train"
+if [ "$RECIPE" = "v3" ]; then
+  stamp "signal by distance to the stop line; loss terms' gradient shares before (v2 loss) and after"
+  python scripts/signal_report.py --checkpoint "$EXPORT" --data "$RUN/data/eval" --out results/cpu3/signal_town_eval.md
+  python scripts/loss_gradient_shares.py --checkpoint "$EXPORT" --data "$RUN/data/train" --config configs/cpu.yaml \
+    --config "$CONFIG" --out results/cpu3/gradient_shares_trained.md
+fi
 stamp "done"
