@@ -220,3 +220,28 @@ def test_wall_clock_carries_on_after_a_resume() -> None:
     second = WallClockCallback()
     second.load_state_dict(state)
     assert second.minutes() == pytest.approx(1.5)
+
+
+def test_v3_recipe_fits_on_signal_camera_data(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``configs/cpu_v3.yaml`` builds, reads the signal camera and trains its signal head; without the camera it
+    stops with the one line naming ``--signal-camera``."""
+    from lfp_lightning.data.rig import signal_camera
+
+    monkeypatch.setattr(sys, "argv", ["lfp"])
+    monkeypatch.chdir(tmp_path)
+    rig = tiny_rig(width=128, height=64).with_signal(signal_camera(64, 64))
+    data = tmp_path / "data"
+    write_dataset(data, rig=rig, n_lanes=8, n_points=20, frames=2, splits=THREE_TOWN_SPLITS)
+    args = ["fit", "--config", str(CONFIGS / "cpu_v3.yaml"), f"--data.init_args.data_dir={data}"]
+    args += ["--data.init_args.batch_size=2", "--trainer.max_epochs=1", "--trainer.limit_val_batches=1"]
+    args += ["--trainer.enable_progress_bar=false", "--model.warmup_steps=1", "--model.max_steps=1"]
+    assert main(args) == 0
+    state = torch.load(tmp_path / "runs" / "cpu3" / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    assert any(name.startswith("net.signal_head.") for name in state)
+    plain = tmp_path / "plain"
+    write_dataset(plain, rig=tiny_rig(width=128, height=64), n_lanes=8, n_points=20, frames=2, splits=THREE_TOWN_SPLITS)
+    capsys.readouterr()
+    assert main(["fit", "--config", str(CONFIGS / "cpu_v3.yaml"), f"--data.init_args.data_dir={plain}", *args[4:]]) != 0
+    assert "lfp generate --signal-camera" in capsys.readouterr().err
