@@ -1,12 +1,15 @@
-"""Atomic file writes: a temp file in the target's folder, then ``os.replace``.
+"""Atomic file writes: a temp file in the target's folder, fsync, then ``os.replace``.
 
 Readers never see a half-written file; an interrupted write leaves the old
 file (or none) and no temp file behind. Files are made world-readable
-(``0o644``) like ordinary ``open(..., "w")`` output.
+(``0o644``) like ordinary ``open(..., "w")`` output. A full disk or quota is
+an ``OSError`` saying so and naming the target (``no space left on device:
+PATH``), whatever the writing library made of the short write.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Callable
@@ -14,6 +17,29 @@ from pathlib import Path
 from typing import IO
 
 __all__ = ["atomic_write", "atomic_write_text"]
+
+_NO_SPACE = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded"}
+
+
+def _no_space_cause(err: BaseException) -> int | None:
+    """The errno of a full disk or quota in ``err``'s cause chain (a library may wrap it), else ``None``."""
+    seen: set[int] = set()
+    current: BaseException | None = err
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        if isinstance(current, OSError) and current.errno in _NO_SPACE:
+            return current.errno
+        current = current.__cause__ or current.__context__
+    return None
+
+
+def _is_full(folder: Path) -> bool:
+    """Whether the filesystem of ``folder`` has no block left for an ordinary user."""
+    try:
+        stats = os.statvfs(folder)
+    except OSError:
+        return False
+    return stats.f_bavail == 0
 
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> None:
@@ -28,8 +54,13 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], obje
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as err:
+        code = _no_space_cause(err)
+        if code is None and isinstance(err, (OSError, RuntimeError)) and _is_full(target.parent):
+            code = errno.ENOSPC  # numpy and others report a short write without the errno
         Path(tmp).unlink(missing_ok=True)
+        if code is not None:
+            raise OSError(code, f"{_NO_SPACE[code]}: {target}") from err
         raise
 
 

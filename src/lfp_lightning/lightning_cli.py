@@ -18,14 +18,18 @@ import math
 import os
 import re
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from jsonargparse import Namespace
-from lightning.pytorch import LightningDataModule
+from lightning.pytorch import LightningDataModule, Trainer
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import ArgsType, LightningArgumentParser, LightningCLI
+from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from lfp_lightning.checkpoint_io import AtomicCheckpointIO
 from lfp_lightning.metrics import report_metrics
 from lfp_lightning.module import LFPModule
 from lfp_lightning.trusted import check_checkpoint_classes
@@ -38,6 +42,8 @@ _UNION_NOISE = re.compile(
     r"- Expected a <class 'NoneType'>)"
 )
 _SUBCOMMANDS = ("fit", "validate", "test", "predict")
+# Lightning's warning when ``ckpt_path="last"`` finds nothing; it then trains from scratch
+_NO_LAST_CHECKPOINT = r".*ckpt_path=\"last\"\) is set, but there is no last checkpoint available"
 
 
 def one_line_parser_error(message: str) -> str:
@@ -68,6 +74,13 @@ class LFPLightningCLI(LightningCLI):
     A ``--ckpt_path`` checkpoint's hyper-parameters are read into the config (Lightning's behaviour) only
     after their class paths passed ``lfp_lightning.trusted``.
 
+    Resuming: every ``ModelCheckpoint`` keeps ``last.ckpt`` (``save_last`` is switched on where a config left it
+    off; one without ``dirpath`` writes to ``<trainer.default_root_dir>/checkpoints``, not to a new
+    ``lightning_logs/version_N`` each run), so ``--ckpt_path last`` resumes any config; with no last checkpoint
+    it is an error, not a fresh start.
+    Checkpoints are written by ``AtomicCheckpointIO`` (temp file in their folder, fsync, rename) unless a
+    ``trainer.plugins`` entry brings another ``CheckpointIO``.
+
     After ``lfp test`` the test metrics are printed as one table and written
     to ``<log dir>/test_metrics.json`` (atomically), by the global-zero process only under DDP.
     """
@@ -91,6 +104,34 @@ class LFPLightningCLI(LightningCLI):
         clip = config.get("trainer.gradient_clip_val")
         if clip is not None and not (math.isfinite(float(clip)) and float(clip) >= 0):
             raise ValueError(f"trainer.gradient_clip_val: expected a finite value >= 0 (or null), got {clip}")
+
+    def instantiate_trainer(self, **kwargs: Any) -> Trainer:
+        """Lightning's trainer, with ``last.ckpt`` kept by every checkpoint callback and atomic checkpoint files."""
+        trainer = super().instantiate_trainer(**kwargs)
+        for callback in trainer.checkpoint_callbacks:
+            if not isinstance(callback, ModelCheckpoint):
+                continue
+            callback.save_last = callback.save_last or True
+            if callback.dirpath is None:  # Lightning's default: a new lightning_logs/version_N each run
+                callback.dirpath = os.path.realpath(Path(trainer.default_root_dir) / "checkpoints")
+        if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:
+            trainer.strategy.checkpoint_io = AtomicCheckpointIO()
+        return trainer
+
+    def _run_subcommand(self, subcommand: str) -> None:
+        """Run ``subcommand``; ``--ckpt_path last`` with no last checkpoint is an error naming where it looked."""
+        with warnings.catch_warnings():
+            warnings.filterwarnings("error", message=_NO_LAST_CHECKPOINT)
+            try:
+                super()._run_subcommand(subcommand)
+            except UserWarning as warning:
+                if not re.match(_NO_LAST_CHECKPOINT, str(warning)):
+                    raise
+                folders = sorted({str(cb.dirpath) for cb in self.trainer.checkpoint_callbacks if cb.dirpath})
+                where = ", ".join(folders) if folders else "the checkpoint folder"
+                raise FileNotFoundError(
+                    f"--ckpt_path last: no last.ckpt in {where}; nothing to resume (leave out --ckpt_path to start)"
+                ) from None
 
     def _parse_ckpt_path(self) -> None:
         subcommand = self.config.get("subcommand")
