@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import sys
 import tempfile
+import typing
 from pathlib import Path
 
 import lightning.pytorch  # noqa: F401  # its log handler binds to pytest's stream, not to one capsys
@@ -96,7 +97,7 @@ def test_full_disk_leaves_no_partial_checkpoint(tmp_path: Path, monkeypatch: pyt
     io.save_checkpoint({"step": 1}, target)
     before = target.read_bytes()
 
-    def full_disk_save(obj: object, handle) -> None:  # noqa: ANN001
+    def full_disk_save(obj: object, handle: typing.IO[bytes]) -> None:
         handle.write(b"x" * 4096)
         if wrapped:
             try:
