@@ -34,6 +34,7 @@ from lfp_lightning.atomic import atomic_write
 from lfp_lightning.data.datamodule import resolve_splits
 from lfp_lightning.data.dataset import LFPDataset
 from lfp_lightning.data.format import DatasetFormatError, read_dataset_info, read_labels, read_route_meta
+from lfp_lightning.data.format_schema import LANE_MARGIN_SHARE, MAX_SPEED_MPS, BevRange
 from lfp_lightning.structures import DoubleEdgeLogits, LFPBatch, LFPOutput, SensorBatch, Signal, collate_frames
 
 __all__ = ["ConstantPrior", "ConstantPriorNet", "main"]
@@ -54,6 +55,44 @@ class ConstantPrior:
     speed: float  # m/s
     signal: int  # Signal
     frames: int
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self, bev: BevRange | None = None) -> None:
+        """``ValueError`` unless the arrays fit each other (``N_d`` slots of ``P`` points), the flags are booleans,
+        the points are finite metres inside ``bev`` (default: the model's box) widened as labels may be
+        (``LANE_MARGIN_SHARE`` of its span; a mean of labels lies there too) and the scalars in label ranges."""
+        points = np.asarray(self.points)
+        if points.ndim != 4 or points.shape[1] != 2 or points.shape[3] != 3 or 0 in points.shape:
+            raise ValueError(f"points: expected shape [N_d, 2, P, 3], got {list(points.shape)}")
+        n_lanes, _, n_points, _ = points.shape
+        shapes = {"occ": (n_lanes, 2, n_points), "plan": (n_lanes, 2, n_points)}
+        shapes.update({name: (n_lanes,) for name in ("intersection", "direction", "exist")})
+        for name, shape in shapes.items():
+            value = np.asarray(getattr(self, name))
+            if value.shape != shape or value.dtype != np.bool_:
+                raise ValueError(
+                    f"{name}: expected bool {list(shape)} (N_d={n_lanes}, P={n_points} from points), got "
+                    f"{value.dtype} {list(value.shape)}"
+                )
+        if not np.isfinite(points).all():
+            raise ValueError(f"points: {int((~np.isfinite(points)).sum())} values are NaN or infinite")
+        box = bev or BevRange()
+        for axis, (low, high) in enumerate((box.x, box.y, box.z)):
+            values, margin = points[..., axis], LANE_MARGIN_SHARE * (high - low)
+            if values.min() < low - margin or values.max() > high + margin:
+                raise ValueError(
+                    f"points: {'xyz'[axis]} spans {values.min():.1f}..{values.max():.1f} m, outside the BEV box "
+                    f"{low:g}..{high:g} m by more than {margin:g} m"
+                )
+        if not (np.isfinite(self.speed) and 0.0 <= self.speed <= MAX_SPEED_MPS):
+            raise ValueError(f"speed: expected 0..{MAX_SPEED_MPS:g} m/s, got {self.speed}")
+        if not 0 <= self.signal < len(Signal):
+            names = ", ".join(state.name.lower() for state in Signal)
+            raise ValueError(f"signal: expected a class index 0..{len(Signal) - 1} ({names}), got {self.signal}")
+        if self.frames < 1:
+            raise ValueError(f"frames: expected >= 1 fitted frames, got {self.frames}")
 
     @classmethod
     def fit(cls, root: str | Path, routes: Sequence[str]) -> ConstantPrior:
@@ -107,7 +146,8 @@ class ConstantPrior:
 
     @classmethod
     def load(cls, path: str | Path) -> ConstantPrior:
-        """Read constants written by ``save``; ``ValueError`` naming the file when it is not one."""
+        """Read constants written by ``save``, validated (``validate``); ``ValueError`` naming the file when it is
+        not one or its values do not hold."""
         try:
             with np.load(path, allow_pickle=False) as archive:
                 values = {name: archive[name] for name in archive.files}
@@ -117,7 +157,13 @@ class ConstantPrior:
         if set(values) != names:
             raise ValueError(f"{path}: expected the arrays {sorted(names)}, found {sorted(values)}")
         scalars = {"speed": float, "signal": int, "frames": int}
-        return cls(**{k: scalars[k](v) if k in scalars else v for k, v in values.items()})
+        try:
+            for name in scalars:
+                if values[name].shape != () or values[name].dtype.kind not in "iuf":
+                    raise ValueError(f"{name}: expected a number, got {values[name].dtype} {list(values[name].shape)}")
+            return cls(**{k: scalars[k](v) if k in scalars else v for k, v in values.items()})
+        except ValueError as err:
+            raise ValueError(f"{path}: not a valid constant prior: {err}") from err
 
     def output(self, batch: LFPBatch) -> LFPOutput:
         """The constant prediction for every frame of ``batch``."""

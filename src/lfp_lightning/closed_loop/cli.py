@@ -89,11 +89,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _rows(args: argparse.Namespace) -> list[Any]:
+    from lfp_lightning.baseline import ConstantPrior
     from lfp_lightning.closed_loop.evaluation import AgentSpec
 
     period = args.perception_period
     rows = [AgentSpec.from_checkpoint(text, args.device, period) for text in args.checkpoints]
-    rows += [AgentSpec.from_checkpoint(text, args.device, period, kind="prior") for text in args.priors]
+    priors = [AgentSpec.from_checkpoint(text, args.device, period, kind="prior") for text in args.priors]
+    for prior in priors:  # validated here, before any route is driven: a bad file is one line naming it
+        ConstantPrior.load(str(prior.checkpoint))
+    rows += priors
     rows += [
         AgentSpec(f"untrained-{v}", "lfp", variant=v, device=args.device, seed=args.seed, perception_period=period)
         for v in args.untrained
