@@ -75,12 +75,16 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 def _root_cause(err: BaseException) -> BaseException:
     """The innermost user error of ``err``'s cause chain (jsonargparse wraps a constructor's own message)."""
     errors, seen = _user_errors(), {id(err)}
-    cause = err.__cause__ or err.__context__
+
+    def below(error: BaseException) -> BaseException | None:  # ``raise ... from None`` hides the context
+        return error.__cause__ or (None if error.__suppress_context__ else error.__context__)
+
+    cause = below(err)
     while cause is not None and id(cause) not in seen:
         seen.add(id(cause))
         if isinstance(cause, errors):
             err = cause
-        cause = cause.__cause__ or cause.__context__
+        cause = below(cause)
     return err
 
 

@@ -20,6 +20,7 @@ import re
 import sys
 import warnings
 from collections.abc import Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -30,6 +31,7 @@ from lightning.pytorch.cli import ArgsType, LightningArgumentParser, LightningCL
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from lfp_lightning.checkpoint_io import AtomicCheckpointIO
+from lfp_lightning.folder_lock import LOCK_NAME, hold_folder
 from lfp_lightning.metrics import report_metrics
 from lfp_lightning.module import LFPModule
 from lfp_lightning.trusted import check_checkpoint_classes
@@ -119,9 +121,17 @@ class LFPLightningCLI(LightningCLI):
         return trainer
 
     def _run_subcommand(self, subcommand: str) -> None:
-        """Run ``subcommand``; ``--ckpt_path last`` with no last checkpoint is an error naming where it looked."""
-        with warnings.catch_warnings():
+        """Run ``subcommand``; ``--ckpt_path last`` with no last checkpoint is an error naming where it looked.
+        ``fit`` holds the lock of each checkpoint folder (``lfp_lightning.folder_lock``) while it trains."""
+        with warnings.catch_warnings(), ExitStack() as locks:
             warnings.filterwarnings("error", message=_NO_LAST_CHECKPOINT)
+            if subcommand == "fit":  # one writer per checkpoint folder
+                folders = {cb.dirpath for cb in self.trainer.checkpoint_callbacks if getattr(cb, "dirpath", None)}
+                for folder in sorted(folders):
+                    locks.enter_context(hold_folder(folder, "lfp fit"))
+                    if [p.name for p in Path(folder).iterdir()] == [LOCK_NAME]:  # only the lock: not "not empty"
+                        pattern = f"Checkpoint directory {re.escape(str(folder))} exists and is not empty"
+                        warnings.filterwarnings("ignore", message=pattern)
             try:
                 super()._run_subcommand(subcommand)
             except UserWarning as warning:

@@ -26,6 +26,7 @@ from lfp_lightning.closed_loop.results import read_results, results_document, wr
 from lfp_lightning.closed_loop.score_types import RouteScore
 from lfp_lightning.closed_loop.table import markdown_table, table_rows
 from lfp_lightning.data.rig import SensorRig
+from lfp_lightning.folder_lock import hold_folder
 
 __all__ = ["ProgressBars", "finished_summary", "run_and_report"]
 
@@ -132,7 +133,22 @@ def run_and_report(
     """Evaluate ``rows`` on ``setup``'s routes with ``workers`` processes; write the files; return the summary
     (``rows``, ``routes``, ``workers``, ``wall_s``) plus ``text``, the Markdown printed and written.
 
-    With ``resume``, routes already scored in ``out`` by the same setup and row are kept, not driven again."""
+    With ``resume``, routes already scored in ``out`` by the same setup and row are kept, not driven again.
+    ``out`` is locked while it runs (``lfp_lightning.folder_lock``): a second evaluation into it is refused."""
+    with hold_folder(out, "lfp evaluate"):
+        return _run_and_report(setup, rows, out, workers, title, rig, resume)
+
+
+def _run_and_report(
+    setup: EvaluationSetup,
+    rows: Sequence[AgentSpec],
+    out: Path,
+    workers: int,
+    title: str,
+    rig: SensorRig,
+    resume: bool,
+) -> dict[str, Any]:
+    """``run_and_report`` once ``out`` is locked."""
     ids = route_ids(setup)
     skipped = skipped_routes(setup)
     for route_id, reason in skipped.items():

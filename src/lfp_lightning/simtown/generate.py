@@ -29,6 +29,7 @@ import numpy as np
 
 from lfp_lightning.data.format import MAX_IMAGE_PIXELS, DatasetInfo, DatasetWriter
 from lfp_lightning.data.rig import SensorRig, signal_camera
+from lfp_lightning.folder_lock import hold_folder
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
     LabelConfig,
@@ -244,10 +245,18 @@ def _check_resumed(writer: DatasetWriter, jobs: Sequence[RouteJob], config: Gene
 
 
 def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None] | None = None) -> DatasetInfo:
-    """Generate (or resume) a dataset; returns the finalised ``DatasetInfo``."""
-    from lfp_lightning.simtown.weather import CARLA_WEATHERS
+    """Generate (or resume) a dataset; returns the finalised ``DatasetInfo``. ``config.out`` is locked while it
+    runs (``lfp_lightning.folder_lock``): a second generator on the same folder is refused."""
 
     config.validate()
+    with hold_folder(config.out, "lfp generate"):
+        return _generate_dataset(config, on_route)
+
+
+def _generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None] | None) -> DatasetInfo:
+    """``generate_dataset`` once ``config.out`` is locked."""
+    from lfp_lightning.simtown.weather import CARLA_WEATHERS
+
     weathers = config.weathers or CARLA_WEATHERS  # the paper's 13; ClearNight only when asked for
     rig = SensorRig.default(width=config.width, height=config.height)
     rig = rig.with_signal(signal_camera() if config.signal_camera else None)
