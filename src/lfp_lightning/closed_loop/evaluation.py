@@ -414,8 +414,9 @@ def _run_in_workers(
     setup: EvaluationSetup, jobs: list[tuple[AgentSpec, int]], workers: int, on_progress: Progress | None
 ) -> Iterator[tuple[AgentSpec, int, RouteScore]]:
     context = mp.get_context("spawn")  # torch and libsumo state must not be forked
-    manager = context.Manager()
-    progress = manager.Queue()
+    # a plain queue, handed to each worker as it starts: a Manager would be one more process, which outlived a
+    # parent killed with SIGKILL (the workers end with their parent, see ``_init_worker``)
+    progress = context.Queue()
     threads = max(1, (os.cpu_count() or 1) // workers)
     try:
         with ProcessPoolExecutor(
@@ -432,7 +433,8 @@ def _run_in_workers(
                     yield spec, index, future.result()
             _drain(progress, on_progress)
     finally:
-        manager.shutdown()
+        progress.close()
+        progress.join_thread()
 
 
 def _drain(progress: Any, on_progress: Progress | None) -> None:
