@@ -72,18 +72,35 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
+
+
+def _raised_here(err: BaseException) -> bool:
+    """Whether ``err`` was raised by this package's code (its traceback's innermost frame is in it)."""
+    tb = err.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is not None and os.path.abspath(tb.tb_frame.f_code.co_filename).startswith(_PACKAGE_DIR + os.sep)
+
+
 def _root_cause(err: BaseException) -> BaseException:
-    """The innermost user error of ``err``'s cause chain (jsonargparse wraps a constructor's own message)."""
+    """The user error of ``err``'s cause chain to report: the outermost one this package raised (its message
+    names the file or option: a ``DatasetFormatError`` raised from PIL's ``OSError``), else the innermost one
+    (jsonargparse and Lightning wrap a constructor's own message in theirs)."""
     errors, seen = _user_errors(), {id(err)}
 
     def below(error: BaseException) -> BaseException | None:  # ``raise ... from None`` hides the context
         return error.__cause__ or (None if error.__suppress_context__ else error.__context__)
 
+    if isinstance(err, errors) and _raised_here(err):
+        return err
     cause = below(err)
     while cause is not None and id(cause) not in seen:
         seen.add(id(cause))
         if isinstance(cause, errors):
             err = cause
+            if _raised_here(cause):
+                return cause
         cause = below(cause)
     return err
 

@@ -75,7 +75,7 @@ def _ensure_dataset(args: argparse.Namespace) -> None:
         progress=not args.no_progress,
     )
     started = time.perf_counter()
-    info = generate_dataset(config)
+    info = generate_dataset(config, resume_command="lfp quickstart with the same options (finished routes are kept)")
     frames = sum(int(r["num_frames"]) for r in info.routes)
     print(f"dataset: {args.data} ({len(info.routes)} routes, {frames} frames, {time.perf_counter() - started:.0f} s)")
 

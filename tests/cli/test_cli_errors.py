@@ -95,6 +95,11 @@ CASES: dict[str, tuple[list[str], str]] = {
         "names the class 'this.LFPNet'",
     ),
     "generate: empty --out": (["generate", "--out", "", "--routes", "1"], "empty path would write into the current"),
+    "generate: negative --seed": (["generate", "--out", "{root}/g", "--seed", "-1"], "--seed: expected an integer in"),
+    "evaluate: negative --seed": (
+        ["evaluate", "--suite", "short", "--agent", "brake", "--seed", "-1", "--out", "{root}/e2"],
+        "--seed: expected an integer in",
+    ),
     "evaluate: untrusted checkpoint": (
         ["evaluate", "--suite", "short", "--ckpt", "{hostile}", "--routes", "1", "--out", "{root}/e1"],
         "this.LFPNet",

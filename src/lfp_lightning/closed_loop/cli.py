@@ -166,6 +166,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         if args.workers < 1:
             raise ValueError(f"--workers: expected at least 1, got {args.workers}")
+        if not 0 <= args.seed < 2**32:  # numpy's and SUMO's seed range
+            raise ValueError(f"--seed: expected an integer in [0, 2**32), got {args.seed}")
         ids = route_ids(setup)
         rig = load_rig(args.rig)
     except ValueError as err:

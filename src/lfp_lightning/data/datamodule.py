@@ -45,8 +45,9 @@ def resolve_splits(
 
     Routes not named by an explicit ``train`` entry go to train when the
     split lists only ``val``/``test``. Raises ``ValueError`` for unknown names
-    or a route in two splits.
+    or a route in two splits, ``DatasetFormatError`` for a dataset still being generated.
     """
+    info.require_finished()
     _check_fractions(val_fraction, test_fraction)
     routes = [r["name"] for r in info.routes]
     towns = {r["name"]: r.get("town") for r in info.routes}

@@ -78,6 +78,7 @@ class LFPDataset(Dataset[LFPBatch]):
         self, root: str | os.PathLike[str], routes: Sequence[str] | None = None, check_files: bool = True
     ) -> None:
         self.info = read_dataset_info(root)
+        self.info.require_finished()
         known = [r["name"] for r in self.info.routes]
         chosen = list(known if routes is None else routes)
         unknown = sorted(set(chosen) - set(known))

@@ -95,7 +95,14 @@ def read_dataset_info(root: str | os.PathLike[str]) -> DatasetInfo:
         image_format=data["image_format"],
         routes=tuple(routes),
         splits=splits,
+        unfinished=_unfinished(path, data.get("unfinished")),
     )
+
+
+def _unfinished(path: Path, value: Any) -> str | None:
+    if value is not None and not isinstance(value, str):
+        raise DatasetFormatError(f"{path}: 'unfinished' must be the command that resumes generation, got {value!r}")
+    return value
 
 
 def read_route_meta(info: DatasetInfo, route: str) -> dict[str, Any]:
@@ -174,8 +181,9 @@ def _read_labels(path: Path, info: DatasetInfo) -> dict[str, NDArray[Any]]:
 
 
 def _check_label_values(path: Path, labels: Mapping[str, NDArray[Any]], bev: BevRange) -> None:
-    """Ranges: lane points inside the BEV box widened by ``LANE_MARGIN_SHARE`` of its span per axis, target
-    within ``TARGET_RADIUS_M``, speeds in [0, ``MAX_SPEED_MPS``] m/s, signal a ``Signal`` value."""
+    """Ranges: lane points inside the BEV box widened by ``LANE_MARGIN_SHARE`` of its span per axis, ``occ_agent``
+    non-zero exactly where ``occ``, target within ``TARGET_RADIUS_M``, speeds in [0, ``MAX_SPEED_MPS``] m/s,
+    signal a ``Signal`` value."""
     points = labels["points"][labels["valid"]].reshape(-1, 3)
     for axis, (low, high) in enumerate((bev.x, bev.y, bev.z)):
         values, margin = points[:, axis], LANE_MARGIN_SHARE * (high - low)
@@ -184,6 +192,10 @@ def _check_label_values(path: Path, labels: Mapping[str, NDArray[Any]], bev: Bev
                 f"{path}: lane points span {'xyz'[axis]} [{values.min():.1f}, {values.max():.1f}] m, outside the BEV "
                 f"range [{low}, {high}] m by more than {margin:g} m"
             )
+    disagree = int(np.count_nonzero((labels["occ_agent"] > 0) != labels["occ"]))
+    if disagree:
+        raise DatasetFormatError(f"{path}: occ_agent is non-zero where occ is False or zero where occ is True "
+                                 f"at {disagree} stations")  # fmt: skip
     distance = float(np.hypot(*labels["target_point"].astype(np.float64)))
     if distance > TARGET_RADIUS_M:
         raise DatasetFormatError(f"{path}: target_point is {distance:.0f} m away (more than {TARGET_RADIUS_M:.0f} m)")

@@ -155,6 +155,8 @@ class DatasetInfo:
     image_format: str
     routes: tuple[dict[str, Any], ...]
     splits: dict[str, list[str]] | None
+    # set while a generator is still writing (cleared by ``DatasetWriter.finalize``): the command resuming it
+    unfinished: str | None = None
 
     @property
     def points_per_edge(self) -> int:
@@ -175,7 +177,16 @@ class DatasetInfo:
             "image_format": self.image_format,
             "routes": list(self.routes),
             "splits": self.splits,
+            **({"unfinished": self.unfinished} if self.unfinished is not None else {}),
         }
+
+    def require_finished(self) -> None:
+        """``DatasetFormatError`` when a generator has not finished writing this dataset."""
+        if self.unfinished is not None:
+            raise DatasetFormatError(
+                f"{self.root}: the dataset is unfinished (its generation stopped before the end, "
+                f"{len(self.routes)} routes indexed); resume it with: {self.unfinished}"
+            )
 
 
 def is_count(value: Any) -> bool:

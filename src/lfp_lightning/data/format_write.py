@@ -11,6 +11,7 @@ half-written route is redone when the writer re-opens the folder.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 from collections.abc import Callable, Iterator, Mapping
@@ -115,7 +116,9 @@ class DatasetWriter:
     """Creates (or re-opens, for resuming) a format-v1 dataset folder.
 
     Re-opening an existing folder checks that the rig, ``n_lanes``,
-    ``n_points``, BEV range and image format are the same.
+    ``n_points``, BEV range and image format are the same. With
+    ``resume_command``, ``dataset.json`` says the dataset is unfinished (and
+    how to resume it) until ``finalize``: readers then refuse it in one line.
     """
 
     def __init__(
@@ -127,6 +130,7 @@ class DatasetWriter:
         bev_range: BevRange | None = None,
         image_format: str = "jpg",
         jpeg_quality: int = 95,
+        resume_command: str | None = None,
     ) -> None:
         if image_format not in IMAGE_FORMATS:
             raise ValueError(f"image_format must be one of {IMAGE_FORMATS}, got {image_format!r}")
@@ -140,13 +144,18 @@ class DatasetWriter:
         if not os.access(self.root, os.W_OK):
             raise ValueError(f"{self.root}: dataset folder is not writable")
         self.jpeg_quality = jpeg_quality
-        info = DatasetInfo(self.root, rig, n_lanes, n_points, bev_range or BevRange(), image_format, (), None)
+        info = DatasetInfo(
+            self.root, rig, n_lanes, n_points, bev_range or BevRange(), image_format, (), None, resume_command
+        )
         if (self.root / "dataset.json").exists():
             existing = read_dataset_info(self.root)
             for key in ("rig", "n_lanes", "n_points", "bev_range", "image_format"):
                 if existing.to_json()[key] != info.to_json()[key]:
                     raise ValueError(f"{self.root / 'dataset.json'}: existing dataset has a different {key!r}")
             info = existing
+            if resume_command is not None and info.unfinished != resume_command:
+                info = dataclasses.replace(info, unfinished=resume_command)
+                write_json(self.root / "dataset.json", info.to_json())
         else:
             write_json(self.root / "dataset.json", info.to_json())
         self.info = info

@@ -7,6 +7,7 @@ message and return 2, like argparse itself.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import time
 from collections.abc import Sequence
@@ -92,8 +93,9 @@ def generate_parser() -> argparse.ArgumentParser:
 def generate_main(argv: Sequence[str] | None = None) -> int:
     """``lfp generate``; returns 0 on success, 2 on bad arguments, 1 when generation fails."""
     parser = generate_parser()
+    given = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+        args = parser.parse_args(given)
     except SystemExit as exit_:
         return int(exit_.code or 0)
     from lfp_lightning.simtown.generate import GenerateConfig, generate_dataset, town_label
@@ -134,7 +136,7 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
         return 2
     start = time.perf_counter()
     try:
-        info = generate_dataset(config)
+        info = generate_dataset(config, resume_command=shlex.join(["lfp", "generate", *given]))
     except ValueError as err:
         print(f"lfp generate: error: {err}", file=sys.stderr)
         return 2

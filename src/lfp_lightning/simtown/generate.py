@@ -179,6 +179,8 @@ class GenerateConfig:
                 raise ValueError(f"{label}: at most {most} (days of generation beyond that), got {value}")
         if self.workers <= 0:
             raise ValueError(f"--workers: must be >= 1, got {self.workers}")
+        if not 0 <= self.seed < 2**32:  # numpy's and SUMO's seed range
+            raise ValueError(f"--seed: expected an integer in [0, 2**32), got {self.seed}")
         if self.n_lanes <= 0 or self.n_points < 4 or self.n_points % 2:
             raise ValueError(
                 f"--n-lanes/--n-points: need n_lanes > 0 and an even n_points >= 4 (two edges of at least two "
@@ -244,23 +246,31 @@ def _check_resumed(writer: DatasetWriter, jobs: Sequence[RouteJob], config: Gene
     return done
 
 
-def generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None] | None = None) -> DatasetInfo:
+def generate_dataset(
+    config: GenerateConfig,
+    on_route: Callable[[str, int], None] | None = None,
+    resume_command: str = "the same generation again (finished routes are kept)",
+) -> DatasetInfo:
     """Generate (or resume) a dataset; returns the finalised ``DatasetInfo``. ``config.out`` is locked while it
-    runs (``lfp_lightning.folder_lock``): a second generator on the same folder is refused."""
-
+    runs (``lfp_lightning.folder_lock``): a second generator on the same folder is refused. Until it finishes,
+    ``dataset.json`` holds ``resume_command`` as ``unfinished``: a reader refuses the folder and says that."""
     config.validate()
     with hold_folder(config.out, "lfp generate"):
-        return _generate_dataset(config, on_route)
+        return _generate_dataset(config, on_route, resume_command)
 
 
-def _generate_dataset(config: GenerateConfig, on_route: Callable[[str, int], None] | None) -> DatasetInfo:
+def _generate_dataset(
+    config: GenerateConfig, on_route: Callable[[str, int], None] | None, resume_command: str
+) -> DatasetInfo:
     """``generate_dataset`` once ``config.out`` is locked."""
     from lfp_lightning.simtown.weather import CARLA_WEATHERS
 
     weathers = config.weathers or CARLA_WEATHERS  # the paper's 13; ClearNight only when asked for
     rig = SensorRig.default(width=config.width, height=config.height)
     rig = rig.with_signal(signal_camera() if config.signal_camera else None)
-    writer = DatasetWriter(config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points)
+    writer = DatasetWriter(
+        config.out, rig=rig, n_lanes=config.n_lanes, n_points=config.n_points, resume_command=resume_command
+    )
     jobs = plan_routes(config.towns, weathers, config.routes, config.frames_per_route, config.seed)
     done = _check_resumed(writer, jobs, config)
     todo = by_town([job for job in jobs if job.name not in done])
