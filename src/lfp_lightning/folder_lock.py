@@ -4,7 +4,7 @@
 they write; a second command on the same folder is refused at once with a line naming the holder (its command
 and PID). The kernel releases the lock when the holder dies, however it dies, so a killed run never leaves a
 stale lock: the file stays, the lock does not. A folder that the lock itself created and that holds nothing
-else when the block ends (a run refused before it wrote) is removed again.
+else when the block ends (a run refused before it wrote) is removed again, with the parents made for it.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def hold_folder(folder: str | os.PathLike[str], command: str) -> Iterator[Path]:
     on different folders.
     """
     root = Path(folder)
-    created = not root.exists()
+    made = [parent for parent in (root, *root.parents) if not parent.exists()]  # deepest first
     root.mkdir(parents=True, exist_ok=True)
     path = root / LOCK_NAME
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -51,9 +51,13 @@ def hold_folder(folder: str | os.PathLike[str], command: str) -> Iterator[Path]:
             yield root
         finally:
             os.ftruncate(fd, 0)
-            if created and [p.name for p in root.iterdir()] == [LOCK_NAME]:
+            if made and [p.name for p in root.iterdir()] == [LOCK_NAME]:
                 path.unlink()  # still holding the lock: a newcomer can only lock a new file
-                root.rmdir()
+                for parent in made:  # and the parents made for it, while they are empty
+                    try:
+                        parent.rmdir()
+                    except OSError:
+                        break
             fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
         os.close(fd)

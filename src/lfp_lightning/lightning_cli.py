@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import shutil
 import sys
 import warnings
 from collections.abc import Sequence
@@ -122,7 +123,29 @@ class LFPLightningCLI(LightningCLI):
 
     def _run_subcommand(self, subcommand: str) -> None:
         """Run ``subcommand``; ``--ckpt_path last`` with no last checkpoint is an error naming where it looked.
-        ``fit`` holds the lock of each checkpoint folder (``lfp_lightning.folder_lock``) while it trains."""
+        ``fit`` holds the lock of each checkpoint folder (``lfp_lightning.folder_lock``) while it trains. A run
+        that fails before its first optimiser step removes the log folders it created (``lightning_logs/...``)."""
+        created = self._missing_log_folders()
+        try:
+            self._run_locked(subcommand)
+        except BaseException:
+            if self.trainer.global_step == 0:
+                _remove_folders_without_checkpoints(created)
+            raise
+
+    def _missing_log_folders(self) -> list[Path]:
+        """The loggers' folders (version folder, its parents) that do not exist yet."""
+        missing: list[Path] = []
+        for logger in self.trainer.loggers:
+            for name in ("log_dir", "root_dir", "save_dir"):
+                value = getattr(logger, name, None)
+                path = Path(value) if isinstance(value, (str, os.PathLike)) else None
+                while path is not None and not path.exists() and path != path.parent:
+                    missing.append(path)  # and each parent the logger's mkdir would make
+                    path = path.parent
+        return missing
+
+    def _run_locked(self, subcommand: str) -> None:
         with warnings.catch_warnings(), ExitStack() as locks:
             warnings.filterwarnings("error", message=_NO_LAST_CHECKPOINT)
             if subcommand == "fit":  # one writer per checkpoint folder
@@ -157,6 +180,13 @@ class LFPLightningCLI(LightningCLI):
         if not trainer.is_global_zero:
             return
         report_metrics(results, folder / "test_metrics.json", title="lfp test")
+
+
+def _remove_folders_without_checkpoints(folders: Sequence[Path]) -> None:
+    """Remove each of ``folders`` (made by this run) that exists and holds no ``.ckpt`` file, deepest first."""
+    for folder in sorted(set(folders), key=lambda path: len(path.parts), reverse=True):
+        if folder.is_dir() and not any(folder.rglob("*.ckpt")):
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

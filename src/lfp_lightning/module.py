@@ -201,8 +201,18 @@ class LFPModule(LightningModule):
         return self.net(sensors)
 
     def setup(self, stage: str) -> None:
-        """Refuse a dataset whose BEV range differs from the network's (labels and priors would disagree)."""
+        """Refuse a dataset whose BEV range or ``N_p`` differs from the network's (labels and priors would
+        disagree), naming both. (``N_d`` may differ: the matcher pairs any number of labelled lanes with the
+        network's slots.)"""
         datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+        for symbol, data_name, net_name in (("N_p", "n_points", "points_per_lane"),):
+            data_size, net_size = getattr(datamodule, data_name, None), getattr(self.net, net_name, None)
+            if data_size is not None and net_size is not None and int(data_size) != int(net_size):
+                raise ValueError(
+                    f"the dataset {getattr(datamodule, 'data_dir', '')} has {symbol}={data_size} ({data_name}), the "
+                    f"network {symbol}={net_size} ({net_name}); configure the network with the dataset's sizes or "
+                    "regenerate the data (lfp generate --n-lanes/--n-points)"
+                )
         data_bev, net_bev = getattr(datamodule, "bev_range", None), getattr(self.net, "bev_range", None)
         if data_bev is None or net_bev is None:
             return

@@ -174,12 +174,14 @@ class LFPDataModule(LightningDataModule):
         self.datasets: dict[str, Dataset[Any] | None] = dict(given)
         self.split_routes: dict[str, list[str]] = {}
         self.bev_range: BevRange | None = None  # of the data_dir dataset, once set up (LFPModule checks it)
+        self.n_points: int | None = None  # N_p of the data_dir dataset, once set up (LFPModule checks it)
 
     def setup(self, stage: str | None = None) -> None:
         if self.data_dir is None or all(d is not None for d in self.datasets.values()):
             return
         info = read_dataset_info(self.data_dir)
         self.bev_range = info.bev_range
+        self.n_points = info.n_points
         self.split_routes = resolve_splits(info, self.splits, self.val_fraction, self.test_fraction, self.seed)
         for split in SPLITS:
             if self.datasets[split] is None and self.split_routes[split]:
