@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["atomic_write", "atomic_write_text"]
+__all__ = ["atomic_write", "atomic_write_text", "disk_full_error"]
 
 _NO_SPACE = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded"}
 
@@ -42,6 +42,16 @@ def _is_full(folder: Path) -> bool:
     return stats.f_bavail == 0
 
 
+def disk_full_error(err: BaseException, target: str | os.PathLike[str]) -> OSError | None:
+    """``OSError(ENOSPC, "no space left on device: TARGET")`` (or the quota's) when ``err``, raised while writing
+    ``target``, comes from a full disk, else ``None``. numpy and others report a short write without the errno:
+    for those the target's filesystem is asked whether it is full."""
+    code = _no_space_cause(err)
+    if code is None and isinstance(err, (OSError, RuntimeError)) and _is_full(Path(target).parent):
+        code = errno.ENOSPC
+    return None if code is None else OSError(code, f"{_NO_SPACE[code]}: {target}")
+
+
 def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object]) -> None:
     """Write ``path`` through ``write(binary_file)`` into a temp file in the same folder, then rename."""
     target = Path(path)
@@ -55,12 +65,10 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[bytes]], obje
             os.fsync(handle.fileno())
         os.replace(tmp, target)
     except BaseException as err:
-        code = _no_space_cause(err)
-        if code is None and isinstance(err, (OSError, RuntimeError)) and _is_full(target.parent):
-            code = errno.ENOSPC  # numpy and others report a short write without the errno
+        full = disk_full_error(err, target)  # before the temp file goes and frees its blocks
         Path(tmp).unlink(missing_ok=True)
-        if code is not None:
-            raise OSError(code, f"{_NO_SPACE[code]}: {target}") from err
+        if full is not None:
+            raise full from err
         raise
 
 

@@ -23,6 +23,7 @@ from typing import IO, Any
 import numpy as np
 from PIL import Image
 
+from lfp_lightning.atomic import disk_full_error
 from lfp_lightning.data.format_read import read_dataset_info, read_route_meta
 from lfp_lightning.data.format_schema import (
     IMAGE_FORMATS,
@@ -41,9 +42,16 @@ __all__ = ["DatasetWriter", "RouteWriter"]
 
 
 def _write(path: Path, write: Callable[[IO[bytes]], object]) -> None:
-    """Write one file of a ``.partial`` route folder in place: the folder is what is published."""
-    with open(path, "wb") as handle:
-        write(handle)
+    """Write one file of a ``.partial`` route folder in place: the folder is what is published. A full disk
+    is ``no space left on device: PATH``, whatever the image or array library made of the short write."""
+    try:
+        with open(path, "wb") as handle:
+            write(handle)
+    except (OSError, RuntimeError) as err:
+        full = disk_full_error(err, path)
+        if full is not None:
+            raise full from err
+        raise
 
 
 class RouteWriter:
