@@ -27,14 +27,16 @@ from typing import Any, NoReturn
 
 from jsonargparse import Namespace
 from lightning.pytorch import LightningDataModule, Trainer
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.cli import ArgsType, LightningArgumentParser, LightningCLI
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from lfp_lightning.callbacks.line_progress import LineProgressBar
 from lfp_lightning.checkpoint_io import AtomicCheckpointIO
 from lfp_lightning.folder_lock import LOCK_NAME, hold_folder
 from lfp_lightning.metrics import report_metrics
 from lfp_lightning.module import LFPModule
+from lfp_lightning.progress import is_terminal
 from lfp_lightning.trusted import check_checkpoint_classes
 
 __all__ = ["LFPArgumentParser", "LFPLightningCLI", "main"]
@@ -82,7 +84,8 @@ class LFPLightningCLI(LightningCLI):
     ``lightning_logs/version_N`` each run), so ``--ckpt_path last`` resumes any config; with no last checkpoint
     it is an error, not a fresh start.
     Checkpoints are written by ``AtomicCheckpointIO`` (temp file in their folder, fsync, rename) unless a
-    ``trainer.plugins`` entry brings another ``CheckpointIO``.
+    ``trainer.plugins`` entry brings another ``CheckpointIO``. When stderr is not a terminal, Lightning's tqdm bar
+    is replaced by ``LineProgressBar`` (a line every 15 s, one per validation).
 
     After ``lfp test`` the test metrics are printed as one table and written
     to ``<log dir>/test_metrics.json`` (atomically), by the global-zero process only under DDP.
@@ -119,6 +122,9 @@ class LFPLightningCLI(LightningCLI):
                 callback.dirpath = os.path.realpath(Path(trainer.default_root_dir) / "checkpoints")
         if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:
             trainer.strategy.checkpoint_io = AtomicCheckpointIO()
+        bar = trainer.progress_bar_callback
+        if type(bar) is TQDMProgressBar and not is_terminal():  # a log file gets lines, not \r redraws
+            trainer.callbacks[trainer.callbacks.index(bar)] = LineProgressBar()
         return trainer
 
     def _run_subcommand(self, subcommand: str) -> None:

@@ -139,11 +139,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     import lightning.pytorch as pl
     from lightning.pytorch.loggers import CSVLogger
 
+    from lfp_lightning.callbacks.line_progress import LineProgressBar
     from lfp_lightning.data import LFPDataModule, read_dataset_info
     from lfp_lightning.loss import LFPLoss
     from lfp_lightning.metrics import default_metrics, write_metrics_json
     from lfp_lightning.metrics.report import format_comparison_table
     from lfp_lightning.module import LFPModule
+    from lfp_lightning.progress import is_terminal
     from lfp_lightning.variants import build
 
     for name in ("routes", "frames_per_route", "epochs", "batch_size", "width", "height", "n_lanes"):
@@ -166,6 +168,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         logger=CSVLogger(args.out, name="logs"),
         default_root_dir=args.out,
         enable_progress_bar=not args.no_progress,
+        callbacks=[] if is_terminal() or args.no_progress else [LineProgressBar()],  # no \r floods in a log file
         log_every_n_steps=5,
         num_sanity_val_steps=0,
     )

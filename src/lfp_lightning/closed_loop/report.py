@@ -27,19 +27,24 @@ from lfp_lightning.closed_loop.score_types import RouteScore
 from lfp_lightning.closed_loop.table import markdown_table, table_rows
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.folder_lock import hold_folder
+from lfp_lightning.progress import is_terminal
 
 __all__ = ["ProgressBars", "finished_summary", "run_and_report"]
 
 
 class ProgressBars:
-    """One tqdm bar per running route (a screen line per worker); ``evaluate``'s ``on_progress``."""
+    """One tqdm bar per running route (a screen line per worker) on a terminal; ``evaluate``'s ``on_progress``.
+    Elsewhere none: each finished route's result line is the progress."""
 
     def __init__(self, labels: dict[tuple[str, int], str]) -> None:
         self.labels = labels
         self.bars: dict[tuple[str, int], Any] = {}
         self.slots: dict[tuple[str, int], int] = {}
+        self.live = is_terminal()
 
     def __call__(self, event: str, key: tuple[str, int], steps: int) -> None:
+        if not self.live:  # a log file: the line each finished route prints is the progress
+            return
         if event == "start":
             slot = min(set(range(len(self.slots) + 1)) - set(self.slots.values()))
             self.slots[key] = slot

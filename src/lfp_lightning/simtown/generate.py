@@ -296,9 +296,9 @@ def _generate_dataset(
 
 
 def _progress(config: GenerateConfig, total: int, initial: int) -> Any:
-    from tqdm import tqdm
+    from lfp_lightning.progress import progress_bar
 
-    bar = tqdm(total=total, initial=initial, unit="frame", desc="lfp generate", disable=not config.progress)
+    bar = progress_bar(total=total, initial=initial, unit="frame", desc="lfp generate", disable=not config.progress)
 
     def update(name: str, frames: int, callback: Callable[[str, int], None] | None) -> None:
         bar.update(frames)
