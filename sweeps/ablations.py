@@ -61,6 +61,7 @@ from lfp_lightning.closed_loop.evaluation import REFERENCE_AGENTS, AgentSpec, Ev
 from lfp_lightning.closed_loop.report import finished_summary, run_and_report
 from lfp_lightning.closed_loop.runner import RunnerConfig
 from lfp_lightning.data import read_dataset_info
+from lfp_lightning.folder_lock import hold_folder
 from lfp_lightning.variants import PAPER_MODULES, VARIANTS, get_variant
 from sweeps.data import ensure_dataset
 from sweeps.loggers import finish_wandb, run_loggers
@@ -601,21 +602,22 @@ def _main(argv: Sequence[str] | None = None) -> int:
             args.drive, args.perception_period, args.workers, tuple(args.references), args.traffic, args.routes,
             args.max_steps, args.device,
         )  # fmt: skip
-    data_dir = ensure_dataset(args.data, base)
-    report = run_ablation(
-        profile,
-        data_dir,
-        args.out,
-        seeds,
-        args.variants,
-        not args.no_wandb,
-        args.force,
-        args.save_checkpoints,
-        drive,
-        stem=f"ablations_{base.name}",
-    )
-    print(report["files"]["markdown"].read_text())
-    print(f"ablations: wrote {', '.join(str(p) for p in report['files'].values())} in {report['seconds']:.0f} s")
+    with hold_folder(args.out, "python -m sweeps.ablations"):  # one sweep per output folder
+        data_dir = ensure_dataset(args.data, base)
+        report = run_ablation(
+            profile,
+            data_dir,
+            args.out,
+            seeds,
+            args.variants,
+            not args.no_wandb,
+            args.force,
+            args.save_checkpoints,
+            drive,
+            stem=f"ablations_{base.name}",
+        )
+        print(report["files"]["markdown"].read_text())
+        print(f"ablations: wrote {', '.join(str(p) for p in report['files'].values())} in {report['seconds']:.0f} s")
     return 0
 
 

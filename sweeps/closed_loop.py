@@ -34,6 +34,7 @@ from pathlib import Path
 from lfp_lightning.closed_loop.evaluation import REFERENCE_AGENTS, AgentSpec, EvaluationSetup, RouteSource, load_rig
 from lfp_lightning.closed_loop.report import run_and_report
 from lfp_lightning.closed_loop.runner import RunnerConfig
+from lfp_lightning.folder_lock import hold_folder
 from lfp_lightning.variants import VARIANTS
 from sweeps.ablations import run_dir_of, run_one
 from sweeps.data import ensure_dataset
@@ -95,32 +96,33 @@ def _main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         print(f"sweeps.closed_loop: {err}", file=sys.stderr)
         return 2
-    data_dir = ensure_dataset(args.data, base)
-    rows = []
-    for variant in args.variants:
-        record = run_one(
-            variant, args.seed, profile, data_dir, args.out, not args.no_wandb, args.force, save_checkpoint=True
+    with hold_folder(args.out, "python -m sweeps.closed_loop"):  # one sweep per output folder
+        data_dir = ensure_dataset(args.data, base)
+        rows = []
+        for variant in args.variants:
+            record = run_one(
+                variant, args.seed, profile, data_dir, args.out, not args.no_wandb, args.force, save_checkpoint=True
+            )
+            print(f"closed_loop: {variant} seed {args.seed} trained ({record['seconds']} s)", flush=True)
+            checkpoint = run_dir_of(args.out, profile, variant, args.seed) / "model.ckpt"
+            rows.append(AgentSpec(variant, "lfp", checkpoint=str(checkpoint), perception_period=args.perception_period))
+        rows += [AgentSpec(kind, kind) for kind in args.references]
+        setup = EvaluationSetup(
+            routes,
+            runner,
+            rig=str(data_dir),
+            record_dir=args.record,
         )
-        print(f"closed_loop: {variant} seed {args.seed} trained ({record['seconds']} s)", flush=True)
-        checkpoint = run_dir_of(args.out, profile, variant, args.seed) / "model.ckpt"
-        rows.append(AgentSpec(variant, "lfp", checkpoint=str(checkpoint), perception_period=args.perception_period))
-    rows += [AgentSpec(kind, kind) for kind in args.references]
-    setup = EvaluationSetup(
-        routes,
-        runner,
-        rig=str(data_dir),
-        record_dir=args.record,
-    )
-    every = args.perception_period
-    out = table_dir(args.out, profile.name, args.suite, args.seed, every)
-    title = (
-        f"Closed loop (profile {profile.name}, data {data_dir}), suite {args.suite}"
-        f"{'' if args.routes is None else f' (first {args.routes} routes)'}, seed {args.seed}"
-        f"{'' if every == 1 else f', variants perceive every {every} steps'}"
-    )
-    report = run_and_report(setup, rows, out, args.workers, title, load_rig(str(data_dir)), resume=args.resume)
-    print(report["text"])
-    print(f"closed_loop: wrote {out}/table.md, summary.json and one results file per row")
+        every = args.perception_period
+        out = table_dir(args.out, profile.name, args.suite, args.seed, every)
+        title = (
+            f"Closed loop (profile {profile.name}, data {data_dir}), suite {args.suite}"
+            f"{'' if args.routes is None else f' (first {args.routes} routes)'}, seed {args.seed}"
+            f"{'' if every == 1 else f', variants perceive every {every} steps'}"
+        )
+        report = run_and_report(setup, rows, out, args.workers, title, load_rig(str(data_dir)), resume=args.resume)
+        print(report["text"])
+        print(f"closed_loop: wrote {out}/table.md, summary.json and one results file per row")
     return 0
 
 
