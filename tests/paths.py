@@ -15,8 +15,9 @@ CARLA_DIR = ROOT.parent / "shared" / "carla"
 
 
 def load_script(name: str) -> ModuleType:
-    """``scripts/<name>.py`` imported as a module (its ``main`` not run)."""
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    """``scripts/<name>.py`` (``name`` may hold a folder: ``lab/fusion_weights``) imported as a module (its ``main``
+    not run)."""
+    spec = importlib.util.spec_from_file_location(name.replace("/", "."), ROOT / "scripts" / f"{name}.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -1,4 +1,4 @@
-"""``scripts/ablation_routes.py``: status counts, paired per-route DS differences and fusion weights of a driven
+"""``scripts/lab/ablation_routes.py``: status counts, paired per-route DS differences and fusion weights of a driven
 ablation, checked against numbers computed here by hand."""
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def test_paired_differences_status_counts_and_fusion_weights(tmp_path: Path, cap
     (root / "references" / "seed0_closed_loop_short_p4" / "summary.json").write_text("{}")  # not a row
 
     out = tmp_path / "routes.md"
-    assert load_script("ablation_routes").main([str(root), "--out", str(out)]) == 0
+    assert load_script("lab/ablation_routes").main([str(root), "--out", str(out)]) == 0
     text = out.read_text()
     assert capsys.readouterr().out == text + "\n"  # printed and written
     diffs = [d - c for key in ((0,), (1,)) for d, c in zip(ds[("D", *key)], ds[("C", *key)], strict=True)]
@@ -51,7 +51,7 @@ def test_paired_differences_status_counts_and_fusion_weights(tmp_path: Path, cap
 
 
 def test_a_folder_without_drives_is_refused(tmp_path: Path, capsys) -> None:
-    assert load_script("ablation_routes").main([str(tmp_path)]) == 2
+    assert load_script("lab/ablation_routes").main([str(tmp_path)]) == 2
     assert "no driven run" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        load_script("ablation_routes").main([str(tmp_path / "missing")])
+        load_script("lab/ablation_routes").main([str(tmp_path / "missing")])

@@ -1,4 +1,4 @@
-"""``scripts/fusion_weights.py``: a checkpoint's fusion weights on a split, printed and merged into a result.json."""
+"""``scripts/lab/fusion_weights.py``: a checkpoint's fusion weights on a split, printed and merged into result.json."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def test_fusion_weights_of_a_checkpoint_are_merged_into_its_result(tmp_path: Pat
     result = tmp_path / "result.json"
     result.write_text(json.dumps({"variant": "D", "test": {"test_lane_l1": 1.0}}))
 
-    script = load_script("fusion_weights")
+    script = load_script("lab/fusion_weights")
     assert script.main([str(tmp_path / "m.ckpt"), str(tmp_path / "d"), "--merge-into", str(result)]) == 0
     merged = json.loads(result.read_text())["test"]
     assert merged["test_lane_l1"] == 1.0  # what the record held is kept

@@ -1,6 +1,6 @@
 """Same seed, other CPU kernels: 20 AdamW steps of a micro variant D on one synthetic batch, one thread.
 
-    ATEN_CPU_CAPABILITY=avx2 python scripts/isa_rounding.py      # also: default, avx512; ONEDNN_MAX_CPU_ISA=AVX2
+    ATEN_CPU_CAPABILITY=avx2 python scripts/lab/isa_rounding.py      # also: default, avx512; ONEDNN_MAX_CPU_ISA=AVX2
 
 Prints PyTorch's CPU capability, the final loss and the sum of the weights. On one machine and one setting the
 numbers repeat exactly; another instruction set (``ATEN_CPU_CAPABILITY`` for PyTorch's own kernels,
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
 from lfp_lightning.loss import LFPLoss
 from lfp_lightning.variants import build
 from model_helpers import MICRO, labelled_batch

@@ -1,6 +1,6 @@
 """Where the routes of a closed-loop results file that ended standing (blocked, timed out) stopped.
 
-    python scripts/where_stopped.py results/cpu/closed_loop_p4/long_seed0/lfp_cpu.json [...] [--town town_eval]
+    python scripts/lab/where_stopped.py results/cpu/closed_loop_p4/long_seed0/lfp_cpu.json [...] [--town town_eval]
 
 For each such route: the distance (m) from the ego's final position to the nearest traffic-light head's stop
 line (the end of a signal-controlled lane, ``world_mesh.traffic_light_mounts``, any approach), in the x/y plane.

@@ -1,6 +1,6 @@
 """The CQF fusion weights a checkpoint uses on a dataset split: mean α, β overall and α per lane slot.
 
-    python scripts/fusion_weights.py CKPT DATA [--split test] [--batch-size 8] [--merge-into RESULT.json]
+    python scripts/lab/fusion_weights.py CKPT DATA [--split test] [--batch-size 8] [--merge-into RESULT.json]
 
 Runs ``trainer.test`` of the checkpoint's network on ``DATA``'s split with ``FusionWeightCallback`` (the callback
 ``sweeps.ablations`` trains with) and prints the ``test_fusion_*`` values; ``--merge-into`` adds them to the

@@ -1,9 +1,9 @@
 """A/B of two CPU inference choices on the paper config, C and D interleaved (batch 1, one thread, float32).
 
-    python scripts/ab_inference_paths.py attention --rounds 12   # oneDNN attention against PyTorch's kernel
-    python scripts/ab_inference_paths.py attention --malloc-defaults   # the same with glibc's malloc as is
-    python scripts/ab_inference_paths.py softmax --rounds 12     # oneDNN attention: unshifted 2**s against softmax
-    python scripts/ab_inference_paths.py allocator --rounds 8    # freed memory kept against glibc's defaults
+    python scripts/lab/ab_inference_paths.py attention --rounds 12   # oneDNN attention against PyTorch's kernel
+    python scripts/lab/ab_inference_paths.py attention --malloc-defaults   # the same with glibc's malloc as is
+    python scripts/lab/ab_inference_paths.py softmax --rounds 12     # oneDNN attention: unshifted 2**s against softmax
+    python scripts/lab/ab_inference_paths.py allocator --rounds 8    # freed memory kept against glibc's defaults
 
 ``attention`` times both kernels in one process, round by round (``model.attention``'s eligibility test
 switched off for "pytorch"), with freed memory kept as the ``lfp`` command keeps it unless

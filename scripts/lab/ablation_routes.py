@@ -1,6 +1,6 @@
 """Per-route view of a driven ablation (``sweeps.ablations --drive``): why the variants' DS differ.
 
-    python scripts/ablation_routes.py results/ablation_runs/cpu-e4 [--suite short] [--period 4] [--out FILE.md]
+    python scripts/lab/ablation_routes.py results/ablation_runs/cpu-e4 [--suite short] [--period 4] [--out FILE.md]
 
 Reads each ``<variant>_seed<k>/closed_loop_<suite>[_p<N>]/<variant>.json`` and the reference rows of
 ``references/seed<k>_closed_loop_<suite>[_p<N>]/`` and writes Markdown: how each row's routes ended (status

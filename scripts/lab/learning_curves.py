@@ -1,6 +1,6 @@
 """Learning curves of training runs against wall-clock minutes, from their CSVLogger ``metrics.csv`` files.
 
-    python scripts/learning_curves.py --run NAME=RUN_DIR [--run ...] --out docs/figures/training_cpu.png \
+    python scripts/lab/learning_curves.py --run NAME=RUN_DIR [--run ...] --out docs/figures/training_cpu.png \
         [--csv results/cpu/learning_curves.csv] [--previous results/cpu/learning_curve.csv]
 
 ``RUN_DIR`` is a ``default_root_dir`` of ``configs/cpu.yaml`` (its ``logs/version_*/metrics.csv`` are read in
