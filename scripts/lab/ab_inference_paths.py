@@ -79,12 +79,13 @@ def _time(rounds: int, settings: dict[str, Callable[[], None]]) -> list[dict[str
 
 
 def _switchable(rounds: int, malloc_defaults: bool, name: str, off: object, settings: tuple[str, str]) -> None:
-    """Time ``model.attention.<name>`` replaced by ``off`` (setting ``settings[0]``) against it as is."""
-    from lfp_lightning.malloc_tuning import allocator_setting, keep_freed_memory
-    from lfp_lightning.model import attention
+    """Time ``accel.attention.<name>`` replaced by ``off`` (setting ``settings[0]``) against it as is, with the
+    opt-in kernels on (``lfp_lightning.accel``)."""
+    from lfp_lightning import accel
+    from lfp_lightning.accel import attention
+    from lfp_lightning.accel.malloc import allocator_setting
 
-    if not malloc_defaults:
-        keep_freed_memory()
+    accel.enable(malloc=not malloc_defaults)
     original = getattr(attention, name)
 
     def use(replacement: object) -> Callable[[], None]:
@@ -109,7 +110,7 @@ def _allocator(rounds: int) -> None:
 
 
 def _allocator_child(rounds: int) -> None:
-    from lfp_lightning.malloc_tuning import allocator_setting, keep_freed_memory
+    from lfp_lightning.accel.malloc import allocator_setting, keep_freed_memory
 
     if os.environ.get("AB_KEEP_FREED_MEMORY") == "1":
         keep_freed_memory()

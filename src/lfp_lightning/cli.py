@@ -19,15 +19,12 @@ naming ``pip install 'lfp-lightning[simtown]'``, exit status 2.
 
 from __future__ import annotations
 
-import atexit
 import importlib
 import os
 import sys
-import threading
 from collections.abc import Callable, Sequence
 
 from lfp_lightning import extras
-from lfp_lightning.malloc_tuning import keep_freed_memory
 
 LIGHTNING_SUBCOMMANDS = ("fit", "validate", "test", "predict")
 
@@ -162,32 +159,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_command(command, _resolve(COMMANDS[command][0]), rest)
 
 
-# commands whose process has nothing left to do once ``main`` returns: the console script ends them without the
-# interpreter's teardown (freeing every object of a town's world, ~0.1-0.2 s of CPU for ``lfp generate``)
-QUICK_EXIT_COMMANDS = frozenset({"generate"})
-
-
 def console_main() -> None:
-    """The ``lfp`` console script: ``main()`` and exit with its status.
+    """The ``lfp`` console script: ``main()`` and exit with its status (the opt-in CPU kernels, and with them
+    glibc's malloc keeping freed memory, when ``LFP_ACCEL=1``: ``lfp_lightning.accel``)."""
+    from lfp_lightning import accel
 
-    First it sets glibc's malloc to keep freed memory (``malloc_tuning.keep_freed_memory``; off with
-    ``LFP_KEEP_FREED_MEMORY=0``): without that, a CPU forward of the paper config spends about a third of its
-    time in page faults on memory it had just freed.
-
-    After a ``QUICK_EXIT_COMMANDS`` command the ``atexit`` handlers run and the standard streams are flushed,
-    then the process ends with ``os._exit``, skipping the interpreter's teardown. Daemon threads (tqdm's
-    monitor) end with the process either way; with a non-daemon thread still running, which the ordinary exit
-    would wait for, it exits the ordinary way.
-    """
-    keep_freed_memory()  # before anything large is allocated: every later tensor reuses freed pages
-    status = main()
-    others = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon]
-    if sys.argv[1:2] and sys.argv[1] in QUICK_EXIT_COMMANDS and not others:
-        atexit._run_exitfuncs()  # what interpreter shutdown would run: temp folders, logging, multiprocessing
-        for stream in (sys.stdout, sys.stderr):
-            stream.flush()
-        os._exit(status)
-    sys.exit(status)
+    if accel.enabled():
+        accel.enable()  # before anything large is allocated: every later tensor reuses freed pages
+    sys.exit(main())
 
 
 if __name__ == "__main__":

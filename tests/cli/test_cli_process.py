@@ -1,5 +1,5 @@
 """The ``lfp`` process: SimTown commands keep numpy's BLAS on one thread unless the user chose a count, and the
-console script ends ``lfp generate`` without the interpreter's teardown but with its exit handlers and output."""
+console script ends normally (exit handlers, the interpreter's teardown, threads waited for, the status kept)."""
 
 from __future__ import annotations
 
@@ -51,20 +51,15 @@ _PRELUDE = (
 
 
 @pytest.mark.parametrize("args", [("generate", "--help"), ("generate", "--routes", "0", "--out", "x")])
-def test_quick_exit_keeps_exit_handlers_output_and_status(args: tuple[str, ...]) -> None:
+def test_the_console_script_ends_normally(args: tuple[str, ...]) -> None:
     done = _console(_PRELUDE + "console_main()", *args)
     assert done.returncode == (0 if "--help" in args else 2), done.stderr
     assert done.stdout.startswith("buffered, no newline") and "exit handler ran" in done.stdout
-    assert "teardown ran" not in done.stdout  # the interpreter's teardown was skipped
+    assert "teardown ran" in done.stdout  # no os._exit: the interpreter's own teardown ran
     assert "usage" in done.stdout or "--routes: must be a positive number" in done.stderr
 
 
-@pytest.mark.parametrize("daemon", [False, True])
-def test_a_running_thread_gets_the_ordinary_exit_that_waits_for_it_unless_a_daemon(daemon: bool) -> None:
-    worker = (
-        "threading.Thread(target=lambda: (time.sleep(0.5), print('thread finished', flush=True)), "
-        f"daemon={daemon}).start()\n"
-    )  # a daemon thread (tqdm's monitor) ends with the process on either path
+def test_a_running_thread_is_waited_for() -> None:
+    worker = "threading.Thread(target=lambda: (time.sleep(0.5), print('thread finished', flush=True))).start()\n"
     done = _console(_PRELUDE + worker + "console_main()", "generate", "--help")
-    assert done.returncode == 0 and "exit handler ran" in done.stdout
-    assert ("thread finished" in done.stdout) is not daemon and ("teardown ran" in done.stdout) is not daemon
+    assert done.returncode == 0 and "exit handler ran" in done.stdout and "thread finished" in done.stdout

@@ -155,7 +155,9 @@ def move_plan(plan: PlannedPath, pose: tuple[np.ndarray, float], to_pose: tuple[
 
 
 def load_net(checkpoint: str | Path, map_location: str = "cpu") -> nn.Module:
-    """The ``LFPNet`` of an ``LFPModule`` Lightning checkpoint."""
+    """The ``LFPNet`` of an ``LFPModule`` Lightning checkpoint (its convolutions swapped for oneDNN ones when the
+    opt-in CPU kernels are on, ``lfp_lightning.accel``)."""
+    from lfp_lightning import accel
     from lfp_lightning.module import LFPModule
 
     path = Path(checkpoint)
@@ -169,7 +171,7 @@ def load_net(checkpoint: str | Path, map_location: str = "cpu") -> nn.Module:
         first_line = str(err).strip().splitlines()[0] if str(err).strip() else ""
         raise ValueError(f"checkpoint {path}: not a readable LFPModule checkpoint ({type(err).__name__}: "
                          f"{first_line})") from err  # fmt: skip
-    return module.net
+    return accel.apply(module.net)
 
 
 class LFPAgent:

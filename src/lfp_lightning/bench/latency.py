@@ -44,11 +44,14 @@ def autocast_for(device: torch.device, bf16: bool) -> contextlib.AbstractContext
 def build_eval_nets(
     config: ModelConfig | str, variants: Sequence[str], device: torch.device, seed: int = 0
 ) -> dict[str, LFPNet]:
-    """``{variant: LFPNet}`` in eval mode on ``device``, each built after ``torch.manual_seed(seed)``."""
+    """``{variant: LFPNet}`` in eval mode on ``device``, each built after ``torch.manual_seed(seed)`` (with the
+    opt-in CPU kernels' convolutions when ``lfp_lightning.accel`` is on)."""
+    from lfp_lightning import accel
+
     nets = {}
     for variant in variants:
         torch.manual_seed(seed)
-        nets[variant] = build(variant, config).eval().to(device)
+        nets[variant] = accel.apply(build(variant, config)).eval().to(device)
     return nets
 
 

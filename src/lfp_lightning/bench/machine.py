@@ -9,7 +9,7 @@ from typing import Any
 
 import torch
 
-from lfp_lightning.malloc_tuning import allocator_setting
+from lfp_lightning.accel.malloc import allocator_setting
 
 __all__ = ["cpu_model", "machine_info"]
 

@@ -30,11 +30,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lfp_lightning import accel
 from lfp_lightning.closed_loop.ego_motion import EgoMotion, SumoDriverMotion
 from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
 from lfp_lightning.closed_loop.score_types import RouteScore
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.malloc_tuning import freed_memory_kept
 from lfp_lightning.planning.vehicle import VehicleModel
 
 __all__ = [
@@ -330,16 +330,16 @@ def run_job(
 _PROGRESS: Any = None  # the worker's progress queue
 
 
-def _init_worker(progress: Any, threads: int, keep_memory: bool) -> None:
-    """A spawned worker: progress queue, exit with the parent, its share of threads, the parent's malloc setting."""
+def _init_worker(progress: Any, threads: int, accel_on: bool) -> None:
+    """A spawned worker: progress queue, exit with the parent, its share of threads, the parent's opt-in CPU
+    kernels (``lfp_lightning.accel``) or not."""
     global _PROGRESS
     _PROGRESS = progress
-    from lfp_lightning.malloc_tuning import keep_freed_memory
+    from lfp_lightning import accel
     from lfp_lightning.worker_lifetime import exit_with_parent
 
     exit_with_parent()
-    if keep_memory:
-        keep_freed_memory()
+    accel.enable(accel_on)
     import torch
 
     torch.set_num_threads(threads)
@@ -420,7 +420,7 @@ def _run_in_workers(
     threads = max(1, (os.cpu_count() or 1) // workers)
     try:
         with ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_init_worker, initargs=(progress, threads, freed_memory_kept())
+            workers, mp_context=context, initializer=_init_worker, initargs=(progress, threads, accel.enabled())
         ) as pool:
             pending: dict[Future[RouteScore], tuple[AgentSpec, int]] = {
                 pool.submit(_worker_job, setup, spec, index): (spec, index) for spec, index in jobs

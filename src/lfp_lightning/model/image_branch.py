@@ -10,8 +10,8 @@ tokens of all views, plus one token for the driving condition (an injected
 point alone), go through a transformer image block of ``K`` encoder and ``K``
 decoder layers whose queries are ``N_d*N_p`` lane-level queries (a learned
 embedding plus an embedding of their ``R_lane`` point) and one speed and one
-traffic-signal query. Outside training the block runs
-``transformer_inference`` (the same computation, oneDNN linears on the CPU).
+traffic-signal query. It is ``nn.Transformer``; with the opt-in CPU kernels on
+(``lfp_lightning.accel``) inference runs ``transformer_inference`` with oneDNN linears instead.
 
 Shapes: images ``[B, V, 3, H, W]`` uint8 in; lane features
 ``[B, N_d*N_p, E]`` (lane-major, then left-edge points, then right-edge
@@ -28,8 +28,8 @@ import torch
 import torchvision
 from torch import Tensor, nn
 
+from lfp_lightning import accel
 from lfp_lightning.model.condition import TargetSpeedCondition
-from lfp_lightning.model.onednn import use_onednn_convolutions
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN, CLMLanePrior, bev_bounds
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.model.transformer_inference import inference_supported, transformer_inference
@@ -60,8 +60,8 @@ class ResNetBackbone(nn.Module):
     ``num_stages`` residual stages are kept after the stem: 4 (``layer1`` to
     ``layer4``, stride 32, the paper's) or 3 (to ``layer3``, stride 16: a
     quarter fewer FLOPs, three quarters fewer parameters for ResNet-18, and
-    four times as many tokens per view — the CPU recipe's choice). Its convolutions are
-    ``model.onednn.OneDnnConv2d`` (same parameters and state-dict keys as torchvision's).
+    four times as many tokens per view — the CPU recipe's choice). Its convolutions are torchvision's
+    (``lfp_lightning.accel.apply`` swaps them for oneDNN ones when the opt-in kernels are on).
     """
 
     def __init__(self, name: str = "resnet18", weights_path: str | None = None, num_stages: int = 4) -> None:
@@ -81,9 +81,7 @@ class ResNetBackbone(nn.Module):
         self.out_channels = int(getattr(last, "conv3", last.conv2).out_channels)
         self.stride = 2 ** (num_stages + 1)
         stem = [net.conv1, net.bn1, net.relu, net.maxpool]
-        # the same convolutions; outside training they call oneDNN even where PyTorch's dispatch would not
-        # (1x1 on one thread, model.onednn): 1.4x on ResNet-50's trunk on this project's CPU host
-        self.trunk = use_onednn_convolutions(nn.Sequential(*stem, *stages))
+        self.trunk = nn.Sequential(*stem, *stages)
 
     def forward(self, images: Tensor) -> Tensor:
         """``[N, 3, H, W]`` normalised float -> ``[N, C, H/stride, W/stride]`` (channels-last strides).
@@ -203,10 +201,10 @@ class ImageBranch(RecordsInitArgs, nn.Module):
         lane_pos = self.prior_embedding(self._unit_bev(prior).flatten(1, 2))  # [B, N_d*N_p, E]
         queries = self.query_embedding[None].expand(b, -1, -1) + cond[:, None]
         queries = torch.cat([queries[:, :-2] + lane_pos, queries[:, -2:]], dim=1)
-        if self.training or not inference_supported(self.transformer):
+        if accel.enabled() and not self.training and inference_supported(self.transformer):
+            out = transformer_inference(self.transformer, memory_in, queries)  # with the opt-in oneDNN kernels
+        else:
             out = self.transformer(memory_in, queries)
-        else:  # the same computation, oneDNN linears on the CPU (transformer_inference)
-            out = transformer_inference(self.transformer, memory_in, queries)
         return ImageFeatures(
             lane_prior=prior,
             lane_weight=weight,

@@ -13,8 +13,8 @@ pillar get the same ``f_lane`` row, so the pillar encoder runs once per
 distinct kept pillar, and cross-attention attends to the distinct memory
 rows only, each with the log of its multiplicity added to its score
 (``softmax`` over repeated keys equals that), through
-``transformer_inference.decoder_inference`` (``scaled_dot_product_attention``
-and oneDNN linears on the CPU). Training keeps ``nn.TransformerDecoder``
+``transformer_inference.decoder_inference`` (``F.scaled_dot_product_attention``
+and ``F.linear``; oneDNN's with ``lfp_lightning.accel`` on). Training keeps ``nn.TransformerDecoder``
 (dropout acts per key; BatchNorm statistics count every kept point).
 
 An empty or all-out-of-range sweep is valid input: its lanes get zero

@@ -1,75 +1,56 @@
-"""Eval-time forward of PyTorch's post-norm transformer layers, used by both branches outside training.
+"""Eval-time forward of PyTorch's post-norm transformer layers, in plain PyTorch: the LiDAR branch's path.
 
 ``encoder_inference``, ``decoder_inference`` and ``transformer_inference`` compute what
 ``nn.TransformerEncoder``, ``nn.TransformerDecoder`` and ``nn.Transformer`` compute in eval mode (no dropout)
 on batch-first tensors, up to float summation order: the packed ``in_proj`` of ``nn.MultiheadAttention``,
-``scaled_dot_product_attention`` and the layers' own norms and linears. Training keeps the modules.
-
-What differs is the kernel of the linear layers (``linear``): on the CPU, in float32, when nothing needs a
-gradient, they run through oneDNN's inner product (``torch.ops.mkldnn._linear_pointwise``, with the ReLU of
-the feed-forward fused in) instead of ``F.linear``'s BLAS call. On this project's AMD EPYC (Zen 4) host,
-PyTorch's MKL sgemm reached ≈ 69 GFLOP/s on one thread for the ``[600, 256] x [256, 1024]`` feed-forward
-product and oneDNN ≈ 158 (docs/model.md, "Inference kernels"). Small products (under ``ONEDNN_MIN_MACS``
-multiply-adds, where oneDNN's ≈ 15 µs call overhead dominates), CUDA, autocast, other dtypes, autograd,
-``torch.compile`` (inductor chooses its own kernels), ``torch.backends.mkldnn.flags(enabled=False)`` and a
-PyTorch without the operator use ``F.linear``.
-
-The attention itself is ``attention.scaled_dot_product_attention``: PyTorch's kernel, or on the CPU for the
-larger products two grouped oneDNN convolutions around an unshifted base-2 softmax.
+``F.scaled_dot_product_attention`` and the layers' own norms and ``F.linear``. Training keeps the modules.
 
 ``decoder_inference`` takes an optional additive score bias for the cross-attention, so that a caller can
-hand it the distinct rows of a memory with repeats and the log of their multiplicities (the LiDAR branch).
+hand it the distinct rows of a memory with repeats and the log of their multiplicities (the LiDAR branch:
+``softmax`` over repeated keys equals that).
+
+With the opt-in CPU kernels on (``lfp_lightning.accel``, ``LFP_ACCEL=1``) the larger linears run through
+oneDNN's inner product and the attention through ``accel.attention``; otherwise nothing here leaves
+PyTorch's public API.
 """
 
 from __future__ import annotations
 
-import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from lfp_lightning.model.attention import scaled_dot_product_attention
-from lfp_lightning.model.onednn import onednn_available, onednn_inference_ok
+from lfp_lightning import accel
 
 __all__ = [
-    "ONEDNN_MIN_MACS",
     "attend",
     "decoder_inference",
     "encoder_inference",
     "inference_supported",
     "linear",
-    "onednn_linear_available",
     "transformer_inference",
 ]
-
-ONEDNN_MIN_MACS = 1 << 20  # rows x in x out below which F.linear's lower call overhead wins (measured)
-_ONEDNN_LINEAR = getattr(torch.ops.mkldnn, "_linear_pointwise", None)
-
-
-def onednn_linear_available() -> bool:
-    """Whether this PyTorch has oneDNN's inner product and it is enabled (``torch.backends.mkldnn``)."""
-    return _ONEDNN_LINEAR is not None and onednn_available()
-
-
-def _use_onednn(x: Tensor, weight: Tensor, bias: Tensor | None) -> bool:
-    # not under torch.compile: inductor lowers F.linear itself (and this operator only with frozen weights);
-    # not with a gradient: oneDNN's operator has no backward
-    if _ONEDNN_LINEAR is None or x.numel() // x.shape[-1] * weight.shape[0] * weight.shape[1] < ONEDNN_MIN_MACS:
-        return False
-    return onednn_inference_ok(x, weight, bias)
 
 
 def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None, relu: bool = False) -> Tensor:
     """``x [..., in] @ weight[out, in].T + bias[out]`` (then ReLU when ``relu``) -> ``[..., out]``."""
     if x.shape[-1:] != weight.shape[1:] or weight.dim() != 2:  # oneDNN's own message names no shapes
         raise ValueError(f"linear: input {list(x.shape)} does not fit weight {list(weight.shape)} ([out, in])")
-    if not _use_onednn(x, weight, bias):
-        y = F.linear(x, weight, bias)
-        return F.relu(y, inplace=True) if relu else y
-    rows = x.reshape(-1, x.shape[-1])
-    op = _ONEDNN_LINEAR
-    assert op is not None
-    y = op(rows, weight, bias, "relu", [None], "") if relu else op(rows, weight, bias, "none", [], "")
-    return y.view(*x.shape[:-1], weight.shape[0])
+    if accel.enabled():
+        from lfp_lightning.accel.linear import onednn_linear, onednn_linear_eligible
+
+        if onednn_linear_eligible(x, weight, bias):
+            return onednn_linear(x, weight, bias, relu)
+    y = F.linear(x, weight, bias)
+    return F.relu(y, inplace=True) if relu else y
+
+
+def _attention(q: Tensor, k: Tensor, v: Tensor, bias: Tensor | None) -> Tensor:
+    """Attention of ``[B, H, L, D]`` heads with an optional additive float bias on the scores."""
+    if accel.enabled():
+        from lfp_lightning.accel.attention import scaled_dot_product_attention
+
+        return scaled_dot_product_attention(q, k, v, bias)
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=bias)
 
 
 def attend(attn: nn.MultiheadAttention, x: Tensor, memory: Tensor | None, bias: Tensor | None = None) -> Tensor:
@@ -89,7 +70,7 @@ def attend(attn: nn.MultiheadAttention, x: Tensor, memory: Tensor | None, bias: 
     def heads(z: Tensor) -> Tensor:
         return z.unflatten(-1, (h, e // h)).transpose(1, 2)  # [B, H, L, E / H]
 
-    out = scaled_dot_product_attention(heads(q), heads(k), heads(v), bias)
+    out = _attention(heads(q), heads(k), heads(v), bias)
     return linear(out.transpose(1, 2).reshape(b, t, e), attn.out_proj.weight, attn.out_proj.bias)
 
 

@@ -43,7 +43,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from lfp_lightning.model.onednn import onednn_inference_ok
+from lfp_lightning.accel.onednn import onednn_inference_ok
 
 __all__ = [
     "ONEDNN_ATTENTION_MIN_MACS",

@@ -1,4 +1,5 @@
-"""``keep_freed_memory``: freed memory is reused without page faults (glibc), measured in a child process."""
+"""``accel.malloc.keep_freed_memory`` (opt-in, ``LFP_ACCEL=1``): freed memory is reused without page faults (glibc),
+measured in a child process; the console script and closed-loop workers set it only with the opt-in kernels."""
 
 from __future__ import annotations
 
@@ -11,14 +12,15 @@ import textwrap
 
 import pytest
 
-from lfp_lightning import cli, malloc_tuning
+from lfp_lightning import accel, cli
+from lfp_lightning.accel import malloc as malloc_tuning
 
 glibc_only = pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt tuning applies to glibc only")
 
 _CHILD = textwrap.dedent(
     """
     import ctypes, json, resource
-    from lfp_lightning.malloc_tuning import allocator_setting, freed_memory_kept, keep_freed_memory
+    from lfp_lightning.accel.malloc import allocator_setting, freed_memory_kept, keep_freed_memory
 
     kept_before = freed_memory_kept()
     kept = keep_freed_memory()
@@ -64,18 +66,23 @@ def test_freed_memory_is_reused_without_page_faults() -> None:
     assert min(default_faults[1:]) > pages // 2
 
 
-def test_console_script_sets_it_first(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize("accel_on", [True, False])
+def test_console_script_sets_it_only_with_the_opt_in_kernels(
+    accel_on: bool, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     calls: list[str] = []
 
     def recorded() -> bool:
         calls.append("kept")
         return True
 
-    monkeypatch.setattr(cli, "keep_freed_memory", recorded)
+    monkeypatch.setenv(accel.ENV, "1" if accel_on else "0")  # restored after the test, as is _enabled
+    monkeypatch.setattr(accel, "_enabled", accel_on)
+    monkeypatch.setattr(malloc_tuning, "keep_freed_memory", recorded)
     monkeypatch.setattr(sys, "argv", ["lfp", "--help"])
     with pytest.raises(SystemExit) as exit_info:
         cli.console_main()
-    assert exit_info.value.code == 0 and calls == ["kept"]
+    assert exit_info.value.code == 0 and calls == (["kept"] if accel_on else [])
     assert "usage: lfp" in capsys.readouterr().out
 
 
@@ -87,7 +94,7 @@ def test_other_c_libraries_are_left_alone(monkeypatch: pytest.MonkeyPatch) -> No
 
 @pytest.mark.parametrize("parent_kept", [True, False])
 def test_closed_loop_workers_follow_their_parent(parent_kept: bool, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A spawned closed-loop worker keeps freed memory exactly when the process that started it did."""
+    """A spawned closed-loop worker runs the opt-in kernels (and keeps freed memory) exactly when its parent did."""
     import torch
 
     from lfp_lightning import worker_lifetime
@@ -100,6 +107,8 @@ def test_closed_loop_workers_follow_their_parent(parent_kept: bool, monkeypatch:
         return True
 
     monkeypatch.setattr(malloc_tuning, "keep_freed_memory", recorded)
+    monkeypatch.setenv(accel.ENV, "0")
+    monkeypatch.setattr(accel, "_enabled", False)
     monkeypatch.setattr(worker_lifetime, "exit_with_parent", lambda: None)
     monkeypatch.setattr(evaluation, "_PROGRESS", None)
     threads = torch.get_num_threads()
@@ -107,4 +116,4 @@ def test_closed_loop_workers_follow_their_parent(parent_kept: bool, monkeypatch:
         evaluation._init_worker("queue", threads, parent_kept)
     finally:
         torch.set_num_threads(threads)
-    assert calls == (["kept"] if parent_kept else [])
+    assert calls == (["kept"] if parent_kept else []) and accel.enabled() is parent_kept

@@ -10,9 +10,10 @@ import torch.nn.functional as F
 import torchvision
 from torch import nn
 
-from lfp_lightning.model import onednn
+from lfp_lightning import accel
+from lfp_lightning.accel import onednn
+from lfp_lightning.accel.onednn import OneDnnConv2d, onednn_inference_ok, use_onednn_convolutions
 from lfp_lightning.model.image_branch import ResNetBackbone
-from lfp_lightning.model.onednn import OneDnnConv2d, onednn_inference_ok, use_onednn_convolutions
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning:torch")  # PyTorch's notes on its own flags
 
@@ -130,9 +131,16 @@ def test_swap_keeps_parameters_keys_and_subclasses() -> None:
 
 
 @needs_onednn
-def test_backbone_trunk_is_direct_and_equals_torchvision(direct_calls: list[tuple[int, ...]]) -> None:
-    """The ResNet trunk in eval: every convolution goes to oneDNN; the output is torchvision's module's."""
+def test_backbone_trunk_is_direct_and_equals_torchvision(
+    direct_calls: list[tuple[int, ...]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """By default the ResNet trunk is torchvision's; ``accel.apply`` with the opt-in kernels on sends every
+    convolution to oneDNN, and the output is still torchvision's module's."""
     backbone = ResNetBackbone("resnet18", num_stages=2).eval()
+    assert not any(isinstance(m, OneDnnConv2d) for m in backbone.modules())
+    assert accel.apply(backbone) is backbone and not any(isinstance(m, OneDnnConv2d) for m in backbone.modules())
+    monkeypatch.setattr(accel, "_enabled", True)
+    accel.apply(backbone)
     torch.manual_seed(0)
     reference = torchvision.models.resnet18(weights=None)
     trunk = nn.Sequential(
@@ -174,11 +182,12 @@ def test_graph_capture_records_plain_convolutions_where_documented() -> None:
     assert "mkldnn" not in str(torch.export.export(conv, (x,)).graph)
 
 
-def test_fx_tracing_and_feature_extraction_see_plain_convolutions() -> None:
-    """The trunk stays FX-traceable as torchvision's is (its feature extraction, FX quantisation)."""
+def test_fx_tracing_and_feature_extraction_see_plain_convolutions(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With ``OneDnnConv2d`` the trunk stays FX-traceable as torchvision's is (feature extraction, quantisation)."""
     from torchvision.models.feature_extraction import create_feature_extractor
 
-    backbone = ResNetBackbone("resnet18", num_stages=2).eval()
+    monkeypatch.setattr(accel, "_enabled", True)
+    backbone = accel.apply(ResNetBackbone("resnet18", num_stages=2).eval())
     traced = torch.fx.symbolic_trace(backbone.trunk)
     assert sum(node.target is F.conv2d for node in traced.graph.nodes) == sum(
         isinstance(m, nn.Conv2d) for m in backbone.trunk.modules()

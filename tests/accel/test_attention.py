@@ -1,4 +1,5 @@
-"""Inference attention (oneDNN grouped convolutions on the CPU) against a float64 reference and PyTorch's kernel."""
+"""The opt-in inference attention (``lfp_lightning.accel.attention``: oneDNN grouped convolutions on the CPU) against
+a float64 reference and PyTorch's kernel."""
 
 from __future__ import annotations
 
@@ -9,9 +10,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from lfp_lightning.model import attention
-from lfp_lightning.model.attention import inplace_softmax_ok, scaled_dot_product_attention
-from lfp_lightning.model.onednn import onednn_available
+from lfp_lightning import accel
+from lfp_lightning.accel import attention
+from lfp_lightning.accel.attention import inplace_softmax_ok, scaled_dot_product_attention
+from lfp_lightning.accel.onednn import onednn_available
 from lfp_lightning.model.transformer_inference import decoder_inference
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning:torch")  # PyTorch's notes on its own flags
@@ -23,7 +25,8 @@ needs_onednn = pytest.mark.skipif(
 
 @pytest.fixture
 def onednn_calls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[int, ...]]:
-    """Records the query shape of every call that takes the oneDNN path."""
+    """Switches the opt-in kernels on and records the query shape of every call that takes the oneDNN path."""
+    monkeypatch.setattr(accel, "_enabled", True)
     calls: list[tuple[int, ...]] = []
     path = attention.onednn_attention
 
