@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from lfp_lightning.simtown import mesh_store
+from lfp_lightning.simtown import lane_store, mesh_store
 from lfp_lightning.simtown.opendrive import cache_root, network_cache_dir
 from lfp_lightning.simtown.panda_meshes import triangle_records
 from lfp_lightning.simtown.towns import TOWN_PRESETS, build_network, lift_lanes, load_town
@@ -65,7 +65,7 @@ def test_mesh_key_follows_seed_terrain_and_code(grid_town: Any, cache: Path, mon
     flatter = type(grid_town)(grid_town.name, grid_town.net_file, grid_town.net, type(grid_town.terrain).flat())
     flatter.lanes = grid_town.lanes
     assert mesh_store.mesh_cache_path(flatter, seed=0) != key
-    monkeypatch.setattr(mesh_store, "_source_digest", lambda: "other code")
+    monkeypatch.setattr(lane_store, "_source_digest", lambda: "other code")
     assert mesh_store.mesh_cache_path(grid_town, seed=0) != key
 
 
@@ -117,7 +117,7 @@ def test_cached_lanes_are_the_lifted_lanes_in_order_and_read_back_without_liftin
     def no_lift(*args: object) -> None:
         raise AssertionError("the cached lanes were lifted again")
 
-    monkeypatch.setattr(mesh_store, "lift_lanes", no_lift)
+    monkeypatch.setattr(lane_store, "lift_lanes", no_lift)
     town = load_town("town_grid", grid_town.net_file.parent)  # the same network: read back, not lifted
     for lanes in (first, town.lanes):
         assert list(lanes) == list(lifted)  # the network's order: demand and label code iterate it
@@ -134,4 +134,4 @@ def test_corrupt_lanes_file_is_lifted_again(grid_town: Any, cache: Path) -> None
     assert [_lane_tuple(lane) for lane in lanes.values()] == [
         _lane_tuple(lane) for lane in lift_lanes(grid_town.net, grid_town.terrain).values()
     ]
-    assert mesh_store._read_lanes(path) is not None  # replaced by a good file
+    assert lane_store._read_lanes(path) is not None  # replaced by a good file

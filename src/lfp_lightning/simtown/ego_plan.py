@@ -10,17 +10,15 @@ along ``LaneShape.arc``; ``plan_path`` gives the world polyline ``[K, 3]``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from lfp_lightning.ego import EGO_SIZE
+from lfp_lightning.simtown.label_config import LabelConfig
 from lfp_lightning.simtown.towns import LaneShape, Town
 from lfp_lightning.simtown.traffic import EgoState
-
-if TYPE_CHECKING:
-    from lfp_lightning.simtown.labels import LabelConfig
 
 __all__ = ["PlanSpan", "plan_path", "plan_spans", "via_chain"]
 
