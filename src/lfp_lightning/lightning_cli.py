@@ -117,7 +117,8 @@ class LFPLightningCLI(LightningCLI):
         for callback in trainer.checkpoint_callbacks:
             if not isinstance(callback, ModelCheckpoint):
                 continue
-            callback.save_last = callback.save_last or True
+            if not callback.save_last:  # keep a config's own True or "link"
+                callback.save_last = True
             if callback.dirpath is None:  # Lightning's default: a new lightning_logs/version_N each run
                 callback.dirpath = os.path.realpath(Path(trainer.default_root_dir) / "checkpoints")
         if type(trainer.strategy.checkpoint_io) is TorchCheckpointIO:
