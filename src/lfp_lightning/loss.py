@@ -309,6 +309,7 @@ def gradient_shares(
             norms[name] = 0.0
             continue
         grads = torch.autograd.grad(value, parameters, retain_graph=True, allow_unused=True)
-        norms[name] = float(torch.sqrt(sum((g.float() ** 2).sum() for g in grads if g is not None) + 0.0))
+        squares = [(g.float() ** 2).sum() for g in grads if g is not None]
+        norms[name] = float(torch.stack(squares).sum().sqrt()) if squares else 0.0  # none: the term misses them
     total = sum(norms.values()) or 1.0
     return {name: (norm, norm / total) for name, norm in norms.items()}

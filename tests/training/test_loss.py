@@ -249,6 +249,7 @@ def test_gradient_shares_sum_to_one_and_match_autograd() -> None:
     leaves = [output.lanes.points, output.lanes.plan, output.speed]
     for leaf in leaves:
         leaf.requires_grad_(True)
+    output.signal.requires_grad_(True)  # a term with a graph that reaches none of the leaves
     loss = LFPLoss()
     terms = loss(output, batch)
     shares = gradient_shares(loss, terms, leaves)
