@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 from lfp_lightning.cli import main as lfp_main
 from lfp_lightning.closed_loop.cli import main
@@ -166,3 +167,27 @@ def test_a_constant_prior_row_is_driven_like_a_network(tmp_path, capsys):
     capsys.readouterr()
     assert main(["--prior", str(tmp_path / "d" / "dataset.json"), *SHORT, "--routes", "1", "--out", str(out)]) == 2
     assert "not a constant-prior file" in capsys.readouterr().err  # a bad file is named before any route is driven
+
+
+def test_occupancy_threshold_is_part_of_an_lfp_row_and_reaches_its_interpreter(tmp_path, capsys, monkeypatch):
+    from lfp_lightning.closed_loop import evaluation
+    from lfp_lightning.closed_loop.evaluation import AgentSpec
+    from lfp_lightning.closed_loop.report import _row_record
+    from lfp_lightning.data.rig import SensorRig
+
+    checkpoint = tmp_path / "m.ckpt"
+    checkpoint.write_bytes(b"")
+    default = AgentSpec.from_checkpoint(f"v3={checkpoint}")
+    assert "occupancy_threshold" not in _row_record(default)  # 0.5 is recorded as before the option existed
+    strict = AgentSpec.from_checkpoint(f"v3={checkpoint}", occupancy_threshold=0.9)
+    assert _row_record(strict)["occupancy_threshold"] == 0.9 and strict != default  # resume tells them apart
+    assert strict.description == f"LFP {checkpoint}, stops for occupancy > 0.9"
+    monkeypatch.setattr(evaluation, "_network", lambda spec: torch.nn.Identity())
+    assert strict.make_agent(SensorRig.default()).interpreter.occupancy_threshold == 0.9
+    with pytest.raises(ValueError, match=r"0\.5 for the others"):
+        AgentSpec("sumo", "sumo", occupancy_threshold=0.9)
+    with pytest.raises(ValueError, match=r"probability in \(0, 1\)"):
+        AgentSpec.from_checkpoint(str(checkpoint), occupancy_threshold=1.0)
+    args = ["--ckpt", str(checkpoint), *SHORT, "--occupancy-threshold", "1.2", "--out", str(tmp_path / "x")]
+    assert main(args) == 2
+    assert "--occupancy-threshold: a probability in (0, 1), got 1.2" in capsys.readouterr().err

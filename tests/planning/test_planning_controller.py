@@ -119,6 +119,22 @@ def test_stops_before_an_occupied_path_point():
     assert centre.max() > obstacle[0] - 15.0  # it drove up to the obstacle
 
 
+@pytest.mark.parametrize(
+    "station_x, speed, blocked",
+    [(3.0, 0.0, True), (5.0, 0.0, False), (5.0, 2.0, True), (10.0, 4.0, True), (12.0, 4.0, False), (-2.0, 0.0, False)],
+)
+def test_blocked_is_the_brake_rule_for_occupancy(station_x, speed, blocked):
+    """``blocked``: an occupied path point 0 .. 4 m + 1.5 s * v ahead; ``step`` brakes exactly then (green, v* 8)."""
+    points = np.stack([np.arange(-4.0, 40.0, 1.0), np.zeros(44), np.zeros(44)], axis=1)
+    occupied = np.isclose(points[:, 0], station_x)
+    plan = PlannedPath(torch.as_tensor(points, dtype=torch.float32), torch.as_tensor(occupied), 8.0, Signal.GREEN)
+    controller = PIDController(dt=DT)
+    assert controller.blocked(plan, speed) is blocked
+    assert (controller.step(plan, speed).brake == 1.0) is blocked
+    empty = PlannedPath(torch.zeros(0, 3), torch.zeros(0, dtype=torch.bool), 8.0, Signal.GREEN)
+    assert controller.blocked(empty, speed) is False
+
+
 def _one_step(points, speed=5.0, signal=Signal.GREEN, target=8.0) -> VehicleControl:
     plan = PlannedPath(
         torch.as_tensor(points, dtype=torch.float32), torch.zeros(len(points), dtype=torch.bool), target, signal

@@ -106,6 +106,22 @@ def test_occupancy_follows_the_path_points():
     assert hit.sum() == 1 and torch.equal(plan.occupied, torch.as_tensor(hit))
 
 
+@pytest.mark.parametrize("threshold, occupied", [(0.5, True), (0.7, True), (0.75, False), (0.9, False)])
+def test_occupancy_threshold_is_a_probability_cut(threshold, occupied):
+    scene = straight_scene()
+    out = scene.output()
+    out.lanes.occ[0, 1, 1, 6] = float(np.log(0.73 / 0.27))  # probability 0.73 at station 6 of the ego lane
+    target = torch.as_tensor(scene.target, dtype=torch.float32)[None]
+    (plan,) = DoubleEdgeInterpreter(occupancy_threshold=threshold)(out, target)
+    assert bool(plan.occupied.any()) is occupied
+
+
+@pytest.mark.parametrize("threshold", [0.0, 1.0, -0.2, 1.5])
+def test_occupancy_threshold_outside_0_1_is_refused(threshold):
+    with pytest.raises(ValueError, match="occupancy_threshold is a probability"):
+        DoubleEdgeInterpreter(occupancy_threshold=threshold)
+
+
 def test_batch_and_bad_input():
     scene = straight_scene()
     out = scene.output()

@@ -85,6 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="LFP rows run their network (and read cameras and LiDAR) every N 20 Hz steps and follow the last "
         "plan in between (default 1: every step)",
     )  # fmt: skip
+    parser.add_argument(
+        "--occupancy-threshold", type=float, default=0.5, metavar="P",
+        help="--ckpt rows stop for a path station whose occupancy probability exceeds P (default 0.5: logit > 0; "
+        "scripts/occupancy_threshold.py picks P on validation frames)",
+    )  # fmt: skip
     return parser
 
 
@@ -93,7 +98,12 @@ def _rows(args: argparse.Namespace) -> list[Any]:
     from lfp_lightning.closed_loop.evaluation import AgentSpec
 
     period = args.perception_period
-    rows = [AgentSpec.from_checkpoint(text, args.device, period) for text in args.checkpoints]
+    threshold = args.occupancy_threshold
+    if not 0.0 < threshold < 1.0:
+        raise ValueError(f"--occupancy-threshold: a probability in (0, 1), got {threshold}")
+    rows = [
+        AgentSpec.from_checkpoint(text, args.device, period, occupancy_threshold=threshold) for text in args.checkpoints
+    ]
     priors = [AgentSpec.from_checkpoint(text, args.device, period, kind="prior") for text in args.priors]
     for prior in priors:  # validated here, before any route is driven: a bad file is one line naming it
         ConstantPrior.load(str(prior.checkpoint))

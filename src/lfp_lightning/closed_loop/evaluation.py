@@ -134,8 +134,14 @@ class AgentSpec:
     device: str = "cpu"
     seed: int = 0
     perception_period: int = 1  # an LFP row's network runs every this many 20 Hz steps (``LFPAgent``)
+    occupancy_threshold: float = 0.5  # an LFP row stops for stations whose occupancy probability exceeds this
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.occupancy_threshold < 1.0 or (self.kind != "lfp" and self.occupancy_threshold != 0.5):
+            raise ValueError(
+                f"agent {self.name!r}: occupancy_threshold must be a probability in (0, 1) for an LFP row and 0.5 "
+                f"for the others, got {self.occupancy_threshold}"
+            )
         if self.perception_period < 1 or (self.kind not in _DRIVEN_BY_LFP_AGENT and self.perception_period != 1):
             raise ValueError(
                 f"agent {self.name!r}: perception_period must be >= 1 for an LFP or prior row and 1 for a reference "
@@ -154,7 +160,12 @@ class AgentSpec:
 
     @classmethod
     def from_checkpoint(
-        cls, text: str, device: str = "cpu", perception_period: int = 1, kind: str = "lfp"
+        cls,
+        text: str,
+        device: str = "cpu",
+        perception_period: int = 1,
+        kind: str = "lfp",
+        occupancy_threshold: float = 0.5,
     ) -> AgentSpec:
         """``[NAME=]PATH`` → an LFP row, or with ``kind="prior"`` a prior row (name defaults to
         ``<kind>-<file stem>``). A path that exists as given is taken whole: Lightning's checkpoint names hold
@@ -162,7 +173,14 @@ class AgentSpec:
         name, sep, path = text.partition("=")
         if not sep or Path(text).is_file():
             name, path = f"{kind}-{Path(text).stem}", text
-        return cls(_safe_name(name), kind, checkpoint=path, device=device, perception_period=perception_period)
+        return cls(
+            _safe_name(name),
+            kind,
+            checkpoint=path,
+            device=device,
+            perception_period=perception_period,
+            occupancy_threshold=occupancy_threshold,
+        )
 
     @property
     def description(self) -> str:
@@ -172,6 +190,8 @@ class AgentSpec:
             return REFERENCE_AGENTS[self.kind]
         else:
             text = f"LFP {self.checkpoint}" if self.checkpoint else f"LFP untrained tiny {self.variant} (speed only)"
+        if self.occupancy_threshold != 0.5:
+            text = f"{text}, stops for occupancy > {self.occupancy_threshold:g}"
         return text if self.perception_period == 1 else f"{text}, network every {self.perception_period} steps"
 
     def make_agent(self, rig: SensorRig) -> Any:
@@ -185,8 +205,15 @@ class AgentSpec:
         if self.kind == "brake":
             return AlwaysBrakeAgent()
         from lfp_lightning.agents.lfp_agent import LFPAgent
+        from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
 
-        return LFPAgent(net=_network(self), rig=rig, device=self.device, perception_period=self.perception_period)
+        return LFPAgent(
+            net=_network(self),
+            rig=rig,
+            interpreter=DoubleEdgeInterpreter(occupancy_threshold=self.occupancy_threshold),
+            device=self.device,
+            perception_period=self.perception_period,
+        )
 
     def make_motion(self, vehicle: VehicleModel) -> EgoMotion | None:
         """SUMO's driver for the ``sumo`` row; ``None`` (the runner's vehicle model) for the others."""

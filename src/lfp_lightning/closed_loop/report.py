@@ -68,11 +68,13 @@ def _setup_record(setup: EvaluationSetup, rows: Sequence[AgentSpec]) -> dict[str
 
 
 def _row_record(row: AgentSpec) -> dict[str, Any]:
-    """A row's fields; ``perception_period`` only when it is not 1, so that records written before the field
-    existed still match rows that run the network every step."""
+    """A row's fields; ``perception_period`` only when it is not 1 and ``occupancy_threshold`` only when it is not
+    0.5, so that records written before those fields existed still match rows that use the defaults."""
     fields = dataclasses.asdict(row)
     if fields["perception_period"] == 1:
         del fields["perception_period"]
+    if fields["occupancy_threshold"] == 0.5:
+        del fields["occupancy_threshold"]
     return fields
 
 

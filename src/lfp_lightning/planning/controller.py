@@ -175,9 +175,21 @@ class PIDController:
         left = self.lateral.step(wheel_angle / self.max_steer_angle)
         return float(np.clip(-left, -1.0, 1.0))
 
+    def blocked(self, plan: PlannedPath, ego_speed: float) -> bool:
+        """Whether an occupied point of ``plan`` lies ahead of the ego within its stopping reach
+        (``stop_min_distance + stop_time_gap · v`` metres of path), the occupancy part of the brake rule."""
+        if plan.num_points == 0:
+            return False
+        path = plan.path.double().cpu().numpy()[:, :2]
+        ego_s = float(project_to_polyline(np.zeros((1, 2)), path)[1][0])
+        return self._blocked(plan, path, ego_s, max(float(ego_speed), 0.0))
+
     def _must_stop(self, plan: PlannedPath, path: np.ndarray, ego_s: float, speed: float) -> bool:
         if plan.signal == Signal.RED and (self.red_light_speed is None or plan.speed < self.red_light_speed):
             return True
+        return self._blocked(plan, path, ego_s, speed)
+
+    def _blocked(self, plan: PlannedPath, path: np.ndarray, ego_s: float, speed: float) -> bool:
         occupied = plan.occupied.cpu().numpy()
         if not occupied.any():
             return False

@@ -43,6 +43,7 @@ predicted target speed (m/s) and the predicted traffic signal.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,6 +113,11 @@ class DoubleEdgeInterpreter:
         ego_lane_distance: metres; a plan whose first chunk passes farther from
             the ego falls back to a lane passing closer than this (step 4); 0
             turns the fallback off (the paper's literal ``Plan_path``).
+        occupancy_threshold: a station is occupied when its occupancy probability
+            exceeds this (0.5: logit > 0, as the metrics count it). A higher value
+            trades recall for precision, so that the controller does not stop
+            for phantom occupancy (``scripts/occupancy_threshold.py`` picks it on
+            validation frames).
     """
 
     def __init__(
@@ -120,7 +126,14 @@ class DoubleEdgeInterpreter:
         tie_distance: float = 0.5,
         heading_length: float = 4.0,
         ego_lane_distance: float = 2.0,
+        occupancy_threshold: float = 0.5,
     ) -> None:
+        if not 0.0 < occupancy_threshold < 1.0:
+            raise ValueError(
+                f"DoubleEdgeInterpreter: occupancy_threshold is a probability in (0, 1), got {occupancy_threshold}"
+            )
+        self.occupancy_threshold = float(occupancy_threshold)
+        self._occupancy_logit = math.log(occupancy_threshold / (1.0 - occupancy_threshold))
         if join_distance <= 0:
             raise ValueError(f"DoubleEdgeInterpreter: join_distance must be > 0 m, got {join_distance}")
         if tie_distance < 0:
@@ -141,8 +154,9 @@ class DoubleEdgeInterpreter:
     def interpret(self, output: LFPOutput, target_point: Tensor | None = None) -> list[PlannedPath]:
         """One ``PlannedPath`` per sample of ``output`` (a batch; a single sample is a batch of one).
 
-        Plan, occupancy and existence are logits > 0; the signal is the argmax
-        class. ``target_point`` ``[B, 2]`` (metres, ego frame) is optional.
+        Plan and existence are logits > 0, occupancy a probability above
+        ``occupancy_threshold``; the signal is the argmax class. ``target_point``
+        ``[B, 2]`` (metres, ego frame) is optional.
         """
         lanes = output.lanes
         batch = output.batch_size
@@ -162,7 +176,7 @@ class DoubleEdgeInterpreter:
                 lanes.points[b],
                 lanes.plan[b] > 0,
                 lanes.exist[b] > 0,
-                occupied=lanes.occ[b] > 0,
+                occupied=lanes.occ[b] > self._occupancy_logit,
                 target_point=None if target_point is None else target_point[b],
             )
             plans.append(PlannedPath(path, occupied, float(output.speed[b]), Signal(int(signals[b]))))
