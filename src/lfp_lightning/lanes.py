@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lfp_lightning.planning.polyline import cumulative_length
+
 __all__ = ["arc_length", "centerline_to_edges", "interpolate_at", "resample_polyline"]
 
 
@@ -26,9 +28,7 @@ def _as_polyline(points: ArrayLike, name: str) -> NDArray[np.float64]:
 
 def arc_length(points: ArrayLike) -> NDArray[np.float64]:
     """Cumulative arc length ``[M]`` (metres) of a polyline ``[M, D]``, starting at 0."""
-    line = _as_polyline(points, "arc_length")
-    steps = np.linalg.norm(np.diff(line, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(steps)])
+    return cumulative_length(_as_polyline(points, "arc_length"), planar=False)
 
 
 def interpolate_at(points: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:

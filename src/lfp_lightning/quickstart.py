@@ -62,18 +62,7 @@ def _ensure_dataset(args: argparse.Namespace) -> None:
     from lfp_lightning.simtown.generate import GenerateConfig, generate_dataset
     from lfp_lightning.simtown.towns import EVAL_TOWN, TRAIN_TOWNS
 
-    config = GenerateConfig(
-        out=args.data,
-        towns=(*TRAIN_TOWNS, EVAL_TOWN),
-        routes=args.routes,
-        frames_per_route=args.frames_per_route,
-        seed=args.seed,
-        workers=args.workers,
-        width=args.width,
-        height=args.height,
-        n_lanes=args.n_lanes,
-        progress=not args.no_progress,
-    )
+    config = GenerateConfig.from_args(args, out=args.data, towns=(*TRAIN_TOWNS, EVAL_TOWN))
     started = time.perf_counter()
     info = generate_dataset(config, resume_command="lfp quickstart with the same options (finished routes are kept)")
     frames = sum(int(r["num_frames"]) for r in info.routes)

@@ -7,6 +7,7 @@ import dataclasses
 import pytest
 import torch
 
+from lfp_lightning.data.rig import SensorRig, signal_camera
 from lfp_lightning.model import LFPNet, SignalCameraHead
 from lfp_lightning.structures import Signal
 from lfp_lightning.variants import build
@@ -38,6 +39,19 @@ def test_lfpnet_takes_the_signal_from_its_signal_head() -> None:
         assert torch.equal(out.signal, head(signal_image))
         assert torch.equal(out.speed, plain.speed)  # the rest of the network is unchanged
         assert not torch.equal(out.signal, plain.signal)
+
+
+def test_rig_mismatch_names_what_the_network_cannot_read() -> None:
+    """``LFPNet.rig_mismatch``: None for a rig it reads; the camera count, or a missing signal camera, otherwise."""
+    base = build("D", MICRO)
+    four = SensorRig.default(width=64, height=32)
+    rig = SensorRig(four.cameras[: MICRO.num_views], four.lidar)
+    assert base.rig_mismatch(rig) is None
+    assert "4 cameras" in str(base.rig_mismatch(four)) and f"{MICRO.num_views} views" in str(base.rig_mismatch(four))
+    head = SignalCameraHead(backbone_stages=1, pool=(2, 2), hidden=16)
+    net = LFPNet(base.image_branch, base.lidar_branch, base.fusion, base.heads, signal_head=head)
+    assert "signal camera" in str(net.rig_mismatch(rig))
+    assert net.rig_mismatch(rig.with_signal(signal_camera())) is None
 
 
 def _lamp_images(generator: torch.Generator, n: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -221,3 +221,30 @@ def test_signal_camera_frames_and_stop_line_distances(tmp_path: Path) -> None:
     for distance, index in zip(distances, range(2), strict=True):
         signal = read_frame(info, "route_0000", index).signal
         assert (distance is None) == (signal == 0)  # a distance exactly where a light is named
+
+
+def test_generate_config_from_the_command_lines() -> None:
+    """``GenerateConfig.from_args`` maps every ``lfp generate`` option to its field (renamed ones included), and
+    ``lfp quickstart``'s options with the fields it fixes itself; what no option gives keeps its default."""
+    from lfp_lightning.quickstart import _parser as quickstart_parser
+    from lfp_lightning.simtown.cli import generate_parser
+    from lfp_lightning.simtown.generate import GenerateConfig
+
+    argv = ["--out", "d", "--towns", "town_grid", "--weathers", "ClearNoon", "--routes", "3", "--frames-per-route",
+            "2", "--seed", "5", "--workers", "2", "--width", "64", "--height", "32", "--n-lanes", "4", "--n-points",
+            "8", "--test-towns", "town_grid", "--signal-camera", "--station-spacing", "3", "--perturb", "0.5",
+            "--perturb-lateral", "0.7", "--perturb-yaw", "5", "--no-progress"]  # fmt: skip
+    config = GenerateConfig.from_args(generate_parser().parse_args(argv))
+    assert config == GenerateConfig(
+        out=Path("d"), towns=("town_grid",), weathers=("ClearNoon",), routes=3, frames_per_route=2, seed=5,
+        workers=2, width=64, height=32, n_lanes=4, n_points=8, test_towns=("town_grid",), progress=False,
+        station_spacing_m=3.0, perturb_probability=0.5, perturb_lateral_m=0.7, perturb_yaw_deg=5.0,
+        signal_camera=True,
+    )  # fmt: skip
+    plain = GenerateConfig.from_args(generate_parser().parse_args(["--out", "d", "--equal-arc-stations"]))
+    assert plain.station_spacing_m is None and plain.test_towns == GenerateConfig(out=Path("d")).test_towns
+    quick = GenerateConfig.from_args(quickstart_parser().parse_args(["--routes", "4"]), out=Path("q"), towns=("a",))
+    assert (quick.out, quick.towns, quick.routes, quick.width, quick.height, quick.n_lanes) == (
+        Path("q"), ("a",), 4, 128, 64, 8
+    )  # fmt: skip
+    assert quick.n_points == GenerateConfig(out=Path("q")).n_points and quick.progress

@@ -180,6 +180,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--seed: expected an integer in [0, 2**32), got {args.seed}")
         ids = route_ids(setup)
         rig = load_rig(args.rig)
+        for row in rows:
+            row.check_rig(rig)
     except ValueError as err:
         print(f"lfp evaluate: {err}", file=sys.stderr)
         return 2

@@ -194,6 +194,15 @@ class AgentSpec:
             text = f"{text}, stops for occupancy > {self.occupancy_threshold:g}"
         return text if self.perception_period == 1 else f"{text}, network every {self.perception_period} steps"
 
+    def check_rig(self, rig: SensorRig) -> None:
+        """Refuse (``ValueError``) a rig this row's network cannot read, before any route starts."""
+        if self.kind != "lfp":
+            return
+        mismatch = getattr(_network(self), "rig_mismatch", None)
+        problem = mismatch(rig) if mismatch is not None else None
+        if problem is not None:
+            raise ValueError(f"--rig: agent {self.name!r}: {problem}")
+
     def make_agent(self, rig: SensorRig) -> Any:
         """A fresh agent for one route (as the leaderboard does); networks are loaded once per process."""
         from lfp_lightning.closed_loop.expert import AlwaysBrakeAgent, RouteExpertAgent, SumoPassengerAgent

@@ -171,7 +171,7 @@ class RouteExpertAgent:
         if len(diffs) <= span:
             return self.cruise_speed
         heading = np.unwrap(np.arctan2(diffs[:, 1], diffs[:, 0]))
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(diffs, axis=1))])[:-1]
+        arc = cumulative_length(path_world, planar=False)[:-1]
         curvature = np.abs(heading[span:] - heading[:-span]) / np.maximum(arc[span:] - arc[:-span], 1e-3)
         kappa = float(curvature.max())
         if kappa < 1e-4:

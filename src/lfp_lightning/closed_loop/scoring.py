@@ -77,6 +77,7 @@ from lfp_lightning.closed_loop.score_types import (
     StepObservation,
     route_timeout_s,
 )
+from lfp_lightning.planning.polyline import cumulative_length
 
 __all__ = [
     "MAP_OBJECT_ID",
@@ -106,7 +107,7 @@ def _as_route(points: ArrayLike, what: str) -> NDArray[np.float64]:
 
 def _accumulated(points: NDArray[np.float64]) -> NDArray[np.float64]:
     """Length (m) from the first point to each point, summing 3-D distances between neighbours."""
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    return cumulative_length(points, planar=False)
 
 
 class RouteScorer:

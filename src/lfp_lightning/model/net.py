@@ -32,6 +32,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.model.fusion import QueryFeatureFusion
 from lfp_lightning.model.heads import LFPHeads
 from lfp_lightning.model.image_branch import ImageBranch
@@ -122,6 +123,15 @@ class LFPNet(RecordsInitArgs, nn.Module):
     @property
     def points_per_lane(self) -> int:
         return int(self.heads.points_per_lane)
+
+    def rig_mismatch(self, rig: SensorRig) -> str | None:
+        """Why ``rig`` cannot feed this network (camera count, a missing signal camera), or None when it can."""
+        views = int(self.image_branch.num_views)
+        if len(rig.cameras) != views:
+            return f"the rig has {len(rig.cameras)} cameras {list(rig.camera_names)}, the network reads {views} views"
+        if self.signal_head is not None and rig.signal is None:
+            return "the network's signal head reads a signal camera, the rig has none (lfp generate --signal-camera)"
+        return None
 
     def forward(self, sensors: SensorBatch) -> LFPOutput:
         image = self.image_branch(sensors)

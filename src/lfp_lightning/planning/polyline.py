@@ -23,12 +23,14 @@ def _as_line(line: ArrayLike, name: str) -> Array:
     return array
 
 
-def cumulative_length(line: ArrayLike) -> Array:
-    """Arc length ``[K]`` (metres, horizontal) at every vertex of ``line [K, D]``; ``[]`` for an empty line."""
+def cumulative_length(line: ArrayLike, planar: bool = True) -> Array:
+    """Arc length ``[K]`` (metres) at every vertex of ``line [K, D]``, from 0 at the first; ``[]`` for an empty
+    line. ``planar``: along the horizontal x/y plane; else over all ``D`` columns (3-D length on slopes). The
+    package's one arc-length derivation."""
     array = _as_line(line, "cumulative_length")
     if array.shape[0] == 0:
         return np.zeros(0)
-    steps = np.linalg.norm(np.diff(array[:, :2], axis=0), axis=1)
+    steps = np.linalg.norm(np.diff(array[:, :2] if planar else array, axis=0), axis=1)
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 

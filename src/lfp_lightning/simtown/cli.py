@@ -99,7 +99,6 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exit_:
         return int(exit_.code or 0)
     from lfp_lightning.simtown.generate import GenerateConfig, generate_dataset, town_label
-    from lfp_lightning.simtown.towns import EVAL_TOWN
 
     if args.test_towns is not None:
         absent = [t for t in args.test_towns if town_label(t) not in {town_label(n) for n in args.towns}]
@@ -108,26 +107,7 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
                   "empty)", file=sys.stderr)  # fmt: skip
             return 2
 
-    config = GenerateConfig(
-        out=args.out,
-        towns=tuple(args.towns),
-        weathers=tuple(args.weathers),
-        routes=args.routes,
-        frames_per_route=args.frames_per_route,
-        seed=args.seed,
-        workers=args.workers,
-        width=args.width,
-        height=args.height,
-        n_lanes=args.n_lanes,
-        n_points=args.n_points,
-        test_towns=tuple(args.test_towns or [EVAL_TOWN]),
-        progress=not args.no_progress,
-        station_spacing_m=None if args.equal_arc_stations else args.station_spacing,
-        perturb_probability=args.perturb,
-        perturb_lateral_m=args.perturb_lateral,
-        perturb_yaw_deg=args.perturb_yaw,
-        signal_camera=args.signal_camera,
-    )
+    config = GenerateConfig.from_args(args)
     try:
         config.validate()
         _check_out(args.out)

@@ -145,6 +145,29 @@ class GenerateConfig:
     perturb_yaw_deg: float = 10.0
     signal_camera: bool = False  # also render the narrow signal camera (``rig.signal_camera``)
 
+    @classmethod
+    def from_args(cls, args: Any, **fixed: Any) -> GenerateConfig:
+        """The config a command line asks for: the ``lfp generate`` options ``args`` (an ``argparse.Namespace``)
+        holds, ``fixed`` for the fields a command sets itself, the defaults above for the rest (the one place that
+        maps option names to fields, for ``lfp generate`` and ``lfp quickstart``)."""
+        given = vars(args)
+        values: dict[str, Any] = {name: given[name] for name in _SAME_NAME if name in given}
+        for option, field_name in _RENAMED.items():
+            if option in given:
+                values[field_name] = given[option]
+        for name in ("towns", "weathers"):
+            if name in values:
+                values[name] = tuple(values[name])
+        if given.get("test_towns") is not None:
+            values["test_towns"] = tuple(given["test_towns"])
+        else:
+            values.pop("test_towns", None)
+        if "no_progress" in given:
+            values["progress"] = not given["no_progress"]
+        if given.get("equal_arc_stations"):
+            values["station_spacing_m"] = None
+        return cls(**{**values, **fixed})
+
     def stations(self) -> StationPlacement:
         """The label station placement these arguments ask for."""
         if self.station_spacing_m is None:
@@ -200,6 +223,12 @@ class GenerateConfig:
             raise ValueError(f"--station-spacing/--perturb-*: {err}") from err
         return self
 
+
+# ``lfp generate``'s option destinations that are GenerateConfig fields of the same name, and those renamed
+_SAME_NAME = ("out", "towns", "weathers", "routes", "frames_per_route", "seed", "workers", "width", "height", "n_lanes",
+              "n_points", "test_towns", "signal_camera")  # fmt: skip
+_RENAMED = {"station_spacing": "station_spacing_m", "perturb": "perturb_probability",
+            "perturb_lateral": "perturb_lateral_m", "perturb_yaw": "perturb_yaw_deg"}  # fmt: skip
 
 _WORKER: RouteRunner | None = None
 

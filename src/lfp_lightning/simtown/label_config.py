@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lfp_lightning.data.format import BevRange
-from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 
 __all__ = ["EqualArcStations", "LabelConfig", "NearestPointStations", "StationPlacement", "station_placement_from_json"]
 
@@ -79,8 +79,7 @@ class NearestPointStations(StationPlacement):
 
     def stretch(self, world: Polyline, arc: Polyline, ego_xy: Polyline, count: int) -> tuple[Polyline, Polyline]:
         reach = (count - 1) * self.spacing_m
-        steps = np.linalg.norm(np.diff(world[:, :2], axis=0), axis=1)
-        planar = np.concatenate([[0.0], np.cumsum(steps)])  # along the piece, travel direction
+        planar = cumulative_length(world)  # along the piece, travel direction
         _, (near,) = project_to_polyline(np.asarray(ego_xy, dtype=np.float64)[None], world)
         ahead, behind = planar[-1] - near, near
         forward = ahead >= min(reach / 2, behind)

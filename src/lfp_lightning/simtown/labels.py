@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 
 from lfp_lightning.label_classes import Agent, Signal
 from lfp_lightning.lanes import centerline_to_edges
+from lfp_lightning.planning.polyline import cumulative_length
 from lfp_lightning.simtown.ego_plan import PlanSpan, plan_path, plan_spans, via_chain
 from lfp_lightning.simtown.label_config import (
     EqualArcStations,
@@ -99,8 +100,7 @@ def target_distance(odometer: float, spacing: float, min_ahead: float) -> float:
 
 
 def _point_along(path: NDArray[np.float64], distance: float) -> NDArray[np.float64]:
-    steps = np.linalg.norm(np.diff(path[:, :2], axis=0), axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(steps)])
+    cum = cumulative_length(path)
     d = min(distance, cum[-1])
     return np.array([np.interp(d, cum, path[:, k]) for k in range(3)])
 
@@ -274,7 +274,7 @@ class LabelMaker:
     @staticmethod
     def _station_arc(world: NDArray[np.float64], arc: NDArray[np.float64], count: int) -> NDArray[np.float64]:
         """Planar lane arc of ``count`` stations spaced equally in 3-D arc length (as ``centerline_to_edges``)."""
-        cum3 = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(world, axis=0), axis=1))])
+        cum3 = cumulative_length(world, planar=False)
         return np.interp(np.linspace(0.0, cum3[-1], count), cum3, arc)
 
     def _agent_boxes(self, actors: list[ActorBox], ego_to_world: NDArray[np.float64]) -> tuple | None:

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from lfp_lightning.planning.polyline import cumulative_length
 from lfp_lightning.simtown.terrain import Terrain
 
 __all__ = ["LANE_STEP_M", "LaneShape", "lift_lanes", "lift_onto"]
@@ -81,7 +82,7 @@ def lift_lanes(net: Any, terrain: Terrain) -> dict[str, LaneShape]:
             if dense.shape[0] < 2:
                 continue
             dense[:, 2] = lift_onto(terrain, dense[:, 0], dense[:, 1], dense[:, 2])
-            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense[:, :2], axis=0), axis=1))])
+            arc = cumulative_length(dense)
             lanes[lane.getID()] = LaneShape(
                 lane_id=lane.getID(),
                 edge_id=edge.getID(),

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from lfp_lightning.planning.polyline import cumulative_length
 from lfp_lightning.simtown.scene import StaticMesh, SurfaceClass
 from lfp_lightning.simtown.towns import LaneShape, Town
 
@@ -237,7 +238,7 @@ def _add_zebra(builder: MeshBuilder, town: Town, lane: LaneShape) -> None:
 
 
 def _dash_pieces(line: NDArray[np.float64], on: float = 3.0, off: float = 6.0) -> list[NDArray[np.float64]]:
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1))])
+    arc = cumulative_length(line)
     pieces = []
     for s0 in np.arange(1.0, arc[-1] - 0.5, on + off):
         s = np.linspace(s0, min(s0 + on, arc[-1]), 3)

@@ -1,9 +1,8 @@
-"""Bad input to every ``lfp`` command and sweep CLI, each case run as its own subprocess (issue 15, items 2 and 8).
+"""The bad-input matrix: some 250 mistakes a user can make with every ``lfp`` command and sweep CLI, the fixtures
+they need, and how an answer is classified (``tests/reliability/test_bad_inputs.py`` runs them).
 
 The project's rule (docs/reliability.md): a mistake of the user's making is answered with ONE clear line on stderr
-and exit status 2, or handled as documented — no traceback, no silent acceptance, no hang. Each case runs
-``lfp_lightning.cli.main`` (or a ``sweeps`` module) in a fresh interpreter with ``OMP_NUM_THREADS=1`` and a
-timeout, and is classified:
+and exit status 2, or handled as documented — no traceback, no silent acceptance, no hang. An answer is:
 
 * ``clear``: exit 2, no traceback, and after argparse's usage block and Lightning's info lines exactly one
   message line, the last one;
@@ -13,37 +12,26 @@ timeout, and is classified:
 * ``other``: any other exit status, or exit 2 with a message of several lines;
 * ``hang``: still running at the timeout (killed with its process group).
 
-The fixtures (tiny datasets from ``tests/synthetic.py``, corrupt copies, text and hostile checkpoints) are made
-in a temporary folder; the cases run there, so nothing lands in the repository. The table and the counts go to
-``results/reliability_probe.md`` (atomically)::
-
-    OMP_NUM_THREADS=1 .venv/bin/python scripts/probe_bad_inputs.py [--only SUBSTRING] [--out FILE] [--timeout S]
+The fixtures (tiny datasets from ``tests/synthetic.py``, corrupt copies, text and hostile checkpoints) are made in a
+temporary folder and the cases run there, so nothing lands in the repository.
 """
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import datetime
 import json
-import os
-import platform
 import re
 import shutil
-import signal
-import subprocess
-import sys
-import tempfile
-import time
-from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-TINY = str(REPO / "configs" / "tiny.yaml")
-LFP = "import sys; from lfp_lightning.cli import main; sys.exit(main(sys.argv[1:]))"
+from paths import CONFIGS
+
+TINY = str(CONFIGS / "tiny.yaml")
+
+# commands whose cases build a Lightning trainer or drive a route (1-14 s each): the ``slow`` part of the matrix
+SLOW_COMMANDS = frozenset({"fit", "validate", "test", "predict", "evaluate", "ablations"})
 
 
 # outputs the cases write under the fixture folder, removed before each case so that every case starts the same
@@ -60,8 +48,18 @@ class Case:
     note: str = ""
     module: str | None = None  # ``sweeps.xxx`` instead of ``lfp``
 
+    @property
+    def id(self) -> str:
+        """The pytest id: command, category and input."""
+        return f"{self.command}|{self.category}|{self.name}"
 
-def _cases() -> list[Case]:
+    @property
+    def slow(self) -> bool:
+        return self.command in SLOW_COMMANDS
+
+
+def all_cases() -> list[Case]:
+    """Every case, in the order of the table in docs/reliability.md."""
     cases: list[Case] = []
 
     def add(command: str, category: str, name: str, *argv: str, **kw: str) -> None:
@@ -204,7 +202,8 @@ def _cases() -> list[Case]:
             note = "must be refused up front (would allocate terabytes per camera)"
         add("generate", "numbers", f"{option} {value}", *g, option, value, expect=expect, note=note)
     for option, value in (("--max-steps", "0"), ("--max-steps", "-1"), ("--traffic", "-5"), ("--traffic", "nan"),
-                          ("--traffic", "1e9"), ("--routes", "0"), ("--workers", "0")):  # fmt: skip
+                          ("--traffic", "1e9"), ("--routes", "0"), ("--workers", "0"),
+                          ("--occupancy-threshold", "1.5"), ("--occupancy-threshold", "nan")):  # fmt: skip
         add("evaluate", "numbers", f"{option} {value}", "evaluate", "--suite", "short", "--agent", "brake", option,
             value, "--out", "{root}/e")  # fmt: skip
     qs = ("quickstart", "--data", "{root}/qd", "--out", "{root}/qs")
@@ -292,12 +291,8 @@ def _cases() -> list[Case]:
         "--model.net.init_args.heads.init_args.points_per_lane=7")  # fmt: skip
     add("test", "sizes", "4-lane data with tiny.yaml", "test", "--config", TINY, *lim, "--data.data_dir", "{data}")
     add("baseline", "sizes", "prior of 4 lanes scored on 12-lane data", *bl, "--prior", "{prior4}")
-    rig_note = (
-        "open: refused (exit 2, one error line) only when the first frame reaches the network, after the route's "
-        "progress line; the rig is not checked against the model before driving"
-    )
     add("evaluate", "sizes", "--rig with a different camera count", *ev, "--untrained", "D", "--rig", "{rig2}",
-        "--out", "{root}/e", note=rig_note)  # fmt: skip
+        "--out", "{root}/e")  # fmt: skip
 
     # ---- corrupt data ----
     corrupt = {
@@ -417,7 +412,6 @@ def _patch_jpeg_size(path: Path, width: int, height: int) -> None:
 def build_fixtures(root: Path) -> dict[str, str]:
     import torch
 
-    sys.path.insert(0, str(REPO / "tests"))
     from lfp_lightning.baseline import ConstantPrior
     from lfp_lightning.data import read_dataset_info
     from lfp_lightning.data.rig import SensorRig
@@ -588,201 +582,3 @@ def classify(case: Case, rc: int | None, stderr: str) -> tuple[str, str]:
             return "clear", last[:300]
         return "other", f"exit 2, {len(lines)} message lines: " + " | ".join(lines[:3])[:300]
     return "other", f"exit {rc}: {last[:280]}"
-
-
-def _env() -> dict[str, str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(REPO),
-           "WANDB_MODE": "disabled", "PYTHONWARNINGS": "ignore"}  # fmt: skip
-    env.pop("LFP_DEBUG", None)
-    return env
-
-
-def run_case(case: Case, fixtures: dict[str, str], cwd: Path, timeout: float) -> tuple[int | None, str, float]:
-    """Run ``case`` in a fresh interpreter; (exit status or None at the timeout, stderr, seconds)."""
-    argv = [a.format(**fixtures) for a in case.argv]
-    command = [sys.executable, *(["-m", case.module] if case.module else ["-c", LFP]), *argv]
-    start = time.perf_counter()
-    proc = subprocess.Popen(command, cwd=cwd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)  # fmt: skip
-    try:
-        _, err = proc.communicate(timeout=timeout)
-        rc: int | None = proc.returncode
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        _, err = proc.communicate()
-        rc = None
-    return rc, err, time.perf_counter() - start
-
-
-def preimport() -> None:
-    """Import what every case imports, once, before the cases are forked (``--fork``)."""
-    if str(REPO) not in sys.path:
-        sys.path.append(str(REPO))  # the ``sweeps`` package (after a --src checkout's)
-    import lightning.pytorch  # noqa: F401
-    import torch  # noqa: F401
-
-    import lfp_lightning.cli
-    import lfp_lightning.lightning_cli  # noqa: F401
-
-
-def fork_case(case: Case, fixtures: dict[str, str], cwd: Path, timeout: float) -> tuple[int | None, str, float]:
-    """Like ``run_case`` in a forked child of this (pre-imported) process: the child runs ``lfp_lightning.cli.main``
-    or the sweep module's ``main`` in its own session, stdout and stderr in files; killed with its group at the
-    timeout."""
-    argv = [a.format(**fixtures) for a in case.argv]
-    err_path = cwd.parent / "stderr.txt"
-    start = time.perf_counter()
-    pid = os.fork()
-    if pid == 0:  # the child
-        code = 1
-        try:
-            os.setsid()
-            os.chdir(cwd)
-            os.environ.clear()
-            os.environ.update(_env())
-            out = os.open(os.devnull, os.O_WRONLY)
-            err = os.open(err_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
-            os.dup2(out, 1)
-            os.dup2(err, 2)
-            sys.argv = [case.module or "lfp", *argv]
-            try:
-                if case.module:
-                    import importlib
-
-                    code = int(importlib.import_module(case.module).main(argv) or 0)
-                else:
-                    from lfp_lightning.cli import main as lfp_main
-
-                    code = int(lfp_main(argv) or 0)
-            except SystemExit as exit_:
-                code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
-            except BaseException:
-                import traceback
-
-                traceback.print_exc()
-                code = 1
-        finally:
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(code)
-    deadline = start + timeout
-    rc: int | None = None
-    while True:
-        done, status = os.waitpid(pid, os.WNOHANG)
-        if done:
-            rc = os.waitstatus_to_exitcode(status)
-            break
-        if time.perf_counter() > deadline:
-            os.killpg(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
-            break
-        time.sleep(0.05)
-    with contextlib.suppress(ProcessLookupError, PermissionError):  # a child the case started may outlive it
-        os.killpg(pid, signal.SIGKILL)
-    return rc, err_path.read_text(errors="replace"), time.perf_counter() - start
-
-
-def _md(text: str) -> str:
-    return text.replace("|", "\\|").replace("\n", " ")
-
-
-def render(rows: list[dict], started: str, wall: float, command: str, timeout: float) -> str:  # type: ignore[type-arg]
-    counts = Counter(r["class"] for r in rows)
-    uname = " ".join(platform.uname())
-    lines = [
-        "# Bad input to the `lfp` commands and the sweep CLIs: how each is answered",
-        "",
-        f"Made by `{command}` on {started} (wall time {wall / 60:.1f} min, one case at a time, "
-        f"`OMP_NUM_THREADS=1`, timeout {timeout:.0f} s per case).",
-        "",
-        f"Machine: `{uname}`, nproc {os.cpu_count()}.",
-        "",
-        "Classes: **clear** — exit 2, no traceback, one message line (after argparse's usage block); "
-        "**documented** — accepted or refused as the docs say (see the note); **traceback**; **silent** — exit 0 "
-        "for input that should be refused; **other** — another exit status, or exit 2 with several message lines; "
-        "**hang** — killed at the timeout.",
-        "",
-        f"**{len(rows)} bad inputs tried: {counts['clear']} clear errors, {counts['documented']} documented "
-        f"handling, {counts['traceback']} tracebacks, {counts['silent']} silent acceptance, {counts['other']} other, "
-        f"{counts['hang']} hangs.**",
-        "",
-        "| # | command | category | input | class | exit | s | message / note |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for i, r in enumerate(rows, 1):
-        detail = r["detail"] + (f" — {r['note']}" if r["note"] else "")
-        lines.append(f"| {i} | {r['command']} | {r['category']} | {_md(r['name'])} | {r['class']} | {r['rc']} | "
-                     f"{r['seconds']:.1f} | {_md(detail)} |")  # fmt: skip
-    return "\n".join(lines) + "\n"
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", default=None, help="run the cases whose command/category/input contain this")
-    parser.add_argument("--out", type=Path, default=REPO / "results" / "reliability_probe.md")
-    parser.add_argument("--timeout", type=float, default=90.0, help="seconds per case before it counts as a hang")
-    parser.add_argument("--list", action="store_true", help="print the cases and stop")
-    parser.add_argument("--src", type=Path, default=None, help="probe another checkout's src/ and sweeps/ (with "
-                        "--fork), e.g. an export of main to count the answers before a fix")  # fmt: skip
-    parser.add_argument("--fork", action="store_true", help="fork each case from a process that imported torch and "
-                        "Lightning once (faster; the default starts a fresh interpreter per case)")  # fmt: skip
-    args = parser.parse_args(argv)
-    cases = _cases()
-    if args.only:
-        cases = [c for c in cases if args.only in f"{c.command} {c.category} {c.name}"]
-    if args.list:
-        for c in cases:
-            print(c.command, "|", c.category, "|", c.name)
-        print(len(cases), "cases")
-        return 0
-    if args.src is not None:
-        if not args.fork:
-            parser.error("--src needs --fork")
-        sys.path[:0] = [str(args.src.resolve() / "src"), str(args.src.resolve())]
-    import lfp_lightning
-    from lfp_lightning.atomic import atomic_write_text
-
-    print(f"probing {Path(lfp_lightning.__file__).parent}", flush=True)
-    started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-    t0 = time.perf_counter()
-    rows = []
-    with tempfile.TemporaryDirectory(prefix="lfp_probe_") as tmp:
-        root = Path(tmp)
-        fixtures = build_fixtures(root / "fx")
-        fixtures["root"] = str(root / "fx")
-        cwd = root / "cwd"
-        cwd.mkdir()
-        if args.fork:
-            preimport()
-        runner = fork_case if args.fork else run_case
-        for i, case in enumerate(cases, 1):
-            for scratch in SCRATCH:  # what an earlier case wrote (e.g. a dataset in {root}/g) must not answer this one
-                path = Path(fixtures["root"]) / scratch
-                if path.is_dir():
-                    shutil.rmtree(path)
-                elif path.exists():
-                    path.unlink()
-            rc, err, seconds = runner(case, fixtures, cwd, args.timeout)
-            klass, detail = classify(case, rc, err)
-            row = {"command": case.command, "category": case.category, "name": case.name, "class": klass}
-            rows.append(
-                {**row, "rc": "—" if rc is None else rc, "seconds": seconds, "detail": detail, "note": case.note}
-            )
-            print(f"[{i}/{len(cases)}] {klass:10s} {seconds:5.1f}s {case.command} | {case.name} | {detail[:160]}",
-                  flush=True)  # fmt: skip
-            for stray in ("results", "data", "dataset.json", "lightning_logs"):  # nothing may land in the cwd
-                if (cwd / stray).exists():
-                    print(f"    note: the case left {stray!r} in the working folder", flush=True)
-                    shutil.rmtree(cwd / stray, ignore_errors=True)
-    wall = time.perf_counter() - t0
-    command = "OMP_NUM_THREADS=1 .venv/bin/python scripts/probe_bad_inputs.py" + " --fork" * args.fork
-    command += f" --src {args.src}" if args.src else ""
-    command += f" --only {args.only!r}" if args.only else ""
-    atomic_write_text(args.out, render(rows, started, wall, command, args.timeout))
-    counts = Counter(r["class"] for r in rows)
-    print(f"{len(rows)} cases in {wall / 60:.1f} min: {dict(counts)}; wrote {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
