@@ -127,6 +127,25 @@ def test_resume_keeps_scored_routes_and_drives_the_rest(tmp_path, capsys):
     assert main([*common, "--routes", "2", "--resume", "--traffic", "5"]) == 2  # another setup: refused
 
 
+def test_a_resumed_folder_tables_every_row_driven_in_it(tmp_path, capsys):
+    """Rows added by a later ``--resume`` run land beside the earlier rows in ``table.md`` and ``summary.json``,
+    without driving those again; a row that did not score every route asked for is left out."""
+    out = tmp_path / "results"
+    common = [*SHORT, "--max-steps", "8", "--out", str(out)]
+    assert main(["--agent", "brake", *common, "--routes", "1"]) == 0
+    assert main(["--agent", "expert", *common, "--routes", "2", "--resume"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["agent"] for r in summary["rows"]] == ["expert"]  # brake scored 1 of the 2 routes asked for
+    capsys.readouterr()
+    assert main(["--agent", "expert", *common, "--routes", "1", "--resume"]) == 0
+    assert "resuming: 1 route(s)" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["agent"] for r in summary["rows"]] == ["brake", "expert"] and summary["rows"][0]["routes"] == 1
+    assert summary["rows"][0]["description"] and "| brake |" in (out / "table.md").read_text()
+    assert main(["--agent", "expert", *common, "--routes", "1"]) == 0  # without --resume: this run's rows only
+    assert [r["agent"] for r in json.loads((out / "summary.json").read_text())["rows"]] == ["expert"]
+
+
 def test_checkpoint_paths_with_equal_signs_are_taken_whole(tmp_path):
     from lfp_lightning.closed_loop.evaluation import AgentSpec
 

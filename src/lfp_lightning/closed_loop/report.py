@@ -4,7 +4,8 @@ Under ``out``: ``<row>.json`` per row (the leaderboard-shaped results file,
 rewritten atomically after each of its routes, so an interrupted run keeps
 what it scored), ``table.md`` (``table.markdown_table``) and ``summary.json``
 (the table rows, the route ids, workers and wall time), and ``setup.json`` (the routes, the runner configuration,
-the rig and the rows, so that ``--resume`` only keeps results of the same setup). Progress: one tqdm bar
+the rig and the rows, so that ``--resume`` only keeps results of the same setup; a resumed run's table also shows
+the rows earlier runs drove there). Progress: one tqdm bar
 per running route, one line per finished route.
 """
 
@@ -99,6 +100,26 @@ def _resume(
     return {"setup": current["setup"], "rows": {**earlier["rows"], **current["rows"]}}, scores
 
 
+def _earlier_rows(
+    out: Path, record: dict[str, Any], rows: Sequence[AgentSpec], ids: list[str]
+) -> tuple[dict[str, list[RouteScore]], dict[str, str]]:
+    """Scores and descriptions of the rows an earlier run of the same setup drove in ``out`` (``record``, the
+    merged ``setup.json``) that this run does not name, for those that scored every route of ``ids``: a folder's
+    table then shows every row driven in it, however many runs it took."""
+    current = {row.name for row in rows}
+    scores: dict[str, list[RouteScore]] = {}
+    descriptions: dict[str, str] = {}
+    for name, fields in record["rows"].items():
+        path = out / f"{name}.json"
+        if name in current or not path.is_file():
+            continue
+        by_id = {score.route_id: score for score in read_results(path)}
+        if all(route_id in by_id for route_id in ids):
+            scores[name] = [by_id[route_id] for route_id in ids]
+            descriptions[name] = AgentSpec(**fields).description
+    return scores, descriptions
+
+
 def finished_summary(setup: EvaluationSetup, names: Sequence[str], out: Path) -> dict[str, Any] | None:
     """``out``'s ``summary.json`` when it scores every route of ``setup`` for each row in ``names``, driven with
     the same setup (``setup.json``); else None. Reads files only, so it works when a row's checkpoint is gone;
@@ -183,7 +204,10 @@ def _run_and_report(
         tqdm.write(f"resuming: {sum(len(v) for v in kept.values())} route(s) already scored in {out}")
     results = evaluate(setup, rows, len(ids), workers, on_done=on_done, on_progress=ProgressBars(labels), finished=kept)
     wall = earlier_wall + time.perf_counter() - started  # a resumed run adds the wall of the runs before it
-    table = table_rows(results, {row.name: row.description for row in rows})
+    earlier, descriptions = _earlier_rows(out, record, rows, ids) if resume else ({}, {})
+    merged = {**earlier, **results}
+    ordered = {name: merged[name] for name in record["rows"] if name in merged}
+    table = table_rows(ordered, {**descriptions, **{row.name: row.description for row in rows}})
     text = f"# {title}\n\n{markdown_table(table)}\nWall time {wall:.1f} s with {workers} worker(s).\n"
     if skipped:
         text += f"Skipped {len(skipped)} route(s) this network cannot rebuild: {', '.join(skipped)}.\n"
