@@ -6,6 +6,8 @@
 #   scripts/closed_loop_v3.sh [CKPT] [PRIOR] [OUT]
 #   defaults: runs/cpu3/lfp_cpu_v3.ckpt results/cpu3/lfp_cpu_v3_prior.npz results/cpu3
 #   SUITE=long SEEDS="0" scripts/closed_loop_v3.sh       # the long suite, one seed
+#   OCC=0.9 scripts/closed_loop_v3.sh   # also a row v3-occ0.9 that stops for occupancy > 0.9 only (the threshold
+#                                         scripts/occupancy_threshold.py picks), driven into the same folders
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CKPT=${1:-runs/cpu3/lfp_cpu_v3.ckpt}
@@ -21,8 +23,14 @@ for seed in $SEEDS; do
   stamp "$SUITE suite, traffic seed $seed -> $folder"
   lfp evaluate --suite "$SUITE" --seed "$seed" --ckpt "v3=$CKPT" --prior "prior=$PRIOR" --agent sumo \
     --rig "$CKPT" --perception-period 4 --workers "$WORKERS" --out "$folder" --resume
+  if [ -n "${OCC:-}" ]; then
+    stamp "the same with a row that stops for occupancy > $OCC"
+    lfp evaluate --suite "$SUITE" --seed "$seed" --ckpt "v3-occ$OCC=$CKPT" --occupancy-threshold "$OCC" \
+      --prior "prior=$PRIOR" --agent sumo --rig "$CKPT" --perception-period 4 --workers "$WORKERS" --out "$folder" \
+      --resume
+  fi
   folders+=("$folder")
 done
 python scripts/seed_table.py "${folders[@]}" --out "$OUT/closed_loop_${SUITE}.md" \
-  --title "Closed loop, $SUITE suite, town_eval, v3 beside the constant prior and SUMO (perception 5 Hz)"
+  --title "Closed loop, $SUITE suite, town_eval, v3${OCC:+ and v3 stopping for occupancy > $OCC} beside the constant prior and SUMO (perception 5 Hz)"
 stamp "done"
