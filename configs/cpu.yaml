@@ -82,11 +82,11 @@ model:
           num_lanes: 8
           points_per_lane: 20
   loss:
-    class_path: lfp_lightning.loss.LFPLoss
+    class_path: lfp_lightning.training.loss.LFPLoss
     init_args:
       point_reduction: mean
       matcher:
-        class_path: lfp_lightning.matching.SlotOrderMatcher
+        class_path: lfp_lightning.training.matching.SlotOrderMatcher
 data:
   class_path: lfp_lightning.data.LFPDataModule
   init_args:

@@ -95,7 +95,7 @@ model:
           pool: [4, 4]
           hidden: 128
   loss:
-    class_path: lfp_lightning.loss.LFPLoss
+    class_path: lfp_lightning.training.loss.LFPLoss
     init_args:
       point_reduction: mean
       iota: 1.0
@@ -105,11 +105,11 @@ model:
       occupancy_alpha: 0.9
       signal_class_weights: [0.436, 1.709, 7.004, 1.024]
       plan_weight:
-        class_path: lfp_lightning.loss.EgoDistanceWeight
+        class_path: lfp_lightning.training.loss.EgoDistanceWeight
         init_args:
           near_m: 10.0
       matcher:
-        class_path: lfp_lightning.matching.SlotOrderMatcher
+        class_path: lfp_lightning.training.matching.SlotOrderMatcher
 data:
   class_path: lfp_lightning.data.LFPDataModule
   init_args:

@@ -44,7 +44,7 @@ model:
           num_lanes: 12
           points_per_lane: 20
   loss:
-    class_path: lfp_lightning.loss.LFPLoss
+    class_path: lfp_lightning.training.loss.LFPLoss
 data:
   class_path: lfp_lightning.data.LFPDataModule
   init_args:

@@ -18,8 +18,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from lfp_lightning.atomic import atomic_write_text
-from lfp_lightning.export import sha256
+from lfp_lightning.cli.export import sha256
+from lfp_lightning.core.atomic import atomic_write_text
 
 
 def file_kind(relative: Path) -> str:

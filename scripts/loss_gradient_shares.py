@@ -21,10 +21,10 @@ from typing import Any
 import torch
 import yaml
 
+from lfp_lightning.core.structures import collate_frames
 from lfp_lightning.data.dataset import LFPDataset
-from lfp_lightning.loss import LFPLoss, gradient_shares
-from lfp_lightning.module import LFPModule
-from lfp_lightning.structures import collate_frames
+from lfp_lightning.training.loss import LFPLoss, gradient_shares
+from lfp_lightning.training.module import LFPModule
 
 
 def _build(spec: Any) -> Any:

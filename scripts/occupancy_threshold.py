@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lfp_lightning.core.structures import Signal, collate_frames
 from lfp_lightning.data.datamodule import LFPDataModule
 from lfp_lightning.data.dataset import LFPDataset
-from lfp_lightning.module import LFPModule
 from lfp_lightning.planning.controller import PIDController
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter, PlannedPath
-from lfp_lightning.structures import Signal, collate_frames
+from lfp_lightning.training.module import LFPModule
 
 THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995)
 

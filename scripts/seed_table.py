@@ -14,7 +14,7 @@ import json
 import statistics
 from pathlib import Path
 
-from lfp_lightning.atomic import atomic_write_text
+from lfp_lightning.core.atomic import atomic_write_text
 
 COLUMNS = ("DS", "RC", "IS", "Ped/km", "Veh/km", "Red/km", "Off-lane/km", "Dev/km", "Timeout/km", "Blocked/km")
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lfp_lightning.core.structures import Signal, collate_frames
 from lfp_lightning.data.dataset import LFPDataset
-from lfp_lightning.module import LFPModule
-from lfp_lightning.structures import Signal, collate_frames
+from lfp_lightning.training.module import LFPModule
 
 BANDS = (("within 10 m", 0.0, 10.0), ("10-30 m", 10.0, 30.0), ("beyond 30 m", 30.0, float("inf")))
 

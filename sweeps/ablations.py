@@ -48,20 +48,26 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lfp_lightning.atomic import atomic_write, atomic_write_text
-from lfp_lightning.baseline import ConstantPrior
-from lfp_lightning.baseline import score as score_prior
 from lfp_lightning.callbacks import (
     FusionWeightCallback,
     LanePlotCallback,
     LatencyCallback,
     LidarFeatureCountCallback,
 )
-from lfp_lightning.closed_loop.evaluation import REFERENCE_AGENTS, AgentSpec, EvaluationSetup, RouteSource, load_rig
-from lfp_lightning.closed_loop.report import finished_summary, run_and_report
-from lfp_lightning.closed_loop.runner import RunnerConfig
+from lfp_lightning.closed_loop.runner.evaluation import (
+    REFERENCE_AGENTS,
+    AgentSpec,
+    EvaluationSetup,
+    RouteSource,
+    load_rig,
+)
+from lfp_lightning.closed_loop.runner.report import finished_summary, run_and_report
+from lfp_lightning.closed_loop.runner.runner import RunnerConfig
+from lfp_lightning.core.atomic import atomic_write, atomic_write_text
+from lfp_lightning.core.folder_lock import hold_folder
 from lfp_lightning.data import read_dataset_info
-from lfp_lightning.folder_lock import hold_folder
+from lfp_lightning.training.baseline import ConstantPrior
+from lfp_lightning.training.baseline import score as score_prior
 from lfp_lightning.variants import PAPER_MODULES, VARIANTS, get_variant
 from sweeps.data import ensure_dataset
 from sweeps.loggers import finish_wandb, run_loggers

@@ -31,10 +31,16 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from lfp_lightning.closed_loop.evaluation import REFERENCE_AGENTS, AgentSpec, EvaluationSetup, RouteSource, load_rig
-from lfp_lightning.closed_loop.report import run_and_report
-from lfp_lightning.closed_loop.runner import RunnerConfig
-from lfp_lightning.folder_lock import hold_folder
+from lfp_lightning.closed_loop.runner.evaluation import (
+    REFERENCE_AGENTS,
+    AgentSpec,
+    EvaluationSetup,
+    RouteSource,
+    load_rig,
+)
+from lfp_lightning.closed_loop.runner.report import run_and_report
+from lfp_lightning.closed_loop.runner.runner import RunnerConfig
+from lfp_lightning.core.folder_lock import hold_folder
 from lfp_lightning.variants import VARIANTS
 from sweeps.ablations import run_dir_of, run_one
 from sweeps.data import ensure_dataset

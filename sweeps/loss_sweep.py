@@ -57,7 +57,7 @@ from optuna.samplers import BaseSampler, BruteForceSampler, TPESampler
 from optuna.study import MaxTrialsCallback
 from optuna.trial import TrialState
 
-from lfp_lightning.atomic import atomic_write_text
+from lfp_lightning.core.atomic import atomic_write_text
 from lfp_lightning.variants import VARIANTS
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, PROFILES, Profile, get_profile
 from sweeps.storage import claim_trial, fail_dead_trials, is_journal_url, open_storage

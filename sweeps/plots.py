@@ -30,7 +30,7 @@ import optuna
 from optuna.trial import TrialState
 from optuna.visualization import matplotlib as optuna_plots
 
-from lfp_lightning.atomic import atomic_write
+from lfp_lightning.core.atomic import atomic_write
 
 __all__ = ["save_study_plots"]
 

@@ -24,7 +24,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from lfp_lightning.loss_weights import PAPER_LOSS_WEIGHTS
+from lfp_lightning.training.loss_weights import PAPER_LOSS_WEIGHTS
 
 __all__ = ["PAPER_LOSS_WEIGHTS", "PROFILES", "Profile", "get_profile", "with_budget"]
 

@@ -31,9 +31,9 @@ from lightning.pytorch.loggers import Logger
 
 from lfp_lightning.data import LFPDataModule, read_dataset_info, resolve_splits
 from lfp_lightning.data.format import DatasetInfo
-from lfp_lightning.loss import LFPLoss
-from lfp_lightning.matching import HungarianMatcher, SlotOrderMatcher
-from lfp_lightning.module import LFPModule
+from lfp_lightning.training.loss import LFPLoss
+from lfp_lightning.training.matching import HungarianMatcher, SlotOrderMatcher
+from lfp_lightning.training.module import LFPModule
 from lfp_lightning.variants import ModelConfig, build, resolve_config
 from sweeps.profiles import PAPER_LOSS_WEIGHTS, Profile
 

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import torch
 
-from lfp_lightning.structures import (
+from lfp_lightning.core.structures import (
     DoubleEdge,
     DoubleEdgeLogits,
     DrivingLabels,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from lfp_lightning.structures import DoubleEdge, DrivingLabels, LFPBatch, SensorBatch
+from lfp_lightning.core.structures import DoubleEdge, DrivingLabels, LFPBatch, SensorBatch
 from lfp_lightning.variants import ModelConfig
 
 # Small enough for many forward/backward passes on two CPU cores.

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from lfp_lightning.lanes import centerline_to_edges
+from lfp_lightning.core.lanes import centerline_to_edges
+from lfp_lightning.core.structures import DoubleEdgeLogits, LFPOutput, Signal
 from lfp_lightning.planning import VehicleState
-from lfp_lightning.structures import DoubleEdgeLogits, LFPOutput, Signal
 
 LOGIT = 6.0
 

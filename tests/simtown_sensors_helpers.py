@@ -12,9 +12,9 @@ import numpy as np
 import trimesh
 from numpy.typing import NDArray
 
+from lfp_lightning.core.structures import Agent
 from lfp_lightning.simtown.scene import ActorBox, LightHead, SceneSnapshot, StaticMesh, SurfaceClass, pose_matrix
 from lfp_lightning.simtown.weather import Weather
-from lfp_lightning.structures import Agent
 
 ROAD_COLOR = (230, 20, 230)  # magenta: nothing else in the scene has this hue
 TERRAIN_COLOR = (70, 140, 60)

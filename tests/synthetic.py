@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lfp_lightning.core.lanes import centerline_to_edges
 from lfp_lightning.data import DatasetWriter, FrameRecord, SensorRig
-from lfp_lightning.lanes import centerline_to_edges
 
 # one route per town: train on town_a, validate on town_b, test on town_c (the layout most end-to-end tests use)
 THREE_TOWN_SPLITS: dict[str, list[str]] = {"train": ["town_a"], "val": ["town_b"], "test": ["town_c"]}

@@ -21,9 +21,9 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from lfp_lightning.atomic import atomic_write_text
-from lfp_lightning.closed_loop.results import read_results
-from lfp_lightning.closed_loop.score_types import RouteScore, RouteStatus
+from lfp_lightning.closed_loop.scoring.results import read_results
+from lfp_lightning.closed_loop.scoring.score_types import RouteScore, RouteStatus
+from lfp_lightning.core.atomic import atomic_write_text
 
 RUN = re.compile(r"^(?P<variant>[A-Za-z0-9]+)_seed(?P<seed>\d+)$")
 

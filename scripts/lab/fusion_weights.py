@@ -16,10 +16,10 @@ from pathlib import Path
 from lightning.pytorch import Trainer
 
 from lfp_lightning.agents.lfp_agent import load_net
-from lfp_lightning.atomic import atomic_write_text
 from lfp_lightning.callbacks import FusionWeightCallback
+from lfp_lightning.core.atomic import atomic_write_text
 from lfp_lightning.data import LFPDataModule, read_dataset_info, resolve_splits
-from lfp_lightning.module import LFPModule
+from lfp_lightning.training.module import LFPModule
 
 
 def main(argv: list[str] | None = None) -> int:

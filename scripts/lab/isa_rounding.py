@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
-from lfp_lightning.loss import LFPLoss
+from lfp_lightning.training.loss import LFPLoss
 from lfp_lightning.variants import build
 from model_helpers import MICRO, labelled_batch
 

@@ -57,7 +57,7 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from lfp_lightning.atomic import atomic_write, atomic_write_text
+    from lfp_lightning.core.atomic import atomic_write, atomic_write_text
 
     runs = read_previous(args.previous) if args.previous else {}
     for spec in args.run:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lfp_lightning.closed_loop.score_types import RouteStatus
+from lfp_lightning.closed_loop.scoring.score_types import RouteStatus
 from lfp_lightning.simtown.towns import load_town
 from lfp_lightning.simtown.world_mesh import traffic_light_mounts
 

@@ -22,15 +22,15 @@ __version__ = "0.1.0"
 
 # public name -> module that defines it
 _EXPORTS = {
-    "LFPModule": "lfp_lightning.module",
+    "LFPModule": "lfp_lightning.training.module",
     "LFPNet": "lfp_lightning.model.net",
     "LFPDataModule": "lfp_lightning.data.datamodule",
     "LFPDataset": "lfp_lightning.data.dataset",
-    "LFPLoss": "lfp_lightning.loss",
-    "LFPBatch": "lfp_lightning.structures",
-    "LFPOutput": "lfp_lightning.structures",
-    "SensorBatch": "lfp_lightning.structures",
-    "DrivingLabels": "lfp_lightning.structures",
+    "LFPLoss": "lfp_lightning.training.loss",
+    "LFPBatch": "lfp_lightning.core.structures",
+    "LFPOutput": "lfp_lightning.core.structures",
+    "SensorBatch": "lfp_lightning.core.structures",
+    "DrivingLabels": "lfp_lightning.core.structures",
     "ModelConfig": "lfp_lightning.variants",
     "VARIANTS": "lfp_lightning.variants",
     "Variant": "lfp_lightning.variants",
@@ -61,13 +61,13 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
+    from lfp_lightning.core.structures import DrivingLabels, LFPBatch, LFPOutput, SensorBatch
     from lfp_lightning.data.datamodule import LFPDataModule
     from lfp_lightning.data.dataset import LFPDataset
-    from lfp_lightning.loss import LFPLoss
     from lfp_lightning.metrics import default_metrics
     from lfp_lightning.model.net import LFPNet
-    from lfp_lightning.module import LFPModule
-    from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput, SensorBatch
+    from lfp_lightning.training.loss import LFPLoss
+    from lfp_lightning.training.module import LFPModule
     from lfp_lightning.variants import VARIANTS, ModelConfig, Variant
     from lfp_lightning.variants import build as build_variant
     from lfp_lightning.variants import register as register_variant

@@ -97,8 +97,8 @@ def test_closed_loop_workers_follow_their_parent(parent_kept: bool, monkeypatch:
     """A spawned closed-loop worker runs the opt-in kernels (and keeps freed memory) exactly when its parent did."""
     import torch
 
-    from lfp_lightning import worker_lifetime
-    from lfp_lightning.closed_loop import evaluation
+    from lfp_lightning.closed_loop.runner import evaluation
+    from lfp_lightning.core import worker_lifetime
 
     calls: list[str] = []
 

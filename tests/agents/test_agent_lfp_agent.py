@@ -17,11 +17,11 @@ from lfp_lightning.agents.lfp_agent import (
     move_plan,
     sensor_batch_from_carla,
 )
+from lfp_lightning.core.ego import REAR_AXLE_X_M
+from lfp_lightning.core.structures import Signal
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.ego import REAR_AXLE_X_M
 from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController, PlannedPath
 from lfp_lightning.planning.polyline import project_to_polyline
-from lfp_lightning.structures import Signal
 from lfp_lightning.variants import build
 
 GEO = GeoReference()
@@ -130,7 +130,7 @@ class _ControlLog(LFPAgent):
 
 @pytest.mark.slow
 def test_lfp_agent_drives_in_simtown_with_rendered_sensors(eval_town, short_suite):
-    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+    from lfp_lightning.closed_loop.runner.runner import ClosedLoopRunner, RunnerConfig
     from lfp_lightning.planning.vehicle import VehicleControl
 
     route = short_suite[0]
@@ -176,7 +176,7 @@ class _ProbeAgent(LFPAgent):
 
 def test_runner_feeds_lfp_agent_carla_format_sensors(eval_town, short_suite):
     from lfp_lightning.closed_loop.routes import net_offset
-    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+    from lfp_lightning.closed_loop.runner.runner import ClosedLoopRunner, RunnerConfig
 
     route = short_suite[0]
     agent = _ProbeAgent()
@@ -281,7 +281,7 @@ class _PeriodProbe(_ProbeAgent):
 
 
 def test_runner_renders_cameras_and_lidar_only_when_the_agent_perceives(eval_town, short_suite):
-    from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+    from lfp_lightning.closed_loop.runner.runner import ClosedLoopRunner, RunnerConfig
 
     agent = _PeriodProbe()
     runner = ClosedLoopRunner(eval_town, config=RunnerConfig(seed=0, warmup_s=1.0, max_steps=4))

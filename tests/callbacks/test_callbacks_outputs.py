@@ -24,7 +24,7 @@ from lfp_lightning.callbacks import (
 from lfp_lightning.callbacks.lane_plot import project_to_camera
 from lfp_lightning.data import LFPDataModule
 from lfp_lightning.model import BEV_MAX, BEV_MIN
-from lfp_lightning.module import LFPModule
+from lfp_lightning.training.module import LFPModule
 from lfp_lightning.variants import build
 from synthetic import tiny_rig, write_dataset
 

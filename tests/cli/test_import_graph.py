@@ -16,7 +16,7 @@ import import_graph  # tests/import_graph.py, a script beside the tests
 
 def test_the_import_graph_has_no_cycles() -> None:
     graph = import_graph.edges(import_graph.modules())
-    assert len(graph) > 100 and "lfp_lightning.model.net" in graph["lfp_lightning.module"]
+    assert len(graph) > 100 and "lfp_lightning.model.net" in graph["lfp_lightning.training.module"]
     assert import_graph.cycles(graph) == []
 
 

@@ -120,9 +120,9 @@ def test_the_plugin_imports_and_its_commands_start_without_simtown(without_simto
         import lfp_lightning.callbacks
         from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
         from lfp_lightning.callbacks import WallClockCallback
-        import lfp_lightning.agents, lfp_lightning.baseline, lfp_lightning.bench.cli, lfp_lightning.export
-        import lfp_lightning.lightning_cli, lfp_lightning.planning, lfp_lightning.simtown
-        from lfp_lightning.extras import MissingExtraError
+        import lfp_lightning.agents, lfp_lightning.training.baseline, lfp_lightning.bench.cli, lfp_lightning.cli.export
+        import lfp_lightning.cli.lightning_cli, lfp_lightning.planning, lfp_lightning.simtown
+        from lfp_lightning.core.extras import MissingExtraError
 
         LFPModule(build_variant("D", "tiny"))
         default_metrics()

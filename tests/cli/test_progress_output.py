@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from lfp_lightning.progress import LineProgress
+from lfp_lightning.core.progress import LineProgress
 from paths import CONFIGS
 from synthetic import tiny_rig, write_dataset
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lfp_lightning.baseline import ConstantPrior
-from lfp_lightning.quickstart import main
+from lfp_lightning.cli.quickstart import main
+from lfp_lightning.training.baseline import ConstantPrior
 
 
 @pytest.mark.slow

@@ -128,7 +128,7 @@ def test_resume_keeps_scored_routes_and_drives_the_rest(tmp_path, capsys):
 
 
 def test_checkpoint_paths_with_equal_signs_are_taken_whole(tmp_path):
-    from lfp_lightning.closed_loop.evaluation import AgentSpec
+    from lfp_lightning.closed_loop.runner.evaluation import AgentSpec
 
     lightning_name = tmp_path / "checkpoints" / "epoch=5-step=138.ckpt"  # how ModelCheckpoint names its files
     lightning_name.parent.mkdir()
@@ -140,8 +140,8 @@ def test_checkpoint_paths_with_equal_signs_are_taken_whole(tmp_path):
 
 
 def test_a_constant_prior_row_is_driven_like_a_network(tmp_path, capsys):
-    from lfp_lightning.baseline import ConstantPrior
-    from lfp_lightning.closed_loop.evaluation import AgentSpec
+    from lfp_lightning.closed_loop.runner.evaluation import AgentSpec
+    from lfp_lightning.training.baseline import ConstantPrior
     from synthetic import tiny_rig, write_dataset
 
     write_dataset(tmp_path / "d", rig=tiny_rig(), n_lanes=4, n_points=8, frames=3, towns=("a",))
@@ -170,9 +170,9 @@ def test_a_constant_prior_row_is_driven_like_a_network(tmp_path, capsys):
 
 
 def test_occupancy_threshold_is_part_of_an_lfp_row_and_reaches_its_interpreter(tmp_path, capsys, monkeypatch):
-    from lfp_lightning.closed_loop import evaluation
-    from lfp_lightning.closed_loop.evaluation import AgentSpec
-    from lfp_lightning.closed_loop.report import _row_record
+    from lfp_lightning.closed_loop.runner import evaluation
+    from lfp_lightning.closed_loop.runner.evaluation import AgentSpec
+    from lfp_lightning.closed_loop.runner.report import _row_record
     from lfp_lightning.data.rig import SensorRig
 
     checkpoint = tmp_path / "m.ckpt"

@@ -1,4 +1,4 @@
-"""Leaderboard-1.0 rules of ``closed_loop.scoring`` and ``closed_loop.results``, one test per rule.
+"""Leaderboard-1.0 rules of ``closed_loop.scoring`` and ``closed_loop.scoring.results``, one test per rule.
 
 Sources, branch ``leaderboard-1.0``: carla-simulator/leaderboard at 2165f5e (``leaderboard/utils/
 statistics_manager.py``, ``leaderboard/scenarios/route_scenario.py``, ``leaderboard/scenarios/scenario_manager.py``)
@@ -15,14 +15,14 @@ import math
 import numpy as np
 import pytest
 
-from lfp_lightning.closed_loop.results import (
+from lfp_lightning.closed_loop.scoring.results import (
     global_record,
     infraction_rates,
     pooled_rates,
     results_document,
     route_record,
 )
-from lfp_lightning.closed_loop.scoring import (
+from lfp_lightning.closed_loop.scoring.scoring import (
     MAP_OBJECT_ID,
     CollisionKind,
     ContactEvent,

@@ -10,16 +10,16 @@ import pytest
 import torch
 
 from lfp_lightning.agents.carla_io import GeoReference, compass_from_yaw, flip_y
-from lfp_lightning.closed_loop import bev
-from lfp_lightning.closed_loop.bev import LaneIndex, render_bev
-from lfp_lightning.closed_loop.expert import RouteExpertAgent
-from lfp_lightning.closed_loop.recorder import RecordingAgent, VideoWriter
+from lfp_lightning.closed_loop.recording import bev
+from lfp_lightning.closed_loop.recording.bev import LaneIndex, render_bev
+from lfp_lightning.closed_loop.recording.recorder import RecordingAgent, VideoWriter
 from lfp_lightning.closed_loop.routes import net_offset
-from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig
+from lfp_lightning.closed_loop.runner.expert import RouteExpertAgent
+from lfp_lightning.closed_loop.runner.runner import ClosedLoopRunner, RunnerConfig
+from lfp_lightning.core.structures import Agent, Signal
 from lfp_lightning.data.rig import CameraSpec, LidarSpec, SensorRig
 from lfp_lightning.planning import PlannedPath, VehicleControl
 from lfp_lightning.simtown.scene import ActorBox
-from lfp_lightning.structures import Agent, Signal
 
 SIZE, RANGE = 200, 25.0  # 4 px/m
 SCALE = SIZE / (2 * RANGE)

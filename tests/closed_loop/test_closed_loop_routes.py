@@ -114,8 +114,8 @@ def test_town05_long_xml_waypoints_lie_on_lanes():
 
 
 def test_xml_routes_off_the_network_are_skipped_with_a_reason(eval_town, tmp_path):
-    from lfp_lightning.closed_loop.evaluation import RouteSource
     from lfp_lightning.closed_loop.routes import net_offset
+    from lfp_lightning.closed_loop.runner.evaluation import RouteSource
 
     offset = net_offset(eval_town)
     good = sumo_to_carla(generate_suite(eval_town, "short")[0].points[[0, -1]], offset)
@@ -241,7 +241,7 @@ def test_town05_short_rebuilds_28_of_32_routes_and_says_why_not_the_rest():
     """Through ``lfp evaluate``'s loader (lights guessed): the 4 routes left out have a waypoint where the SUMO
     export has no road (README of ../shared/carla: routes 0, 4, 19, 29); every other route rebuilds, near its
     waypoints (most sit on sidewalks or in junction centres, 4–14 m from a driving lane) and short."""
-    from lfp_lightning.closed_loop.evaluation import RouteSource
+    from lfp_lightning.closed_loop.runner.evaluation import RouteSource
 
     town, routes, skipped = RouteSource(f"xml:{TOWN05_SHORT}", str(TOWN05_NET)).load()
     assert len(routes) >= 28 and len(routes) + len(skipped) == 32
@@ -291,8 +291,8 @@ TOWN02_XODR = CARLA_DIR / "opendrive" / "Town02.xodr"
 def test_xml_routes_on_an_opendrive_network(tmp_path, monkeypatch):
     """``lfp evaluate --net Town02.xodr``: the map is converted as ``lfp generate --towns`` does, and a route file
     in CARLA coordinates rebuilds on it (here: two short routes drawn on its lanes)."""
-    from lfp_lightning.closed_loop.evaluation import RouteSource
     from lfp_lightning.closed_loop.routes import net_offset
+    from lfp_lightning.closed_loop.runner.evaluation import RouteSource
     from lfp_lightning.simtown.towns import load_opendrive_town
 
     monkeypatch.setenv("LFP_CACHE_DIR", str(tmp_path / "cache"))

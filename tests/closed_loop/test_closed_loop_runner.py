@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lfp_lightning.closed_loop.ego_motion import SumoDriverMotion
-from lfp_lightning.closed_loop.expert import AlwaysBrakeAgent, RouteExpertAgent, SumoPassengerAgent
-from lfp_lightning.closed_loop.runner import ClosedLoopRunner, RunnerConfig, boxes_overlap
-from lfp_lightning.closed_loop.scoring import InfractionKind, RouteStatus
-from lfp_lightning.structures import Signal
+from lfp_lightning.closed_loop.runner.ego_motion import SumoDriverMotion
+from lfp_lightning.closed_loop.runner.expert import AlwaysBrakeAgent, RouteExpertAgent, SumoPassengerAgent
+from lfp_lightning.closed_loop.runner.runner import ClosedLoopRunner, RunnerConfig, boxes_overlap
+from lfp_lightning.closed_loop.scoring.scoring import InfractionKind, RouteStatus
+from lfp_lightning.core.structures import Signal
 
 EMPTY = RunnerConfig(seed=0, warmup_s=1.0, vehicles_per_lane_km=0.0, pedestrians_per_km=0.0)
 

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from lfp_lightning.closed_loop.results import read_results, results_document, summary, write_results
-from lfp_lightning.closed_loop.scoring import (
+from lfp_lightning.closed_loop.scoring.results import read_results, results_document, summary, write_results
+from lfp_lightning.closed_loop.scoring.scoring import (
     CollisionKind,
     ContactEvent,
     InfractionKind,

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from lfp_lightning.closed_loop.scoring import Infraction, InfractionKind, RouteScore, RouteStatus
-from lfp_lightning.closed_loop.table import markdown_table, table_rows
+from lfp_lightning.closed_loop.scoring.scoring import Infraction, InfractionKind, RouteScore, RouteStatus
+from lfp_lightning.closed_loop.scoring.table import markdown_table, table_rows
 
 
 def _score(rc: float, penalty: float, length: float, steps: int, rate: float, red: int = 0) -> RouteScore:

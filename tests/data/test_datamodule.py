@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from lfp_lightning.core.structures import LFPBatch
 from lfp_lightning.data import LFPDataModule, LFPDataset
-from lfp_lightning.structures import LFPBatch
 from synthetic import write_dataset
 
 

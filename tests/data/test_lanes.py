@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from lfp_lightning.lanes import arc_length, centerline_to_edges, resample_polyline
+from lfp_lightning.core.lanes import arc_length, centerline_to_edges, resample_polyline
 
 
 def test_straight_lane_edges_closed_form() -> None:

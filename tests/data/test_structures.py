@@ -5,7 +5,15 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lfp_lightning.structures import Agent, DoubleEdge, DrivingLabels, LFPBatch, SensorBatch, Signal, collate_frames
+from lfp_lightning.core.structures import (
+    Agent,
+    DoubleEdge,
+    DrivingLabels,
+    LFPBatch,
+    SensorBatch,
+    Signal,
+    collate_frames,
+)
 
 
 def make_sensors(b: int = 2, v: int = 4, n: int = 10, signal: bool = True) -> SensorBatch:

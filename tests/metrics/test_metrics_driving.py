@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import torch
 
+from lfp_lightning.core.structures import LFPBatch, Signal
 from lfp_lightning.metrics import DrivingScoreProxy
 from lfp_lightning.planning import DoubleEdgeInterpreter
-from lfp_lightning.structures import LFPBatch, Signal
 from metrics_helpers import make_output, road_pair
 
 KEYS = ("RC_proxy", "IS_proxy", "DS_proxy", "rate_collision_vehicle", "rate_collision_pedestrian",

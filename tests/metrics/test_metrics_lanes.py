@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from lfp_lightning.core.structures import LFPBatch
 from lfp_lightning.metrics import AttributeF1, LanePointL1
-from lfp_lightning.structures import LFPBatch
 from metrics_helpers import random_pair, reference_matching, to_numpy
 
 L1_KEYS = ("lane_l1", "lane_l1_x", "lane_l1_y", "lane_l1_z", "lane_l1_near", "lane_l1_far", "lane_l1_along",

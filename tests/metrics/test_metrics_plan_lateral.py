@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
+from lfp_lightning.core.structures import LFPBatch
 from lfp_lightning.metrics import LanePointL1, PlanLateralError, default_metrics
-from lfp_lightning.structures import LFPBatch
 from metrics_helpers import make_labels, make_output, sensors
 from planning_helpers import arc, edges, straight
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 
+from lfp_lightning.core.structures import SensorBatch
 from lfp_lightning.model.lane_sampling import sample_lane_pillars
 from lfp_lightning.model.lidar_branch import LidarBranch, distinct_rows
 from lfp_lightning.model.pillars import pillarize
 from lfp_lightning.model.transformer_inference import decoder_inference
-from lfp_lightning.structures import SensorBatch
 from model_helpers import random_lidar
 
 

@@ -13,7 +13,7 @@ from torch import Tensor, nn
 
 from lfp_lightning.model import LFPFusion, LFPHeads, LFPNet, RecordsInitArgs, component_config
 from lfp_lightning.model.recording import ConfigNotRecordedError
-from lfp_lightning.module import LFPModule
+from lfp_lightning.training.module import LFPModule
 from lfp_lightning.variants import build
 from model_helpers import MICRO, sensor_batch
 
@@ -102,7 +102,7 @@ def test_a_plain_component_keeps_weights_only_and_must_be_passed_back(tmp_path: 
     with pytest.warns(UserWarning, match=r"net\.init_args\.heads is a .*PlainHeads.*load_from_checkpoint\(path, net="):
         module = LFPModule(_net(heads=PlainHeads(32, 4, 8)))
     assert module.hparams["net"] is None and module.hparams["not_recorded"] == ["net"]
-    assert module.hparams["loss"]["class_path"] == "lfp_lightning.loss.LFPLoss"
+    assert module.hparams["loss"]["class_path"] == "lfp_lightning.training.loss.LFPLoss"
     with torch.no_grad():
         for parameter in module.net.parameters():
             parameter.add_(0.01 * torch.randn_like(parameter))  # weights differ from a fresh build

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from lfp_lightning.core.structures import LFPOutput
 from lfp_lightning.model import LidarBranch
-from lfp_lightning.structures import LFPOutput
 from lfp_lightning.variants import PRESETS, build
 from model_helpers import MICRO, sensor_batch
 

@@ -10,9 +10,9 @@ import lfp_lightning
 
 def test_top_level_names_are_the_package_objects() -> None:
     from lfp_lightning.data.datamodule import LFPDataModule
-    from lfp_lightning.loss import LFPLoss
     from lfp_lightning.model.net import LFPNet
-    from lfp_lightning.module import LFPModule
+    from lfp_lightning.training.loss import LFPLoss
+    from lfp_lightning.training.module import LFPModule
     from lfp_lightning.variants import build
 
     assert lfp_lightning.LFPModule is LFPModule and lfp_lightning.LFPNet is LFPNet

@@ -7,9 +7,9 @@ import dataclasses
 import pytest
 import torch
 
+from lfp_lightning.core.structures import Signal
 from lfp_lightning.data.rig import SensorRig, signal_camera
 from lfp_lightning.model import LFPNet, SignalCameraHead
-from lfp_lightning.structures import Signal
 from lfp_lightning.variants import build
 from model_helpers import MICRO, sensor_batch
 

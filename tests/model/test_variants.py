@@ -12,8 +12,8 @@ import pytest
 import torch
 from lightning.pytorch import LightningDataModule
 
-from lfp_lightning.lightning_cli import LFPLightningCLI
-from lfp_lightning.loss import LFPLoss
+from lfp_lightning.cli.lightning_cli import LFPLightningCLI
+from lfp_lightning.core.structures import SensorBatch
 from lfp_lightning.model import (
     CameraOnlyFusion,
     CLMLanePrior,
@@ -28,8 +28,8 @@ from lfp_lightning.model import (
     TargetPointCondition,
     TargetSpeedCondition,
 )
-from lfp_lightning.module import LFPModule
-from lfp_lightning.structures import SensorBatch
+from lfp_lightning.training.loss import LFPLoss
+from lfp_lightning.training.module import LFPModule
 from lfp_lightning.variants import (
     VARIANTS,
     ModelConfig,
@@ -261,8 +261,8 @@ def test_a_variant_added_from_user_code_is_built_and_offered_by_the_tools(varian
     from sweeps.profiles import get_profile
 
     from lfp_lightning.bench import cli as bench_cli
+    from lfp_lightning.cli.quickstart import _parser as quickstart_parser
     from lfp_lightning.closed_loop.cli import build_parser as evaluate_parser
-    from lfp_lightning.quickstart import _parser as quickstart_parser
 
     assert list(VARIANTS) == ["A", "B", "C", "D", "E"] and VARIANTS["E"] is variant_e
     torch.manual_seed(0)
@@ -288,7 +288,7 @@ def test_a_variant_added_from_user_code_is_built_and_offered_by_the_tools(varian
 
 
 def test_unknown_variant_names_are_refused_by_the_tools() -> None:
-    from lfp_lightning.quickstart import _parser as quickstart_parser
+    from lfp_lightning.cli.quickstart import _parser as quickstart_parser
 
     with pytest.raises(SystemExit):
         quickstart_parser().parse_args(["--variant", "E"])
@@ -351,7 +351,7 @@ def test_installed_packages_add_variants_through_entry_points_on_first_read() ->
 
 def test_the_registry_and_the_sweep_tools_import_without_torch() -> None:
     code = (
-        "import sys, lfp_lightning.variants, lfp_lightning.quickstart, sweeps.loss_sweep, sweeps.profiles; "
+        "import sys, lfp_lightning.variants, lfp_lightning.cli.quickstart, sweeps.loss_sweep, sweeps.profiles; "
         "print('torch' in sys.modules)"
     )
     root = ROOT

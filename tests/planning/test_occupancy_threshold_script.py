@@ -10,7 +10,7 @@ import torch
 from lightning.pytorch import Trainer
 
 from lfp_lightning.data import LFPDataset
-from lfp_lightning.module import LFPModule
+from lfp_lightning.training.module import LFPModule
 from lfp_lightning.variants import build
 from model_helpers import MICRO
 from paths import load_script

@@ -274,7 +274,7 @@ def all_cases() -> list[Case]:
     add("closed_loop", "names", "unknown suite", *cl, "--suite", "medium", module="sweeps.closed_loop")
     add("closed_loop", "names", "unknown reference agent", *cl, "--references", "robot", module="sweeps.closed_loop")
     add("lfp", "names", "unknown command", "frobnicate")
-    add("lfp", "names", "no command", expect="accept", note="prints the usage, exit 2 (lfp_lightning/cli.py)")
+    add("lfp", "names", "no command", expect="accept", note="prints the usage, exit 2 (lfp_lightning/cli/__init__.py)")
 
     # ---- incompatible sizes ----
     add("fit", "sizes", "64x32 4-lane data with tiny.yaml (12 lanes, 20 points)", *fit, "--data.data_dir", "{data}")
@@ -412,9 +412,9 @@ def _patch_jpeg_size(path: Path, width: int, height: int) -> None:
 def build_fixtures(root: Path) -> dict[str, str]:
     import torch
 
-    from lfp_lightning.baseline import ConstantPrior
     from lfp_lightning.data import read_dataset_info
     from lfp_lightning.data.rig import SensorRig
+    from lfp_lightning.training.baseline import ConstantPrior
     from synthetic import tiny_rig, write_dataset
 
     f: dict[str, Path] = {"root": root}

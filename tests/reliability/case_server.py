@@ -73,7 +73,7 @@ def main() -> None:
     import torch
 
     import lfp_lightning.cli
-    import lfp_lightning.lightning_cli  # noqa: F401
+    import lfp_lightning.cli.lightning_cli  # noqa: F401
 
     torch.set_num_threads(1)
     print(json.dumps({"ready": True}), flush=True)

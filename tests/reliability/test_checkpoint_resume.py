@@ -13,8 +13,8 @@ import lightning.pytorch  # noqa: F401  # its log handler binds to pytest's stre
 import pytest
 import torch
 
-from lfp_lightning.checkpoint_io import AtomicCheckpointIO
 from lfp_lightning.cli import main
+from lfp_lightning.core.checkpoint_io import AtomicCheckpointIO
 from paths import CONFIGS
 from synthetic import tiny_rig, write_dataset
 

@@ -15,12 +15,12 @@ import lightning.pytorch  # noqa: F401  # its log handler binds to pytest's stre
 import pytest
 
 from lfp_lightning.cli import main
-from lfp_lightning.folder_lock import LOCK_NAME, FolderInUseError, hold_folder
+from lfp_lightning.core.folder_lock import LOCK_NAME, FolderInUseError, hold_folder
 from paths import CONFIGS
 
 HOLD = (
     "import sys, time\n"
-    "from lfp_lightning.folder_lock import hold_folder\n"
+    "from lfp_lightning.core.folder_lock import hold_folder\n"
     "with hold_folder(sys.argv[1], 'lfp test-holder'):\n"
     "    print('held', flush=True)\n"
     "    time.sleep(60)\n"

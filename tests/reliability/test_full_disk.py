@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lfp_lightning import atomic
-from lfp_lightning.atomic import atomic_write, atomic_write_text
+from lfp_lightning.core import atomic
+from lfp_lightning.core.atomic import atomic_write, atomic_write_text
 from lfp_lightning.data import format_write
 
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lfp_lightning.baseline import ConstantPrior
 from lfp_lightning.cli import main
+from lfp_lightning.training.baseline import ConstantPrior
 
 
 def _prior(n_lanes: int = 3, n_points: int = 4) -> ConstantPrior:

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lfp_lightning.core.structures import Agent, Signal
 from lfp_lightning.data.rig import CameraSpec, LidarSpec, SensorRig, camera_to_ego
 from lfp_lightning.simtown.camera import CameraRenderer
 from lfp_lightning.simtown.scene import ActorBox, LightHead, StaticMesh
 from lfp_lightning.simtown.weather import WEATHERS, Weather
-from lfp_lightning.structures import Agent, Signal
 from simtown_sensors_helpers import (
     FLAT_LIGHT,
     ego_pose,

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from lfp_lightning.core.structures import Agent, Signal
 from lfp_lightning.data.rig import LidarSpec, translation_matrix
 from lfp_lightning.simtown.actor_shapes import LIGHT_HEAD_SIZE
 from lfp_lightning.simtown.lidar import REFLECTIVITY, LidarSimulator, beam_directions
 from lfp_lightning.simtown.scene import ActorBox, LightHead, StaticMesh, SurfaceClass
-from lfp_lightning.structures import Agent, Signal
 from simtown_sensors_helpers import ego_pose, lane_centres_world, road_world, snapshot, to_ego
 
 EXACT = LidarSpec(range_noise_m=0.0, dropout=0.0)

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from lfp_lightning.core.structures import Agent
 from lfp_lightning.data.format import DatasetWriter, FrameRecord
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.simtown.camera import CameraRenderer
 from lfp_lightning.simtown.lidar import LidarSimulator
 from lfp_lightning.simtown.show import COLORS, main, project_to_image
 from lfp_lightning.simtown.weather import WEATHERS
-from lfp_lightning.structures import Agent
 from simtown_sensors_helpers import ego_pose, project, road_world, snapshot, surface_height, to_ego
 
 N_LANES, N_POINTS = 4, 20

@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
+from lfp_lightning.core.label_classes import Signal
 from lfp_lightning.data.rig import SIGNAL_CAMERA_NAME, CameraSpec, SensorRig, signal_camera
-from lfp_lightning.label_classes import Signal
 from lfp_lightning.simtown.actor_shapes import LIGHT_LAMPS
 from lfp_lightning.simtown.signal_visibility import ego_pose_before_stop_line, lamp_views
 from lfp_lightning.simtown.towns import TOWN_PRESETS, load_town
@@ -120,7 +120,7 @@ def test_rendered_red_lamps_show_in_the_signal_camera_at_the_line() -> None:
 
 
 def _ego_box(pose: np.ndarray):
-    from lfp_lightning.ego import EGO_SIZE
+    from lfp_lightning.core.ego import EGO_SIZE
     from lfp_lightning.simtown.scene import ActorBox
 
     centre = pose[:3, 3] + [0.0, 0.0, EGO_SIZE[2] / 2]

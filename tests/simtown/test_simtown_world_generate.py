@@ -226,7 +226,7 @@ def test_signal_camera_frames_and_stop_line_distances(tmp_path: Path) -> None:
 def test_generate_config_from_the_command_lines() -> None:
     """``GenerateConfig.from_args`` maps every ``lfp generate`` option to its field (renamed ones included), and
     ``lfp quickstart``'s options with the fields it fixes itself; what no option gives keeps its default."""
-    from lfp_lightning.quickstart import _parser as quickstart_parser
+    from lfp_lightning.cli.quickstart import _parser as quickstart_parser
     from lfp_lightning.simtown.cli import generate_parser
     from lfp_lightning.simtown.generate import GenerateConfig
 

@@ -16,12 +16,12 @@ import pytest
 from matplotlib.path import Path as PolygonPath
 from scipy.sparse.csgraph import connected_components
 
+from lfp_lightning.core.structures import Agent, Signal
 from lfp_lightning.simtown.labels import FrameLabels, LabelConfig, LabelMaker, target_distance
 from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot
 from lfp_lightning.simtown.towns import Town, load_town
 from lfp_lightning.simtown.traffic import EgoState, TrafficConfig, TrafficSimulation, signal_from_state
 from lfp_lightning.simtown.world_mesh import traffic_light_mounts
-from lfp_lightning.structures import Agent, Signal
 
 N_FRAMES = 60
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from lfp_lightning.lanes import centerline_to_edges
+from lfp_lightning.core.lanes import centerline_to_edges
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
     NearestPointStations,

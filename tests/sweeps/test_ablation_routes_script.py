@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from lfp_lightning.closed_loop.results import results_document, write_results
-from lfp_lightning.closed_loop.score_types import RouteScore, RouteStatus
+from lfp_lightning.closed_loop.scoring.results import results_document, write_results
+from lfp_lightning.closed_loop.scoring.score_types import RouteScore, RouteStatus
 from paths import load_script
 
 

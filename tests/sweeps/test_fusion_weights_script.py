@@ -10,9 +10,9 @@ import pytest
 import torch
 from lightning.pytorch import Trainer
 
+from lfp_lightning.core.structures import collate_frames
 from lfp_lightning.data import LFPDataset
-from lfp_lightning.module import LFPModule
-from lfp_lightning.structures import collate_frames
+from lfp_lightning.training.module import LFPModule
 from lfp_lightning.variants import build
 from model_helpers import MICRO
 from paths import load_script

@@ -168,7 +168,7 @@ def test_a_driven_ablation_scores_each_run_and_the_references_closed_loop(
         raise AssertionError("a finished run was trained again")
 
     monkeypatch.setattr(ablations, "train_and_evaluate", no_training)
-    from lfp_lightning.closed_loop import report as closed_loop_report
+    from lfp_lightning.closed_loop.runner import report as closed_loop_report
 
     evaluate = closed_loop_report.evaluate
 

@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
-from lfp_lightning.loss import LFPLoss
-from lfp_lightning.structures import DoubleEdge, DoubleEdgeLogits, DrivingLabels, LFPBatch, LFPOutput, SensorBatch
+from lfp_lightning.core.structures import DoubleEdge, DoubleEdgeLogits, DrivingLabels, LFPBatch, LFPOutput, SensorBatch
+from lfp_lightning.training.loss import LFPLoss
 from model_helpers import blank_sensors
 
 
@@ -199,7 +199,7 @@ def test_loss_is_invariant_to_slot_permutations() -> None:
 
 def test_the_loss_trains_with_the_pairing_it_is_given() -> None:
     """``LFPLoss(output, batch, match)`` uses ``match``; without it the loss runs its own matcher."""
-    from lfp_lightning.matching import LaneMatch
+    from lfp_lightning.training.matching import LaneMatch
 
     output, batch = _example()
     loss = LFPLoss()
@@ -212,7 +212,7 @@ def test_the_loss_trains_with_the_pairing_it_is_given() -> None:
 
 
 def test_ego_distance_plan_weight_weighs_near_stations_most() -> None:
-    from lfp_lightning.loss import EgoDistanceWeight, TargetDistanceWeight
+    from lfp_lightning.training.loss import EgoDistanceWeight, TargetDistanceWeight
 
     points = torch.tensor([[[[5.0, 0.0, 0.0], [20.0, 0.0, 0.0], [40.0, 3.0, 0.0]]] * 2])  # [1, 2, 3, 3]
     target = torch.tensor([[40.0, 0.0]])
@@ -243,7 +243,7 @@ def test_occupancy_alpha_and_signal_class_weights() -> None:
 
 
 def test_gradient_shares_sum_to_one_and_match_autograd() -> None:
-    from lfp_lightning.loss import gradient_shares
+    from lfp_lightning.training.loss import gradient_shares
 
     output, batch = _example()
     leaves = [output.lanes.points, output.lanes.plan, output.speed]

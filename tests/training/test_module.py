@@ -14,9 +14,9 @@ from torch.utils.data import DataLoader
 from torchmetrics import Metric, MetricCollection
 
 from lfp_lightning.cli import main
-from lfp_lightning.loss import LFPLoss
-from lfp_lightning.module import LFPModule, warmup_cosine
-from lfp_lightning.structures import LFPBatch, LFPOutput, collate_frames
+from lfp_lightning.core.structures import LFPBatch, LFPOutput, collate_frames
+from lfp_lightning.training.loss import LFPLoss
+from lfp_lightning.training.module import LFPModule, warmup_cosine
 from lfp_lightning.variants import PRESETS, ModelConfig, build
 from model_helpers import MICRO, labelled_batch
 from paths import CONFIGS

@@ -8,12 +8,8 @@ from lightning.pytorch import Callback, Trainer
 from torch import nn
 from torch.utils.data import DataLoader
 
-import lfp_lightning.matching as matching
-from lfp_lightning.loss import LFPLoss
-from lfp_lightning.matching import HungarianMatcher, SlotOrderMatcher
-from lfp_lightning.model import RecordsInitArgs
-from lfp_lightning.module import LFPModule
-from lfp_lightning.structures import (
+import lfp_lightning.training.matching as matching
+from lfp_lightning.core.structures import (
     DoubleEdge,
     DoubleEdgeLogits,
     DrivingLabels,
@@ -22,6 +18,10 @@ from lfp_lightning.structures import (
     SensorBatch,
     StepOutput,
 )
+from lfp_lightning.model import RecordsInitArgs
+from lfp_lightning.training.loss import LFPLoss
+from lfp_lightning.training.matching import HungarianMatcher, SlotOrderMatcher
+from lfp_lightning.training.module import LFPModule
 from model_helpers import blank_sensors
 
 # Cost weights under which the Hungarian matching picks the far, confident slot instead of the near one.

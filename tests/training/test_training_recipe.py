@@ -17,17 +17,17 @@ import torch
 from lightning.pytorch import Trainer
 from torchmetrics import Metric, MetricCollection
 
-from lfp_lightning.baseline import ConstantPrior
-from lfp_lightning.baseline import main as baseline_main
 from lfp_lightning.callbacks import WallClockCallback
 from lfp_lightning.cli import main
+from lfp_lightning.cli.export import export_checkpoint
+from lfp_lightning.cli.export import main as export_main
+from lfp_lightning.core.structures import LFPBatch, LFPOutput
 from lfp_lightning.data import LFPDataModule
 from lfp_lightning.data.datamodule import EpochShuffleSampler
-from lfp_lightning.export import export_checkpoint
-from lfp_lightning.export import main as export_main
 from lfp_lightning.model.image_branch import ResNetBackbone
-from lfp_lightning.module import LFPModule
-from lfp_lightning.structures import LFPBatch, LFPOutput
+from lfp_lightning.training.baseline import ConstantPrior
+from lfp_lightning.training.baseline import main as baseline_main
+from lfp_lightning.training.module import LFPModule
 from lfp_lightning.variants import build
 from model_helpers import MICRO
 from paths import CONFIGS, TESTS_DIR
@@ -152,9 +152,9 @@ def test_constant_prior_is_the_per_slot_mean_and_majority(tmp_path: Path) -> Non
 
 
 def test_the_prior_as_a_network_ignores_its_sensors(tmp_path: Path) -> None:
-    from lfp_lightning.baseline import ConstantPriorNet
+    from lfp_lightning.core.structures import collate_frames
     from lfp_lightning.data import LFPDataset
-    from lfp_lightning.structures import collate_frames
+    from lfp_lightning.training.baseline import ConstantPriorNet
 
     write_dataset(tmp_path / "d", rig=tiny_rig(), n_lanes=4, n_points=8, frames=3, towns=("a",))
     prior = ConstantPrior.fit(tmp_path / "d", ["route_0000"])

@@ -10,8 +10,8 @@ import torch
 from torchmetrics import MetricCollection
 
 from lfp_lightning.agents.lfp_agent import load_net
-from lfp_lightning.module import LFPModule, NonFiniteLossError
-from lfp_lightning.trusted import UntrustedCheckpointError, check_class_paths
+from lfp_lightning.core.trusted import UntrustedCheckpointError, check_class_paths
+from lfp_lightning.training.module import LFPModule, NonFiniteLossError
 from lfp_lightning.variants import build
 from model_helpers import MICRO, labelled_batch
 
@@ -43,7 +43,10 @@ def test_untrusted_class_paths_are_refused_before_any_import(tmp_path: Path, whe
 
 
 def test_trusted_prefixes_can_be_extended(monkeypatch: pytest.MonkeyPatch) -> None:
-    hparams = {"net": {"class_path": "my_project.nets.Net"}, "loss": {"class_path": "lfp_lightning.loss.LFPLoss"}}
+    hparams = {
+        "net": {"class_path": "my_project.nets.Net"},
+        "loss": {"class_path": "lfp_lightning.training.loss.LFPLoss"},
+    }
     with pytest.raises(UntrustedCheckpointError, match=r"my_project\.nets\.Net"):
         check_class_paths(hparams, "ckpt")
     check_class_paths(hparams, "ckpt", trusted=["my_project."])

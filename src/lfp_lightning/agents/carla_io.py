@@ -8,7 +8,7 @@ and yaw_rh = −yaw_carla.
 
 * World: CARLA world ``(x, y)`` ↔ a right-handed world ``(x, −y)``; for a
   SUMO network the right-handed world is SUMO's frame shifted by its
-  ``netOffset`` (``closed_loop.carla_frame.carla_to_sumo``).
+  ``netOffset`` (``closed_loop.carla.carla_frame.carla_to_sumo``).
 * GNSS: CARLA's ``GeoLocation`` transform (Mercator about the map's geo
   reference ``lat0, lon0``; Earth radius 6378137 m), and its exact inverse.
 * Compass (IMU): radians, 0 = north = CARLA −y, growing towards east

@@ -25,7 +25,7 @@ package's ``VehicleControl`` dataclass (same fields).
 
 The ego frame of the rig (``data/rig.py``) has its origin under the centre of
 the ego's footprint; the controller is told that the rear axle sits
-``rear_axle_x`` metres along x from it (``lfp_lightning.ego.REAR_AXLE_X_M`` for SimTown's ego).
+``rear_axle_x`` metres along x from it (``lfp_lightning.core.ego.REAR_AXLE_X_M`` for SimTown's ego).
 """
 
 from __future__ import annotations
@@ -49,10 +49,10 @@ from lfp_lightning.agents.carla_io import (
     yaw_from_compass,
 )
 from lfp_lightning.agents.route_planner import RoutePlanner, downsample_route, world_to_ego
+from lfp_lightning.core.ego import REAR_AXLE_X_M
+from lfp_lightning.core.structures import LFPOutput, SensorBatch
 from lfp_lightning.data.rig import CameraSpec, SensorRig
-from lfp_lightning.ego import REAR_AXLE_X_M
 from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController, PlannedPath, VehicleControl
-from lfp_lightning.structures import LFPOutput, SensorBatch
 
 __all__ = [
     "LFPAgent",
@@ -158,7 +158,7 @@ def load_net(checkpoint: str | Path, map_location: str = "cpu") -> nn.Module:
     """The ``LFPNet`` of an ``LFPModule`` Lightning checkpoint (its convolutions swapped for oneDNN ones when the
     opt-in CPU kernels are on, ``lfp_lightning.accel``)."""
     from lfp_lightning import accel
-    from lfp_lightning.module import LFPModule
+    from lfp_lightning.training.module import LFPModule
 
     path = Path(checkpoint)
     if not path.is_file():

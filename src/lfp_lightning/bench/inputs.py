@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from lfp_lightning.structures import DoubleEdge, DrivingLabels, LFPBatch, SensorBatch
+from lfp_lightning.core.structures import DoubleEdge, DrivingLabels, LFPBatch, SensorBatch
 from lfp_lightning.variants import ModelConfig, resolve_config
 
 __all__ = ["make_batch", "make_labels", "make_sensors", "named_configs"]

@@ -27,8 +27,8 @@ from numpy.typing import NDArray
 from lfp_lightning.bench.inputs import make_sensors, named_configs
 from lfp_lightning.bench.sections import SECTIONS, SectionTimer
 from lfp_lightning.bench.timing import interleaved_samples, summarize, synchronize
+from lfp_lightning.core.structures import SensorBatch
 from lfp_lightning.model.net import LFPNet
-from lfp_lightning.structures import SensorBatch
 from lfp_lightning.variants import VARIANTS, ModelConfig, build
 
 __all__ = ["autocast_for", "build_eval_nets", "run_latency"]

@@ -98,7 +98,7 @@ def measure_workload(
     """Run one workload (``mode`` ``"inference"`` or ``"train"``) and return its memory figures (MiB) and time (s)."""
     from lfp_lightning.bench.inputs import make_batch
     from lfp_lightning.bench.latency import autocast_for
-    from lfp_lightning.loss import LFPLoss
+    from lfp_lightning.training.loss import LFPLoss
     from lfp_lightning.variants import build, resolve_config
 
     if mode not in ("inference", "train"):

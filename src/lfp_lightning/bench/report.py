@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from lfp_lightning.atomic import atomic_write_text
+from lfp_lightning.core.atomic import atomic_write_text
 
 __all__ = ["goals", "merge_run", "render_markdown", "write_results"]
 

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.lanes import centerline_to_edges, resample_polyline
+from lfp_lightning.core.lanes import centerline_to_edges, resample_polyline
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN
 
 __all__ = [
@@ -167,12 +167,12 @@ def simtown_static_scans(
     vehicle lanes, heading along the lane. The ROI is the town's lanes in the
     BEV range (``_town_lane_roi``).
     """
+    from lfp_lightning.core.structures import Agent
     from lfp_lightning.data.rig import LidarSpec
     from lfp_lightning.simtown.lidar import LidarSimulator
     from lfp_lightning.simtown.mesh_store import static_mesh
     from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot, pose_matrix
     from lfp_lightning.simtown.towns import load_town
-    from lfp_lightning.structures import Agent
 
     town = load_town(town_name)
     simulator = LidarSimulator(static_mesh(town, seed=seed), LidarSpec(azimuth_steps=azimuth_steps))

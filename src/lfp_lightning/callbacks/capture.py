@@ -25,7 +25,7 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from torch import nn
 from torch.utils.hooks import RemovableHandle
 
-from lfp_lightning.structures import StepOutput
+from lfp_lightning.core.structures import StepOutput
 
 __all__ = ["EvalEpochCallback", "EvalForwardCallback", "ForwardWatcher", "network_of", "step_output"]
 

@@ -33,10 +33,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
-from lfp_lightning.atomic import atomic_write
 from lfp_lightning.callbacks.capture import step_output
+from lfp_lightning.core.atomic import atomic_write
+from lfp_lightning.core.structures import LFPBatch, LFPOutput
 from lfp_lightning.data.format import BevRange
-from lfp_lightning.structures import LFPBatch, LFPOutput
 
 __all__ = ["LanePlotCallback", "figure_to_array", "lane_figure", "project_to_camera"]
 

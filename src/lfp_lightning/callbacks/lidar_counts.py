@@ -3,7 +3,7 @@
 The LFE's point (paper Sec. III-C) is that lane-level sampling keeps only
 ``N_d × N_p`` pillars out of every non-empty one in the sweep. This callback
 reads the counts the network itself reports, ``LFPOutput.lidar``
-(``lfp_lightning.structures.LidarDiagnostics``), from the ``StepOutput`` each
+(``lfp_lightning.core.structures.LidarDiagnostics``), from the ``StepOutput`` each
 validation/test step returns, per frame:
 
 * ``points_in_range`` — points inside the BEV range;

@@ -9,7 +9,7 @@ from typing import Any
 from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import ProgressBar
 
-from lfp_lightning.progress import LINE_INTERVAL_S
+from lfp_lightning.core.progress import LINE_INTERVAL_S
 
 __all__ = ["LineProgressBar"]
 

@@ -94,8 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _rows(args: argparse.Namespace) -> list[Any]:
-    from lfp_lightning.baseline import ConstantPrior
-    from lfp_lightning.closed_loop.evaluation import AgentSpec
+    from lfp_lightning.closed_loop.runner.evaluation import AgentSpec
+    from lfp_lightning.training.baseline import ConstantPrior
 
     period = args.perception_period
     threshold = args.occupancy_threshold
@@ -125,7 +125,7 @@ def _rows(args: argparse.Namespace) -> list[Any]:
 
 def _checkpoint_rig_source(rows: list[Any]) -> str | None:
     """The first checkpoint row's file when it stores a sensor rig (``lfp export --rig``), else None."""
-    from lfp_lightning.export import checkpoint_rig
+    from lfp_lightning.cli.export import checkpoint_rig
 
     for row in rows:
         path = row.checkpoint if row.kind == "lfp" else None
@@ -157,9 +157,9 @@ def _check_paths(args: argparse.Namespace) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from lfp_lightning.closed_loop.evaluation import EvaluationSetup, RouteSource, load_rig, route_ids
-    from lfp_lightning.closed_loop.report import run_and_report
-    from lfp_lightning.closed_loop.runner import RunnerConfig
+    from lfp_lightning.closed_loop.runner.evaluation import EvaluationSetup, RouteSource, load_rig, route_ids
+    from lfp_lightning.closed_loop.runner.report import run_and_report
+    from lfp_lightning.closed_loop.runner.runner import RunnerConfig
 
     try:
         _check_paths(args)

@@ -3,7 +3,7 @@
 The torch/Lightning parts (``LFPDataset``, ``frame_to_batch``,
 ``LFPDataModule``, ``resolve_splits``) are imported lazily so that a data
 writer (e.g. a SimTown worker process) does not pay for importing Lightning.
-The format's default BEV range is the model's (``lfp_lightning.ego.BEV_MIN`` /
+The format's default BEV range is the model's (``lfp_lightning.core.ego.BEV_MIN`` /
 ``BEV_MAX``, a module without imports).
 """
 

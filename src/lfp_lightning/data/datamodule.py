@@ -18,9 +18,9 @@ from lightning.fabric.utilities.distributed import DistributedSamplerWrapper
 from lightning.pytorch import LightningDataModule
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from lfp_lightning.core.structures import LFPBatch, collate_frames
 from lfp_lightning.data.dataset import LFPDataset
 from lfp_lightning.data.format import BevRange, DatasetInfo, read_dataset_info
-from lfp_lightning.structures import LFPBatch, collate_frames
 
 __all__ = ["SPLITS", "EpochShuffleSampler", "LFPDataModule", "resolve_splits"]
 

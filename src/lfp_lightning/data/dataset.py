@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from lfp_lightning.core.structures import DoubleEdge, DrivingLabels, LFPBatch, SensorBatch
 from lfp_lightning.data.format import (
     DatasetFormatError,
     DatasetInfo,
@@ -23,7 +24,6 @@ from lfp_lightning.data.format import (
     read_frame,
     read_route_meta,
 )
-from lfp_lightning.structures import DoubleEdge, DrivingLabels, LFPBatch, SensorBatch
 
 __all__ = ["LFPDataset", "frame_to_batch"]
 

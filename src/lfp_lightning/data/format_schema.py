@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.atomic import atomic_write_text
+from lfp_lightning.core.atomic import atomic_write_text
+from lfp_lightning.core.ego import BEV_MAX, BEV_MIN
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.ego import BEV_MAX, BEV_MIN
 
 __all__ = [
     "FORMAT_NAME",

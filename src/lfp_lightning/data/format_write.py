@@ -23,7 +23,7 @@ from typing import IO, Any
 import numpy as np
 from PIL import Image
 
-from lfp_lightning.atomic import disk_full_error
+from lfp_lightning.core.atomic import disk_full_error
 from lfp_lightning.data.format_read import read_dataset_info, read_route_meta
 from lfp_lightning.data.format_schema import (
     IMAGE_FORMATS,

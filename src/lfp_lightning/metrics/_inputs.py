@@ -6,8 +6,8 @@ from collections.abc import Iterator
 
 from torch import Tensor
 
+from lfp_lightning.core.structures import DrivingLabels, LFPBatch, LFPOutput
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
-from lfp_lightning.structures import DrivingLabels, LFPBatch, LFPOutput
 
 
 def labels_for(output: LFPOutput, batch: LFPBatch, owner: str) -> DrivingLabels:

@@ -23,9 +23,9 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from lfp_lightning.matching import match_output
+from lfp_lightning.core.structures import LaneMatch, LFPBatch, LFPOutput
 from lfp_lightning.metrics._inputs import labels_for
-from lfp_lightning.structures import LaneMatch, LFPBatch, LFPOutput
+from lfp_lightning.training.matching import match_output
 
 __all__ = ["AttributeF1"]
 

@@ -1,7 +1,7 @@
 """Lane-point L1 (metres) between matched predicted and ground-truth edge points (docs/metrics.md).
 
 Lanes are paired by the ``match`` passed to ``update`` (``LFPModule`` passes
-its step's pairing, see ``lfp_lightning.matching``), else by
+its step's pairing, see ``lfp_lightning.training.matching``), else by
 ``match_lanes`` at the default costs. A pair counts only if the predicted
 lane exists (``exist`` logit > 0): the geometry a downstream user receives;
 lanes the model misses or invents are scored by ``AttributeF1``'s existence
@@ -26,9 +26,9 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
-from lfp_lightning.matching import match_output
+from lfp_lightning.core.structures import LaneMatch, LFPBatch, LFPOutput
 from lfp_lightning.metrics._inputs import labels_for
-from lfp_lightning.structures import LaneMatch, LFPBatch, LFPOutput
+from lfp_lightning.training.matching import match_output
 
 __all__ = ["LanePointL1"]
 

@@ -11,7 +11,7 @@ from typing import Any, TextIO
 
 import torch
 
-from lfp_lightning.atomic import atomic_write_text
+from lfp_lightning.core.atomic import atomic_write_text
 
 __all__ = ["format_comparison_table", "format_metric_table", "report_metrics", "write_metrics_json"]
 

@@ -8,8 +8,8 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
+from lfp_lightning.core.structures import LFPBatch, LFPOutput, Signal
 from lfp_lightning.metrics._inputs import labels_for
-from lfp_lightning.structures import LFPBatch, LFPOutput, Signal
 
 __all__ = ["SignalAccuracy", "SignalRecall", "SpeedError"]
 

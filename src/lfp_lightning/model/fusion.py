@@ -30,9 +30,9 @@ from torch import Tensor, nn
 from lfp_lightning.model.recording import RecordsInitArgs
 
 if TYPE_CHECKING:
+    from lfp_lightning.core.structures import LidarDiagnostics, SensorBatch
     from lfp_lightning.model.image_branch import ImageFeatures
     from lfp_lightning.model.lidar_branch import LidarBranch
-    from lfp_lightning.structures import LidarDiagnostics, SensorBatch
 
 __all__ = ["CameraOnlyFusion", "EqualFusion", "FusedFeatures", "LFPFusion", "QueryFeatureFusion"]
 

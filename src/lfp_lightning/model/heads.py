@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
+from lfp_lightning.core.structures import DoubleEdgeLogits, Signal
 from lfp_lightning.model.recording import RecordsInitArgs
-from lfp_lightning.structures import DoubleEdgeLogits, Signal
 
 __all__ = ["LFPHeads", "mlp"]
 

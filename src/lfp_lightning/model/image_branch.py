@@ -29,11 +29,11 @@ import torchvision
 from torch import Tensor, nn
 
 from lfp_lightning import accel
+from lfp_lightning.core.structures import SensorBatch
 from lfp_lightning.model.condition import TargetSpeedCondition
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN, CLMLanePrior, bev_bounds
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.model.transformer_inference import inference_supported, transformer_inference
-from lfp_lightning.structures import SensorBatch
 
 __all__ = ["ImageBranch", "ImageFeatures", "ResNetBackbone", "sinusoidal_encoding_2d"]
 

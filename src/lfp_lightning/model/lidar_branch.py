@@ -28,13 +28,13 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from lfp_lightning.core.structures import LidarDiagnostics, SensorBatch
 from lfp_lightning.model.lane_sampling import LanePillars, sample_lane_pillars
 from lfp_lightning.model.pillar_encoder import PillarVFE
 from lfp_lightning.model.pillars import PillarGrid, pillarize
 from lfp_lightning.model.priors import BEV_MAX, BEV_MIN
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.model.transformer_inference import decoder_inference, inference_supported
-from lfp_lightning.structures import LidarDiagnostics, SensorBatch
 
 __all__ = ["LaneLidarFeatures", "LidarBranch", "distinct_rows"]
 

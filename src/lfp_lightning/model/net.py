@@ -32,6 +32,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from lfp_lightning.core.structures import LFPOutput, SensorBatch
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.model.fusion import QueryFeatureFusion
 from lfp_lightning.model.heads import LFPHeads
@@ -39,7 +40,6 @@ from lfp_lightning.model.image_branch import ImageBranch
 from lfp_lightning.model.lidar_branch import LidarBranch
 from lfp_lightning.model.recording import RecordsInitArgs
 from lfp_lightning.model.signal_camera import SignalCameraHead
-from lfp_lightning.structures import LFPOutput, SensorBatch
 
 __all__ = ["LFPNet"]
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from lfp_lightning.ego import BEV_MAX, BEV_MIN  # one home; re-exported here
+from lfp_lightning.core.ego import BEV_MAX, BEV_MIN  # one home; re-exported here
 from lfp_lightning.model.recording import RecordsInitArgs
 
 __all__ = ["BEV_MAX", "BEV_MIN", "CLMLanePrior", "RandomLanePrior", "bev_bounds"]

@@ -15,9 +15,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from lfp_lightning.core.structures import Signal
 from lfp_lightning.model.image_branch import IMAGENET_MEAN, IMAGENET_STD, ResNetBackbone
 from lfp_lightning.model.recording import RecordsInitArgs
-from lfp_lightning.structures import Signal
 
 __all__ = ["SignalCameraHead"]
 

@@ -39,7 +39,7 @@ non-empty path, no predicted red light — the target speed becomes
 ``creep_after_s=None`` turns this off.
 
 Pure pursuit steers the rear axle. ``rear_axle_x`` is the rear axle's x in
-the ego frame: the default ``lfp_lightning.ego.REAR_AXLE_X_M`` fits an
+the ego frame: the default ``lfp_lightning.core.ego.REAR_AXLE_X_M`` fits an
 origin at the footprint centre (SimTown's labels, the usual CARLA agent frame)
 of SimTown's ego (wheelbase ``ego.WHEELBASE_M``); use 0 for an ego frame at the
 rear axle.
@@ -52,11 +52,11 @@ from collections import deque
 
 import numpy as np
 
-from lfp_lightning.ego import REAR_AXLE_X_M, WHEELBASE_M
+from lfp_lightning.core.ego import REAR_AXLE_X_M, WHEELBASE_M
+from lfp_lightning.core.structures import Signal
 from lfp_lightning.planning.interpreter import PlannedPath
 from lfp_lightning.planning.polyline import cumulative_length, point_at_arc_length, project_to_polyline
 from lfp_lightning.planning.vehicle import VehicleControl
-from lfp_lightning.structures import Signal
 
 __all__ = ["PID", "PIDController"]
 

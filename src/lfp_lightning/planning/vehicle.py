@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lfp_lightning.ego import REAR_AXLE_X_M, WHEELBASE_M
+from lfp_lightning.core.ego import REAR_AXLE_X_M, WHEELBASE_M
 
 __all__ = ["CONTROL_DT_S", "VehicleControl", "VehicleModel", "VehicleParams", "VehicleState"]
 
@@ -74,7 +74,7 @@ class VehicleState:
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Geometry (SimTown's ego, ``lfp_lightning.ego``) and limits of a mid-size car."""
+    """Geometry (SimTown's ego, ``lfp_lightning.core.ego``) and limits of a mid-size car."""
 
     wheelbase_m: float = WHEELBASE_M
     centre_offset_m: float = -REAR_AXLE_X_M  # footprint centre ahead of the rear axle

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.label_classes import Agent, Signal
+from lfp_lightning.core.label_classes import Agent, Signal
 from lfp_lightning.simtown.scene import ActorBox, LightHead
 
 __all__ = [

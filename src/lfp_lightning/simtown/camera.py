@@ -51,8 +51,8 @@ from panda3d.core import (
     loadPrcFileData,
 )
 
+from lfp_lightning.core.label_classes import Agent, Signal
 from lfp_lightning.data.rig import CameraSpec, SensorRig
-from lfp_lightning.label_classes import Agent, Signal
 from lfp_lightning.simtown.actor_shapes import LIGHT_LAMPS, SOLID_PARTS, VEHICLE_LAMPS, light_head_boxes, part_boxes
 from lfp_lightning.simtown.camera_lens import CV_FROM_PANDA, decal_depth_offset, panda_lens_for, panda_mat
 from lfp_lightning.simtown.image_noise import ImageNoise

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.ego import EGO_SIZE
+from lfp_lightning.core.ego import EGO_SIZE
 from lfp_lightning.simtown.label_config import LabelConfig
 from lfp_lightning.simtown.towns import LaneShape, Town
 from lfp_lightning.simtown.traffic import EgoState

@@ -27,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from lfp_lightning.core.folder_lock import hold_folder
+from lfp_lightning.core.worker_lifetime import exit_with_parent
 from lfp_lightning.data.format import MAX_IMAGE_PIXELS, DatasetInfo, DatasetWriter
 from lfp_lightning.data.rig import SensorRig, signal_camera
-from lfp_lightning.folder_lock import hold_folder
 from lfp_lightning.simtown.labels import (
     EqualArcStations,
     LabelConfig,
@@ -50,7 +51,6 @@ from lfp_lightning.simtown.towns import (
     TOWN_PRESETS,
     convert_opendrive,
 )
-from lfp_lightning.worker_lifetime import exit_with_parent
 
 __all__ = [
     "GenerateConfig",
@@ -281,7 +281,7 @@ def generate_dataset(
     resume_command: str = "the same generation again (finished routes are kept)",
 ) -> DatasetInfo:
     """Generate (or resume) a dataset; returns the finalised ``DatasetInfo``. ``config.out`` is locked while it
-    runs (``lfp_lightning.folder_lock``): a second generator on the same folder is refused. Until it finishes,
+    runs (``lfp_lightning.core.folder_lock``): a second generator on the same folder is refused. Until it finishes,
     ``dataset.json`` holds ``resume_command`` as ``unfinished``: a reader refuses the folder and says that."""
     config.validate()
     with hold_folder(config.out, "lfp generate"):
@@ -325,7 +325,7 @@ def _generate_dataset(
 
 
 def _progress(config: GenerateConfig, total: int, initial: int) -> Any:
-    from lfp_lightning.progress import progress_bar
+    from lfp_lightning.core.progress import progress_bar
 
     bar = progress_bar(total=total, initial=initial, unit="frame", desc="lfp generate", disable=not config.progress)
 

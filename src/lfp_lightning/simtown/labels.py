@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.label_classes import Agent, Signal
-from lfp_lightning.lanes import centerline_to_edges
+from lfp_lightning.core.label_classes import Agent, Signal
+from lfp_lightning.core.lanes import centerline_to_edges
 from lfp_lightning.planning.polyline import cumulative_length
 from lfp_lightning.simtown.ego_plan import PlanSpan, plan_path, plan_spans, via_chain
 from lfp_lightning.simtown.label_config import (

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from lfp_lightning.atomic import atomic_write
+from lfp_lightning.core.atomic import atomic_write
 from lfp_lightning.simtown.lane_shapes import LaneShape, lift_lanes
 from lfp_lightning.simtown.opendrive import cache_root
 from lfp_lightning.simtown.terrain import Terrain

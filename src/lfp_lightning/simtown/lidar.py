@@ -25,9 +25,9 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import NDArray
 
+from lfp_lightning.core.extras import missing_extra
+from lfp_lightning.core.label_classes import Agent
 from lfp_lightning.data.rig import LidarSpec
-from lfp_lightning.extras import missing_extra
-from lfp_lightning.label_classes import Agent
 from lfp_lightning.simtown.actor_shapes import BOX_FACES, SOLID_PARTS, light_head_boxes, part_boxes
 from lfp_lightning.simtown.scene import SceneSnapshot, StaticMesh, SurfaceClass, planar_within
 

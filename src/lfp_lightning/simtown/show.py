@@ -32,7 +32,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from numpy.typing import NDArray
 
-from lfp_lightning.atomic import atomic_write
+from lfp_lightning.core.atomic import atomic_write
+from lfp_lightning.core.label_classes import Signal
 from lfp_lightning.data.format import (
     DatasetFormatError,
     DatasetInfo,
@@ -42,7 +43,6 @@ from lfp_lightning.data.format import (
     read_route_meta,
 )
 from lfp_lightning.data.rig import CameraSpec
-from lfp_lightning.label_classes import Signal
 
 __all__ = ["COLORS", "lane_colour", "main", "project_to_image", "render_frame_figure"]
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from lfp_lightning.core.ego import EGO_SIZE
 from lfp_lightning.data.rig import CameraSpec
-from lfp_lightning.ego import EGO_SIZE
 from lfp_lightning.simtown.actor_shapes import light_head_boxes
 from lfp_lightning.simtown.scene import LightHead, pose_matrix
 from lfp_lightning.simtown.towns import Town

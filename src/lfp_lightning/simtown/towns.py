@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.extras import missing_extra
+from lfp_lightning.core.extras import missing_extra
 from lfp_lightning.simtown.lane_shapes import LANE_STEP_M, LaneShape, lift_lanes, lift_onto
 from lfp_lightning.simtown.lane_store import lifted_lanes
 from lfp_lightning.simtown.opendrive import OPENDRIVE_OPTIONS, convert_opendrive, network_cache_dir

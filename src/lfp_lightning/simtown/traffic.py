@@ -27,8 +27,8 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from lfp_lightning.ego import EGO_SIZE
-from lfp_lightning.label_classes import Agent, Signal
+from lfp_lightning.core.ego import EGO_SIZE
+from lfp_lightning.core.label_classes import Agent, Signal
 from lfp_lightning.simtown.scene import ActorBox, LightHead, SceneSnapshot, pose_matrix
 from lfp_lightning.simtown.sumo_tools import sumo_binary
 from lfp_lightning.simtown.towns import Town
