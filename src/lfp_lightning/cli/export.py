@@ -4,7 +4,8 @@ A Lightning checkpoint of a fit carries the optimiser and scheduler states,
 loop progress and callback states: three times the weights for AdamW. The
 exported file keeps ``state_dict`` (optionally in half precision),
 ``hyper_parameters`` (so ``LFPModule.load_from_checkpoint`` rebuilds the
-exact network), ``epoch``, ``global_step``, the Lightning version and, with
+exact network; class paths at a module's old home are written where the class is now,
+``core.trusted.MOVED_CLASS_PATHS``), ``epoch``, ``global_step``, the Lightning version and, with
 ``--rig DATASET``, the sensor rig the network was trained with
 (``sensor_rig``: cameras, image size, LiDAR; ``lfp evaluate`` drives with it
 when no ``--rig`` is given). It
@@ -29,7 +30,7 @@ from typing import Any
 import torch
 
 from lfp_lightning.core.atomic import atomic_write
-from lfp_lightning.core.trusted import check_class_paths
+from lfp_lightning.core.trusted import check_class_paths, upgrade_class_paths
 from lfp_lightning.data.rig import SensorRig
 
 __all__ = ["RIG_KEY", "checkpoint_rig", "export_checkpoint", "main", "sha256"]
@@ -54,6 +55,7 @@ def export_checkpoint(
         raise ValueError(f"{source}: not an LFPModule checkpoint (missing {missing})")
     check_class_paths(checkpoint["hyper_parameters"], f"checkpoint {source}")  # as loading it would refuse it
     kept = {key: checkpoint[key] for key in _KEPT if key in checkpoint}
+    kept["hyper_parameters"] = upgrade_class_paths(kept["hyper_parameters"])  # moved classes at their homes now
     if rig is not None:
         kept[RIG_KEY] = rig.to_json()
     if half:

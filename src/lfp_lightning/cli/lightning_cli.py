@@ -174,11 +174,24 @@ class LFPLightningCLI(LightningCLI):
                 ) from None
 
     def _parse_ckpt_path(self) -> None:
+        """Lightning's: read a ``--ckpt_path`` checkpoint's hyper-parameters into the model's config. Here they are
+        read by ``check_checkpoint_classes``: only trusted class paths, and those at a module's old home rewritten
+        to where the class is now (``core.trusted.MOVED_CLASS_PATHS``), before the parser imports any."""
         subcommand = self.config.get("subcommand")
         ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
-        if ckpt_path and Path(ckpt_path).is_file():
-            check_checkpoint_classes(ckpt_path)
-        super()._parse_ckpt_path()
+        if not (ckpt_path and Path(ckpt_path).is_file()):
+            return
+        hparams = dict(check_checkpoint_classes(ckpt_path))
+        hparams.pop("_instantiator", None)
+        if not hparams:
+            return
+        if "_class_path" in hparams:
+            hparams = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
+        try:
+            self.config = self.parser.parse_object({subcommand: {"model": hparams}}, self.config)
+        except SystemExit:
+            sys.stderr.write("Parsing of ckpt_path hyperparameters failed!\n")
+            raise
 
     def after_test(self) -> None:
         trainer = self.trainer

@@ -34,7 +34,7 @@ import inspect
 import math
 import os
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import torch
@@ -183,11 +183,15 @@ class LFPModule(LightningModule):
         """Lightning's loader, after checking that every ``class_path`` the checkpoint names is trusted
         (``lfp_lightning.core.trusted``; ``trusted_classes`` adds prefixes). Nothing else is imported.
 
+        A class path at a module's old home (a checkpoint written before the module moved) is built from where the
+        class is now: the hyper-parameters that ``core.trusted.MOVED_CLASS_PATHS`` rewrites are passed to
+        Lightning's loader in place of the stored ones (a keyword given here wins).
+
         A checkpoint whose ``net`` or ``loss`` could not be recorded as configuration needs it passed back as a
         keyword (``net=...``); without it a ``ValueError`` says so.
         """
         if isinstance(checkpoint_path, (str, os.PathLike)):
-            hparams = check_checkpoint_classes(checkpoint_path, trusted_classes)
+            hparams = check_checkpoint_classes(checkpoint_path, trusted_classes)  # moved class paths rewritten
             missing = [name for name in hparams.get(_NOT_RECORDED, ()) if kwargs.get(name) is None]
             if missing:
                 raise ValueError(
@@ -195,6 +199,12 @@ class LFPModule(LightningModule):
                     "their configuration (a component recorded no constructor arguments); pass them back: "
                     "LFPModule.load_from_checkpoint(path, " + ", ".join(f"{n}=..." for n in missing) + ")"
                 )
+            components = {
+                key: value
+                for key, value in hparams.items()
+                if key == "_class_path" or (isinstance(value, Mapping) and "class_path" in value)
+            }
+            kwargs = {**components, **kwargs}
         return super().load_from_checkpoint(checkpoint_path, *args, **kwargs)  # type: ignore[return-value]
 
     def forward(self, sensors: SensorBatch) -> LFPOutput:
