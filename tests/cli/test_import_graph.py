@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from paths import TESTS_DIR
+from paths import ROOT, TESTS_DIR
 
 sys.path.insert(0, str(TESTS_DIR))
 import import_graph  # tests/import_graph.py, a script beside the tests
@@ -39,3 +39,16 @@ def test_every_module_imports_on_its_own() -> None:
     )
     done = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, timeout=1800)
     assert done.returncode == 0 and done.stdout.strip() == "", done.stdout[-3000:] + done.stderr[-2000:]
+
+
+def test_the_architecture_table_names_every_folder() -> None:
+    """docs/architecture.md's folder table has a row for every package folder and every module at the root."""
+    table = (ROOT / "docs" / "architecture.md").read_text()
+    root = import_graph.SOURCE
+    names = {
+        f"{path.parent.relative_to(root).as_posix()}/" if path.name == "__init__.py" else path.name
+        for path in import_graph.modules().values()
+        if path.parent != root or path.name != "__init__.py"
+        if path.name == "__init__.py" or path.parent == root
+    }
+    assert [name for name in sorted(names) if f"| `{name}` |" not in table] == []

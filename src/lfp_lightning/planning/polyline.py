@@ -3,7 +3,7 @@
 All functions take numpy arrays in metres (ego or world frame, only the first
 two columns — the horizontal x/y plane — are used for distances) and accept
 polylines of any length, including a single point and an empty polyline,
-which ``lanes.py`` (resampling labels) does not need to handle.
+which ``core.lanes`` (resampling labels) does not need to handle.
 """
 
 from __future__ import annotations
