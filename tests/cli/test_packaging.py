@@ -19,7 +19,8 @@ from typing import Any
 import pytest
 import yaml
 
-from lfp_lightning import cli, extras
+from lfp_lightning import cli
+from lfp_lightning.core import extras
 from lfp_lightning.data import SensorRig
 from lfp_lightning.model.recording import component_config
 from lfp_lightning.variants import build

@@ -34,8 +34,9 @@ class CaseRunner:
         self.cwd = root / "cwd"
         self.cwd.mkdir()
         self.stderr = root / "stderr.txt"
+        path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)  # keep the caller's
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "WANDB_MODE": "disabled",
-               "PYTHONWARNINGS": "ignore", "PYTHONPATH": str(ROOT)}  # fmt: skip
+               "PYTHONWARNINGS": "ignore", "PYTHONPATH": path}  # fmt: skip
         env.pop("LFP_DEBUG", None)
         self.server = subprocess.Popen(
             [sys.executable, str(Path(__file__).with_name("case_server.py"))],
