@@ -19,7 +19,8 @@ from typing import Any
 import pytest
 import yaml
 
-from lfp_lightning import cli, extras
+from lfp_lightning import cli
+from lfp_lightning.core import extras
 from lfp_lightning.data import SensorRig
 from lfp_lightning.model.recording import component_config
 from lfp_lightning.variants import build
@@ -120,9 +121,9 @@ def test_the_plugin_imports_and_its_commands_start_without_simtown(without_simto
         import lfp_lightning.callbacks
         from lfp_lightning.callbacks import LanePlotCallback, LatencyCallback, LidarFeatureCountCallback
         from lfp_lightning.callbacks import WallClockCallback
-        import lfp_lightning.agents, lfp_lightning.baseline, lfp_lightning.bench.cli, lfp_lightning.export
-        import lfp_lightning.lightning_cli, lfp_lightning.planning, lfp_lightning.simtown
-        from lfp_lightning.extras import MissingExtraError
+        import lfp_lightning.agents, lfp_lightning.training.baseline, lfp_lightning.bench.cli, lfp_lightning.cli.export
+        import lfp_lightning.cli.lightning_cli, lfp_lightning.planning, lfp_lightning.simtown
+        from lfp_lightning.core.extras import MissingExtraError
 
         LFPModule(build_variant("D", "tiny"))
         default_metrics()
