@@ -63,3 +63,18 @@ def test_a_running_thread_is_waited_for() -> None:
     worker = "threading.Thread(target=lambda: (time.sleep(0.5), print('thread finished', flush=True))).start()\n"
     done = _console(_PRELUDE + worker + "console_main()", "generate", "--help")
     assert done.returncode == 0 and "exit handler ran" in done.stdout and "thread finished" in done.stdout
+
+
+def test_a_reader_that_left_is_no_traceback() -> None:
+    """``lfp --help | head -1``: stdout's reader is gone before the usage is written; the command ends with one
+    status and no ``BrokenPipeError`` traceback."""
+    read, write = os.pipe()
+    os.close(read)  # the reader left
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", "import sys; from lfp_lightning.cli import console_main; console_main()", "--help"],
+            stdout=write, stderr=subprocess.PIPE, text=True, timeout=120,
+        )  # fmt: skip
+    finally:
+        os.close(write)
+    assert done.returncode == 1 and "Traceback" not in done.stderr, done.stderr

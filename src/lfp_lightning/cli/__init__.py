@@ -166,4 +166,10 @@ def console_main() -> None:
 
     if accel.enabled():
         accel.enable()  # before anything large is allocated: every later tensor reuses freed pages
-    sys.exit(main())
+    try:
+        status = main()
+        sys.stdout.flush()
+    except BrokenPipeError:  # ``lfp ... | head``: the reader left; end quietly, as Unix tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python's exit flush must not fail again
+        status = 1
+    sys.exit(status)
