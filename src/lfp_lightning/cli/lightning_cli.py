@@ -47,6 +47,8 @@ _UNION_NOISE = re.compile(
     r"- Expected a <class 'NoneType'>)"
 )
 _SUBCOMMANDS = ("fit", "validate", "test", "predict")
+# ``--ckpt_path`` values Lightning resolves itself rather than reading a file
+_CKPT_PATH_WORDS = ("last", "best", "hpc", "registry")
 # Lightning's warning when ``ckpt_path="last"`` finds nothing; it then trains from scratch
 _NO_LAST_CHECKPOINT = r".*ckpt_path=\"last\"\) is set, but there is no last checkpoint available"
 
@@ -179,6 +181,9 @@ class LFPLightningCLI(LightningCLI):
         to where the class is now (``core.trusted.MOVED_CLASS_PATHS``), before the parser imports any."""
         subcommand = self.config.get("subcommand")
         ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
+        if ckpt_path and str(ckpt_path).split(":")[0] not in _CKPT_PATH_WORDS and not Path(ckpt_path).is_file():
+            # before the data module or the model is set up: a mistyped path must not wait for them to fail first
+            raise FileNotFoundError(f"--ckpt_path: checkpoint file not found: {ckpt_path}")
         if not (ckpt_path and Path(ckpt_path).is_file()):
             return
         hparams = dict(check_checkpoint_classes(ckpt_path))
