@@ -195,7 +195,7 @@ with warnings.catch_warnings(record=True) as console:
 with warnings.catch_warnings(record=True) as in_process:
     warnings.simplefilter("always")
     sys.argv = ["host.py", "--host-option"]  # called from a program with arguments of its own (pytest, a notebook)
-    found["in_process"] = main(args)
+    found["in_process"] = main([*args, "--trainer.default_root_dir=runs_in_process"])  # a folder of its own
 for name, caught in (("console", console), ("in_process", in_process)):
     found[name + "_warnings"] = [
         [w.category.__module__ + "." + w.category.__qualname__, issubclass(w.category, UserWarning),

@@ -157,7 +157,7 @@ class LFPLightningCLI(LightningCLI):
     def _run_locked(self, subcommand: str) -> None:
         with warnings.catch_warnings(), ExitStack() as locks:
             warnings.filterwarnings("error", message=_NO_LAST_CHECKPOINT)
-            if subcommand == "fit":  # one writer per checkpoint folder
+            if subcommand == "fit" and self.trainer.is_global_zero:  # one writer per checkpoint folder (DDP: rank 0)
                 folders = {cb.dirpath for cb in self.trainer.checkpoint_callbacks if getattr(cb, "dirpath", None)}
                 for folder in sorted(folders):
                     locks.enter_context(hold_folder(folder, "lfp fit"))
