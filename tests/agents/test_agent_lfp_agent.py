@@ -18,10 +18,10 @@ from lfp_lightning.agents.lfp_agent import (
     sensor_batch_from_carla,
 )
 from lfp_lightning.core.ego import REAR_AXLE_X_M
+from lfp_lightning.core.polyline import project_to_polyline
 from lfp_lightning.core.structures import Signal
 from lfp_lightning.data.rig import SensorRig
 from lfp_lightning.planning import DoubleEdgeInterpreter, PIDController, PlannedPath
-from lfp_lightning.planning.polyline import project_to_polyline
 from lfp_lightning.variants import build
 
 GEO = GeoReference()

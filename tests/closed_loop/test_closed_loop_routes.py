@@ -15,7 +15,7 @@ from lfp_lightning.closed_loop.routes import (
     sumo_to_carla,
     xml_waypoints,
 )
-from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.core.polyline import project_to_polyline
 from lfp_lightning.simtown.towns import load_network_town
 from paths import CARLA_DIR
 

@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from lfp_lightning.core.ego import REAR_AXLE_X_M
+from lfp_lightning.core.polyline import project_to_polyline, sample_by_spacing
 from lfp_lightning.core.structures import Signal
 from lfp_lightning.planning import PIDController, PlannedPath, VehicleControl, VehicleModel, VehicleParams, VehicleState
-from lfp_lightning.planning.polyline import project_to_polyline, sample_by_spacing
 from planning_helpers import arc, segment, straight, world_to_ego_frame
 
 DT = 0.05

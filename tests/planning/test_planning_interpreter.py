@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from lfp_lightning.core.polyline import project_to_polyline
 from lfp_lightning.core.structures import Signal
 from lfp_lightning.planning import DoubleEdgeInterpreter, PlannedPath
-from lfp_lightning.planning.polyline import project_to_polyline
 from planning_helpers import Scene, edges, lane_change_scene, left_turn_scene, segment, straight, straight_scene
 
 

@@ -1,5 +1,5 @@
 """Shared structures and low-level I/O, under every other layer: it imports none of them but the numpy
-``planning.polyline`` that ``lanes`` measures with.
+``core.polyline`` that ``lanes`` measures with.
 
 * types: ``structures`` (``SensorBatch``, ``LFPBatch``, ``LFPOutput``, ...), ``label_classes`` (the torch-free
   ``Signal`` / ``Agent`` enums), ``lanes`` (lane resampling), ``ego`` (the ego box), ``infractions`` (the

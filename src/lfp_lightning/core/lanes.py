@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lfp_lightning.planning.polyline import cumulative_length
+from lfp_lightning.core.polyline import cumulative_length
 
 __all__ = ["arc_length", "centerline_to_edges", "interpolate_at", "resample_polyline"]
 

@@ -59,6 +59,7 @@ MOVED_CLASS_PATHS: dict[str, str] = {
     "lfp_lightning.checkpoint_io": "lfp_lightning.core.checkpoint_io",
     "lfp_lightning.folder_lock": "lfp_lightning.core.folder_lock",
     "lfp_lightning.trusted": "lfp_lightning.core.trusted",
+    "lfp_lightning.planning.polyline": "lfp_lightning.core.polyline",
     "lfp_lightning.worker_lifetime": "lfp_lightning.core.worker_lifetime",
     "lfp_lightning.progress": "lfp_lightning.core.progress",
     "lfp_lightning.extras": "lfp_lightning.core.extras",

@@ -56,10 +56,10 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from lfp_lightning.core.infractions import PENALTIES, InfractionKind
+from lfp_lightning.core.polyline import project_to_polyline, sample_by_spacing
 from lfp_lightning.core.structures import Agent, LFPBatch, LFPOutput, Signal
 from lfp_lightning.metrics._inputs import interpreted_paths, labels_for
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
-from lfp_lightning.planning.polyline import project_to_polyline, sample_by_spacing
 
 __all__ = ["DrivingScoreProxy", "FrameDrivingScore"]
 

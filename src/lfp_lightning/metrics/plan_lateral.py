@@ -26,10 +26,10 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
+from lfp_lightning.core.polyline import cumulative_length, point_at_arc_length, project_to_polyline
 from lfp_lightning.core.structures import LFPBatch, LFPOutput
 from lfp_lightning.metrics._inputs import interpreted_paths, labels_for
 from lfp_lightning.planning.interpreter import DoubleEdgeInterpreter
-from lfp_lightning.planning.polyline import cumulative_length, point_at_arc_length, project_to_polyline
 
 __all__ = ["PlanLateralError"]
 

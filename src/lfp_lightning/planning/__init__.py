@@ -5,8 +5,8 @@ path; ``PIDController`` follows it with ``VehicleControl``s; ``VehicleModel``
 (a kinematic bicycle with actuator limits) is the ego's one vehicle model, in
 the closed loop and in offline checks.
 
-Names are imported on first use: SimTown's label maker needs only the numpy
-``planning.polyline`` and must not pay for importing torch (the interpreter's).
+Names are imported on first use, so that importing the package does not import torch (the interpreter's).
+Polyline geometry, which every layer uses, lives in ``core.polyline``.
 """
 
 from __future__ import annotations

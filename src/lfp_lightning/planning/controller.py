@@ -53,9 +53,9 @@ from collections import deque
 import numpy as np
 
 from lfp_lightning.core.ego import REAR_AXLE_X_M, WHEELBASE_M
+from lfp_lightning.core.polyline import cumulative_length, point_at_arc_length, project_to_polyline
 from lfp_lightning.core.structures import Signal
 from lfp_lightning.planning.interpreter import PlannedPath
-from lfp_lightning.planning.polyline import cumulative_length, point_at_arc_length, project_to_polyline
 from lfp_lightning.planning.vehicle import VehicleControl
 
 __all__ = ["PID", "PIDController"]

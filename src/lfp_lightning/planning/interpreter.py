@@ -51,8 +51,8 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
+from lfp_lightning.core.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.core.structures import LFPOutput, Signal
-from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 
 __all__ = ["DoubleEdgeInterpreter", "PlannedPath"]
 

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from lfp_lightning.core.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.data.format import BevRange
-from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 
 __all__ = ["EqualArcStations", "LabelConfig", "NearestPointStations", "StationPlacement", "station_placement_from_json"]
 

@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from lfp_lightning.core.label_classes import Agent, Signal
 from lfp_lightning.core.lanes import centerline_to_edges
-from lfp_lightning.planning.polyline import cumulative_length
+from lfp_lightning.core.polyline import cumulative_length
 from lfp_lightning.simtown.ego_plan import PlanSpan, plan_path, plan_spans, via_chain
 from lfp_lightning.simtown.label_config import (
     EqualArcStations,

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.planning.polyline import cumulative_length
+from lfp_lightning.core.polyline import cumulative_length
 from lfp_lightning.simtown.terrain import Terrain
 
 __all__ = ["LANE_STEP_M", "LaneShape", "lift_lanes", "lift_onto"]

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from lfp_lightning.planning.polyline import cumulative_length
+from lfp_lightning.core.polyline import cumulative_length
 from lfp_lightning.simtown.scene import StaticMesh, SurfaceClass
 from lfp_lightning.simtown.towns import LaneShape, Town
 

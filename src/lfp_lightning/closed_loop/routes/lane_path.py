@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lfp_lightning.closed_loop.routes.route_types import POINT_SPACING_M, Route, RouteSegment, StopLine
-from lfp_lightning.planning.polyline import cumulative_length
+from lfp_lightning.core.polyline import cumulative_length
 from lfp_lightning.simtown.ego_plan import via_chain
 from lfp_lightning.simtown.towns import Town
 

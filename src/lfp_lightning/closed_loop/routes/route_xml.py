@@ -23,7 +23,7 @@ from lfp_lightning.closed_loop.carla.carla_frame import carla_to_sumo, net_offse
 from lfp_lightning.closed_loop.routes.lane_path import build_lane_path, trim_route
 from lfp_lightning.closed_loop.routes.route_types import POINT_SPACING_M, Route, RouteSegment
 from lfp_lightning.closed_loop.routes.waypoint_places import Place, places, route_graph
-from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
+from lfp_lightning.core.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.simtown.towns import Town
 
 __all__ = ["load_route_xml", "route_through", "xml_waypoints"]

@@ -15,7 +15,7 @@ import numpy as np
 
 from lfp_lightning.closed_loop.routes.lane_path import build_lane_path, passenger_lanes, trim_route
 from lfp_lightning.closed_loop.routes.route_types import Route
-from lfp_lightning.planning.polyline import cumulative_length
+from lfp_lightning.core.polyline import cumulative_length
 from lfp_lightning.simtown.towns import Town
 
 __all__ = ["SUITES", "SuiteSpec", "generate_suite"]

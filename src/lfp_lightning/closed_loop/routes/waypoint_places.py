@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.core.polyline import project_to_polyline
 from lfp_lightning.simtown.ego_plan import via_chain
 from lfp_lightning.simtown.towns import LANE_STEP_M, Town
 

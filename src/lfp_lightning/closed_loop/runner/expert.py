@@ -29,8 +29,8 @@ from lfp_lightning.agents.lfp_agent import ego_pose_from_carla, make_control, sp
 from lfp_lightning.closed_loop.runner.world_view import WorldView
 from lfp_lightning.core.ego import REAR_AXLE_X_M
 from lfp_lightning.core.label_classes import Agent, Signal
+from lfp_lightning.core.polyline import cumulative_length, project_to_polyline
 from lfp_lightning.planning import PIDController, PlannedPath
-from lfp_lightning.planning.polyline import cumulative_length, project_to_polyline
 
 __all__ = ["AlwaysBrakeAgent", "RouteExpertAgent", "SumoPassengerAgent"]
 

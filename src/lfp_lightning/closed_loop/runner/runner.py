@@ -76,8 +76,8 @@ from lfp_lightning.closed_loop.scoring.score_types import RouteScore, StepObserv
 from lfp_lightning.closed_loop.scoring.scoring import RouteScorer
 from lfp_lightning.core.ego import EGO_SIZE
 from lfp_lightning.core.label_classes import Agent
+from lfp_lightning.core.polyline import cumulative_length
 from lfp_lightning.data.rig import SensorRig
-from lfp_lightning.planning.polyline import cumulative_length
 from lfp_lightning.planning.vehicle import CONTROL_DT_S, VehicleControl, VehicleModel, VehicleState
 from lfp_lightning.simtown.scene import ActorBox, SceneSnapshot
 from lfp_lightning.simtown.towns import Town

@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from lfp_lightning.closed_loop.routes.route_types import Route
 from lfp_lightning.closed_loop.scoring.score_types import CollisionKind, ContactEvent
 from lfp_lightning.core.label_classes import Agent
-from lfp_lightning.planning.polyline import project_to_polyline
+from lfp_lightning.core.polyline import project_to_polyline
 from lfp_lightning.simtown.scene import ActorBox
 from lfp_lightning.simtown.towns import Town
 

@@ -77,7 +77,7 @@ from lfp_lightning.closed_loop.scoring.score_types import (
     StepObservation,
     route_timeout_s,
 )
-from lfp_lightning.planning.polyline import cumulative_length
+from lfp_lightning.core.polyline import cumulative_length
 
 __all__ = [
     "MAP_OBJECT_ID",
