@@ -21,6 +21,7 @@ from typing import Any
 import torch
 import yaml
 
+from lfp_lightning.core.atomic import atomic_write_text
 from lfp_lightning.core.structures import collate_frames
 from lfp_lightning.data.dataset import LFPDataset
 from lfp_lightning.training.loss import LFPLoss, gradient_shares
@@ -91,10 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(lines) + "\n"
     sys.stdout.write(text)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(args.out)
+        atomic_write_text(args.out, text)
     return 0
 
 

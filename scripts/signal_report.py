@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lfp_lightning.core.atomic import atomic_write_text
 from lfp_lightning.core.structures import Signal, collate_frames
 from lfp_lightning.data.dataset import LFPDataset
 from lfp_lightning.training.module import LFPModule
@@ -82,10 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join(lines) + "\n"
     sys.stdout.write(text)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(args.out)
+        atomic_write_text(args.out, text)
     return 0
 
 

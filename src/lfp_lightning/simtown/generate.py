@@ -155,13 +155,9 @@ class GenerateConfig:
         for option, field_name in _RENAMED.items():
             if option in given:
                 values[field_name] = given[option]
-        for name in ("towns", "weathers"):
-            if name in values:
-                values[name] = tuple(values[name])
-        if given.get("test_towns") is not None:
-            values["test_towns"] = tuple(given["test_towns"])
-        else:
-            values.pop("test_towns", None)
+        for name in ("towns", "weathers", "test_towns"):  # lists on the command line; None: the default
+            if given.get(name) is not None:
+                values[name] = tuple(given[name])
         if "no_progress" in given:
             values["progress"] = not given["no_progress"]
         if given.get("equal_arc_stations"):
@@ -225,8 +221,8 @@ class GenerateConfig:
 
 
 # ``lfp generate``'s option destinations that are GenerateConfig fields of the same name, and those renamed
-_SAME_NAME = ("out", "towns", "weathers", "routes", "frames_per_route", "seed", "workers", "width", "height", "n_lanes",
-              "n_points", "test_towns", "signal_camera")  # fmt: skip
+_SAME_NAME = ("out", "routes", "frames_per_route", "seed", "workers", "width", "height", "n_lanes",
+              "n_points", "signal_camera")  # fmt: skip
 _RENAMED = {"station_spacing": "station_spacing_m", "perturb": "perturb_probability",
             "perturb_lateral": "perturb_lateral_m", "perturb_yaw": "perturb_yaw_deg"}  # fmt: skip
 
